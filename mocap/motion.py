@@ -67,7 +67,10 @@ class Motion:
             raise MotionError(
                 f"joint_rotations must be unit quaternions; frame {worst[0]} segment "
                 f"{names[worst[1]]!r} has norm {norms[worst]:.6f}")
-        rot = quat_normalize(rot) if rot.size else rot
+        # Renormalise only what is off by more than round-off, so artifacts round-trip bit-exactly.
+        off = np.abs(norms - 1.0) > 1e-12
+        if np.any(off):
+            rot[off] = quat_normalize(rot[off])
         rot.setflags(write=False)
         object.__setattr__(self, "root_position_m", root)
         object.__setattr__(self, "joint_rotations", rot)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from mocap.errors import FileFormatError
-from mocap.markers import MarkerSet, MarkerSpec, MarkerTrial
+from mocap.markers import MarkerSet, MarkerTrial
 from mocap.motion import Motion
 from mocap.skeleton import JointType, Landmark, Segment, Skeleton
 
@@ -37,6 +38,20 @@ __all__ = [
 ]
 
 SKELETON_SCHEMA = 1
+
+
+def _reordered(items: tuple[Any, ...], order: Any, key: Any, source: str, what: str
+               ) -> tuple[Any, ...]:
+    # Documents written before the order list existed keep their (key-sorted) order.
+    if order is None:
+        return items
+    by_name = {key(item): item for item in items}
+    if (not isinstance(order, list | tuple) or not all(isinstance(n, str) for n in order)
+            or len(order) != len(by_name) or sorted(by_name) != sorted(order)):
+        raise FileFormatError(
+            f"{source}: {what} {order!r} does not list exactly the names "
+            f"{sorted(by_name)}")
+    return tuple(by_name[name] for name in order)
 
 
 def _names_array(names: tuple[str, ...]) -> np.ndarray:
@@ -71,6 +86,9 @@ def skeleton_to_dict(skeleton: Skeleton) -> dict[str, Any]:
             lm.marker: {"segment": lm.segment, "offset_m": lm.offset_m.tolist()}
             for lm in skeleton.landmarks
         },
+        # save_json sorts keys, so the landmarks' order (which is the column order of every
+        # (T, M, 3) landmark array) is kept in a list.
+        "landmark_order": list(skeleton.landmark_names),
     }
 
 
@@ -100,6 +118,8 @@ def skeleton_from_dict(doc: Mapping[str, Any], source: str = "skeleton") -> Skel
             Landmark(marker, v["segment"], v["offset_m"])
             for marker, v in doc.get("landmarks", {}).items()
         )
+        landmarks = _reordered(landmarks, doc.get("landmark_order"), lambda lm: lm.marker,
+                               source, "landmark_order")
         return Skeleton(doc.get("name", "skeleton"), segments, landmarks)
     except (KeyError, TypeError, ValueError) as exc:
         raise FileFormatError(f"{source}: not a valid skeleton description ({exc!r})") from None
@@ -152,18 +172,26 @@ def trial_from_arrays(arrays: Mapping[str, np.ndarray], prefix: str = "") -> Mar
 # --- MarkerSet ------------------------------------------------------------------------------
 
 def marker_set_to_dict(marker_set: MarkerSet) -> dict[str, Any]:
-    """The TOML form as a dict: {"name": ..., "markers": {name: {segment, weight, offset_m}}}."""
+    """The TOML form as a dict: {"name": ..., "markers": {name: {segment, weight, offset_m}}},
+    plus "order": the marker names in order (save_json sorts keys; read by
+    `marker_set_from_dict`)."""
     markers: dict[str, Any] = {}
     for m in marker_set.markers:
         entry: dict[str, Any] = {"segment": m.segment, "weight": m.weight}
         if m.offset_m is not None:
             entry["offset_m"] = list(m.offset_m)
         markers[m.name] = entry
-    return {"name": marker_set.name, "markers": markers}
+    return {"name": marker_set.name, "markers": markers, "order": list(marker_set.names)}
 
 
-def marker_set_from_dict(doc: Mapping[str, Any]) -> MarkerSet:
-    return MarkerSet.from_dict(doc, str(doc.get("name", "markers")))
+def marker_set_from_dict(doc: Mapping[str, Any], source: str = "") -> MarkerSet:
+    doc = dict(doc)
+    order = doc.pop("order", None)
+    name = str(doc.get("name", "markers"))
+    marker_set = MarkerSet.from_dict(doc, name, source=source)
+    markers = _reordered(marker_set.markers, order, lambda m: m.name,
+                         source or f"marker set {name!r}", "order")
+    return MarkerSet(marker_set.name, markers)
 
 
 # --- files ----------------------------------------------------------------------------------
@@ -186,7 +214,8 @@ def save_npz(path: str | Path, arrays: Mapping[str, np.ndarray]) -> None:
         if np.asarray(v).dtype == object:
             raise FileFormatError(f"{path}: array {k!r} has dtype object; npz artifacts hold no "
                                   "pickles")
-    _atomic_write(Path(path), lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))
+    _atomic_write(Path(path),
+                  lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))
 
 
 def load_npz(path: str | Path) -> dict[str, np.ndarray]:
@@ -194,7 +223,7 @@ def load_npz(path: str | Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise FileFormatError(f"cannot read artifact {path}: {exc}") from None
 
 
