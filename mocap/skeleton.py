@@ -285,8 +285,8 @@ class Skeleton:
         return float(max(zs_top) - min(zs_bottom))
 
     def total_mass_kg(self) -> float | None:
-        masses = [s.mass_kg for s in self.segments]
-        return None if any(m is None for m in masses) else float(sum(masses))  # type: ignore[misc]
+        masses = [s.mass_kg for s in self.segments if s.mass_kg is not None]
+        return float(sum(masses)) if len(masses) == len(self.segments) else None
 
     # --- derived skeletons ----------------------------------------------------------------
     def with_landmarks(self, landmarks: Iterable[Landmark]) -> Skeleton:

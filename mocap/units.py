@@ -51,12 +51,12 @@ def quat_identity(shape: tuple[int, ...] = ()) -> np.ndarray:
 
 def quat_normalize(q: npt.ArrayLike) -> np.ndarray:
     """Unit quaternions with a non-negative w (one sign per rotation)."""
-    q = np.asarray(q, dtype=float)
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    arr = np.asarray(q, dtype=float)
+    norm = np.linalg.norm(arr, axis=-1, keepdims=True)
     if np.any(norm == 0.0):
         raise ValueError("cannot normalise a zero quaternion")
-    q = q / norm
-    return np.where(q[..., :1] < 0.0, -q, q)
+    unit = arr / norm
+    return np.where(unit[..., :1] < 0.0, -unit, unit)
 
 
 def quat_conjugate(q: npt.ArrayLike) -> np.ndarray:
