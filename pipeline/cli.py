@@ -1,0 +1,369 @@
+"""The `marionette` command (argparse only). It parses arguments and calls the pipeline.
+
+    marionette run --markers FILE [--marker-set NAME|FILE] [--character NAME|FILE]
+                   [--config FILE.toml] [--units mm|m] [--up x|y|z] --out DIR
+                   [--until STAGE] [--force STAGE] [--set SECTION.KEY=VALUE ...] [--cache DIR]
+    marionette run --demo
+    marionette status ...          (the options of run; says which stages are stale and why)
+    marionette show STAGE --out DIR [--cache DIR]
+    marionette inspect FILE [--units mm|m] [--up x|y|z]
+    marionette clean [--cache DIR] [--stage STAGE]
+
+The stage registry is the module `pipeline.stages`, imported only when a command needs it.
+It provides `STAGES` (StageDef sequence in dependency order) and may provide
+`load_trial(path, *, units, up)` (default `mocap.io.trial.read_trial`),
+`load_marker_set(name_or_path)` (default `mocap.load_marker_set`),
+`character_input(name_or_path) -> RunInput` (needed when a stage reads "character") and
+`DEFAULT_CHARACTER` (used when --character is not given).
+
+Errors that Marionette raises on purpose (MarionetteError) print one line on stderr and exit
+with status 2; anything else is a bug and propagates with its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import importlib
+import json
+import logging
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from mocap.errors import (
+    CacheError,
+    FileFormatError,
+    MarionetteError,
+    MarkerSetError,
+    PipelineError,
+    format_choices,
+)
+from mocap.markers import builtin_marker_set_names, load_marker_set
+from pipeline.cache import Cache, resolve_cache_dir
+from pipeline.config import load_config
+from pipeline.engine import RunInput, StageDef, load_output
+from pipeline.engine import run as run_pipeline
+from pipeline.engine import status as pipeline_status
+from pipeline.lock import LOCK_NAME, read_lock
+from pipeline.progress import stage_progress
+
+__all__ = ["build_parser", "main"]
+
+log = logging.getLogger(__name__)
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEMO_MARKERS = REPO_ROOT / "examples" / "data" / "cmu" / "01_01.c3d"
+DEMO_MARKER_SET = "cmu"
+DEMO_CHARACTER = "toon"
+DEMO_OUT = Path("runs") / "demo"
+DEFAULT_MARKER_SET = "cmu"
+EXIT_USER_ERROR = 2
+
+
+# --- arguments ------------------------------------------------------------------------------
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--markers", metavar="FILE", help="marker trajectories (.c3d or .trc)")
+    p.add_argument("--marker-set", metavar="NAME|FILE",
+                   help=f"built-in marker set or a marker-set TOML (default: "
+                        f"{DEFAULT_MARKER_SET})")
+    p.add_argument("--character", metavar="NAME|FILE", help="built-in character or a file")
+    p.add_argument("--config", metavar="FILE.toml",
+                   help="settings, one [section] per stage")
+    p.add_argument("--units", choices=("mm", "m"),
+                   help="units of the marker file, when it does not say or says wrongly")
+    p.add_argument("--up", choices=("x", "y", "z"),
+                   help="up axis of the marker file (default: detected)")
+    p.add_argument("--out", metavar="DIR", help="output folder (OUT)")
+    p.add_argument("--until", metavar="STAGE", help="stop after this stage")
+    p.add_argument("--force", metavar="STAGE", action="append", default=[],
+                   help="recompute this stage even if cached ('all' for every stage); "
+                        "repeatable")
+    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
+                   dest="overrides", help="override one setting, e.g. simulate.method=ik; "
+                                          "repeatable")
+    p.add_argument("--cache", metavar="DIR",
+                   help="cache folder (default: $MARIONETTE_CACHE or ./.marionette/cache)")
+    p.add_argument("--demo", action="store_true",
+                   help=f"the bundled sample: {DEMO_MARKERS.relative_to(REPO_ROOT)} with "
+                        f"marker set {DEMO_MARKER_SET!r} and character {DEMO_CHARACTER!r} "
+                        f"into {DEMO_OUT}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="marionette",
+        description="Optical motion-capture markers to skeletal motion through a physical "
+                    "model, as cached steps: estimate -> retarget -> simulate -> export.")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="log more (-v: info, -vv: debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    _add_run_options(sub.add_parser("run", help="run the pipeline (cached)"))
+    _add_run_options(sub.add_parser(
+        "status", help="say which stages are fresh or stale, and why (runs nothing)"))
+    show = sub.add_parser("show", help="summary of one stage's result, and its debug pictures")
+    show.add_argument("stage", metavar="STAGE")
+    show.add_argument("--out", metavar="DIR", required=True,
+                      help="the OUT of a run (its run.lock.json names the result)")
+    show.add_argument("--cache", metavar="DIR", help="cache folder")
+    inspect = sub.add_parser("inspect", help="markers, frames, rate, units, up axis, gaps")
+    inspect.add_argument("file", metavar="FILE")
+    inspect.add_argument("--units", choices=("mm", "m"))
+    inspect.add_argument("--up", choices=("x", "y", "z"))
+    clean = sub.add_parser("clean", help="delete cached results")
+    clean.add_argument("--cache", metavar="DIR", help="cache folder")
+    clean.add_argument("--stage", metavar="STAGE", help="only this stage's entries")
+    return parser
+
+
+# --- the registry and the run inputs --------------------------------------------------------
+
+def _registry() -> ModuleType:
+    try:
+        registry = importlib.import_module("pipeline.stages")
+    except ModuleNotFoundError as exc:
+        if exc.name != "pipeline.stages":
+            raise
+        raise PipelineError("this installation has no stage registry (pipeline/stages.py); "
+                            "only `inspect` and `clean` work without it") from None
+    return registry
+
+
+def _stages(registry: ModuleType) -> tuple[StageDef, ...]:
+    return tuple(registry.STAGES)
+
+
+def _default_load_trial(path: Path, *, units: str | None, up: str | None) -> Any:
+    from mocap.io.trial import read_trial
+
+    return read_trial(path, units=units, up=up)
+
+
+def _builtin_marker_set_file(name: str) -> Path:
+    return Path(str(resources.files("mocap") / "data" / f"{name}.markers.toml"))
+
+
+def _run_inputs(args: argparse.Namespace, registry: ModuleType) -> list[RunInput]:
+    markers = Path(args.markers)
+    if not markers.is_file():
+        raise FileFormatError(f"--markers {markers}: no such file")
+    load_trial = getattr(registry, "load_trial", _default_load_trial)
+    inputs = [RunInput("trial", functools.partial(load_trial, markers, units=args.units,
+                                                  up=args.up),
+                       (markers,), {"units": args.units, "up": args.up})]
+
+    spec = args.marker_set or DEFAULT_MARKER_SET
+    load_set = functools.partial(getattr(registry, "load_marker_set", load_marker_set), spec)
+    if spec in builtin_marker_set_names():
+        inputs.append(RunInput("marker_set", load_set, (_builtin_marker_set_file(spec),),
+                               {"builtin": spec}))
+    elif Path(spec).is_file():
+        inputs.append(RunInput("marker_set", load_set, (Path(spec),), {}))
+    else:
+        raise MarkerSetError(
+            f"--marker-set {spec!r}: not a built-in marker set ("
+            f"{format_choices(builtin_marker_set_names())}) and no such file")
+
+    character = args.character or getattr(registry, "DEFAULT_CHARACTER", None)
+    if character:
+        make = getattr(registry, "character_input", None)
+        if make is None:
+            raise PipelineError(f"--character {character!r}: this stage registry cannot load "
+                                "characters (pipeline.stages has no character_input)")
+        inputs.append(make(str(character)))
+    return inputs
+
+
+def _apply_demo(args: argparse.Namespace) -> None:
+    if not args.demo:
+        if not args.markers or not args.out:
+            missing = [o for o, v in (("--markers", args.markers), ("--out", args.out)) if not v]
+            raise PipelineError(f"{args.command} needs {' and '.join(missing)} (or --demo)")
+        return
+    if not DEMO_MARKERS.is_file():
+        raise PipelineError(f"--demo: the bundled sample {DEMO_MARKERS} is missing")
+    args.markers = args.markers or str(DEMO_MARKERS)
+    args.marker_set = args.marker_set or DEMO_MARKER_SET
+    args.character = args.character or DEMO_CHARACTER
+    args.out = args.out or str(DEMO_OUT)
+
+
+def _prepare(args: argparse.Namespace) -> tuple[tuple[StageDef, ...], list[RunInput], Any]:
+    _apply_demo(args)
+    registry = _registry()
+    stages = _stages(registry)
+    sections = {s.config_section: s.config_type for s in stages}
+    config = load_config(args.config, sections, args.overrides)
+    return stages, _run_inputs(args, registry), config
+
+
+# --- commands -------------------------------------------------------------------------------
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    stages, inputs, config = _prepare(args)
+    result = run_pipeline(inputs, config, out_dir=args.out, stages=stages,
+                          cache_dir=args.cache, until=args.until, force=args.force,
+                          progress=stage_progress)
+    width = max((len(s.name) for s in result.stages), default=0)
+    for s in result.stages:
+        outcome = "cached" if s.cache_hit else "computed"
+        print(f"{s.name:<{width}}  {outcome:<8}  {s.seconds:8.2f} s  {s.key[:12]}")
+    print(f"wrote {result.lock_path}")
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    stages, inputs, config = _prepare(args)
+    rows = pipeline_status(inputs, config, out_dir=args.out, stages=stages,
+                           cache_dir=args.cache, until=args.until, force=args.force)
+    width = max((len(r.name) for r in rows), default=0)
+    for r in rows:
+        if r.fresh:
+            print(f"{r.name:<{width}}  fresh  {r.key[:12]}")
+        else:
+            print(f"{r.name:<{width}}  stale  {r.key[:12]}  ({', '.join(r.reasons)})")
+    return 0
+
+
+def _png_bytes(image: Any, where: str) -> bytes:
+    import cv2
+
+    arr = np.asarray(image)
+    if arr.dtype != np.uint8 or arr.ndim not in (2, 3) or \
+            (arr.ndim == 3 and arr.shape[2] not in (1, 3, 4)):
+        raise PipelineError(f"{where}: a debug picture must be a uint8 H x W or H x W x 3 "
+                            f"array; got {arr.dtype} {arr.shape}")
+    ok, buf = cv2.imencode(".png", arr)
+    if not ok:
+        raise PipelineError(f"{where}: OpenCV could not encode the picture")
+    return bytes(buf)
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    lock_path = out / LOCK_NAME
+    if not lock_path.is_file():
+        raise PipelineError(f"{out}: no {LOCK_NAME}; run `marionette run --out {out}` first")
+    lock = read_lock(lock_path)
+    record = lock.stage(args.stage)
+    if record is None:
+        raise PipelineError(f"stage {args.stage!r} is not in {lock_path}; it has: "
+                            f"{format_choices(s.name for s in lock.stages)}")
+    cache = Cache(resolve_cache_dir(args.cache))
+    entry, damaged = cache.lookup(record.name, record.key)
+    if entry is None:
+        why = f"is damaged ({damaged})" if damaged else "is not in the cache"
+        raise CacheError(f"the result of {record.name} (key {record.key[:12]}) {why} at "
+                         f"{cache.root}; run `marionette run` again")
+    arrays, doc = entry.load_artifact()
+    print(f"{record.name}  key {record.key}")
+    print(f"entry   {entry.path}")
+    print("report:")
+    for line in json.dumps(dict(entry.report), indent=2, sort_keys=True).splitlines():
+        print(f"  {line}")
+    print("arrays:")
+    for name in sorted(arrays):
+        a = arrays[name]
+        print(f"  {name:<24} {a.dtype!s:<10} {tuple(a.shape)}")
+    if isinstance(doc, dict):
+        print(f"document keys: {', '.join(sorted(doc)) or '(none)'}")
+    files = entry.meta.get("files", {})
+    if files:
+        print("files:")
+        for rel in sorted(files):
+            print(f"  {rel}")
+
+    stage = _registry_stage(record.name)
+    if stage is not None and stage.debug_images is not None:
+        output = load_output(stage, record.key, cache.root)
+        images = stage.debug_images(output)
+        folder = out / "debug" / stage.name
+        for name, image in sorted(images.items()):
+            safe = "".join(c if c.isalnum() or c in "_-" else "_" for c in str(name))
+            data = _png_bytes(image, f"{stage.name} debug picture {name!r}")
+            path = folder / f"{safe}.png"
+            _write_atomic(path, data)
+            print(f"picture {path}")
+    return 0
+
+
+def _registry_stage(stage_name: str) -> StageDef | None:
+    """The registry's definition of a stage; None without a registry (no pictures then)."""
+    try:
+        registry = _registry()
+    except PipelineError:
+        return None
+    return next((s for s in _stages(registry) if s.name == stage_name), None)
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from mocap.io.trial import format_summary, read_trial, summarize_trial
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
+    trial = read_trial(path, units=args.units, up=args.up)
+    print(format_summary(summarize_trial(trial)))
+    return 0
+
+
+def _cmd_clean(args: argparse.Namespace) -> int:
+    cache = Cache(resolve_cache_dir(args.cache))
+    count = cache.clean(args.stage)
+    what = f"{args.stage} entries" if args.stage else "entries"
+    print(f"removed {count} {what} from {cache.root}")
+    return 0
+
+
+COMMANDS = {"run": _cmd_run, "status": _cmd_status, "show": _cmd_show,
+            "inspect": _cmd_inspect, "clean": _cmd_clean}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `marionette` console script; returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error (2)
+        return exc.code if isinstance(exc.code, int) else EXIT_USER_ERROR
+    level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="marionette: %(levelname)s: %(message)s")
+    if args.verbose:
+        logging.getLogger().setLevel(level)
+    try:
+        return COMMANDS[args.command](args)
+    except MarionetteError as exc:
+        print(f"marionette: error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("marionette: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `marionette inspect f.c3d | head`: the reader left, not an error
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
