@@ -35,6 +35,7 @@ from mocap.errors import (
     PipelineError,
     format_choices,
 )
+from mocap.io.artifact import save_json
 from pipeline.cache import (
     TMP_PREFIX,
     Cache,
@@ -60,6 +61,8 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+REPORT_NAME = "report.json"  # every stage's report of the run, by stage name
 
 Progress = Callable[[str], contextlib.AbstractContextManager[Any]]
 
@@ -232,6 +235,12 @@ def _select(stages: Sequence[StageDef], until: str | None) -> list[StageDef]:
             continue
         wanted.add(n)
         todo.extend(d for d in by_name[n].depends_on if d in by_name)
+    # A file-writing stage (export) comes along whenever every stage it reads is selected, so
+    # `--until estimate` still writes the actor's files.
+    for s in stages:
+        stage_deps = [d for d in s.depends_on if d in by_name]
+        if s.writes_files and stage_deps and all(d in wanted for d in stage_deps):
+            wanted.add(s.name)
     return [s for s in stages if s.name in wanted]
 
 
@@ -523,6 +532,7 @@ def run(inputs: Mapping[str, RunInput] | Sequence[RunInput],
         total_s=time.perf_counter() - t_run,
     )
     out.mkdir(parents=True, exist_ok=True)
+    save_json(out / REPORT_NAME, {r.name: jsonable(dict(r.report), r.name) for r in results})
     lock_path = write_lock(out / LOCK_NAME, lock)
     return RunResult(tuple(results), out, lock_path, cache.root)
 

@@ -23,6 +23,7 @@ from mocap.errors import FileFormatError, PipelineError
 from pipeline import engine
 from pipeline.cache import Cache
 from pipeline.config import load_config
+from pipeline.engine import REPORT_NAME
 from pipeline.lock import LOCK_NAME, RunLock, read_lock
 
 TESTS_DIR = Path(__file__).resolve().parent
@@ -125,10 +126,14 @@ def test_changing_the_input_file_reruns_everything(numbers: Path, tmp_path: Path
 
 
 def test_until_and_force(numbers: Path, tmp_path: Path, caplog) -> None:
-    result = go(numbers, tmp_path, until="offset")
-    assert result.executed == ("scale", "offset")
-    assert [s.name for s in read_lock(tmp_path / "out").stages] == ["scale", "offset"]
+    result = go(numbers, tmp_path, until="scale")
+    assert result.executed == ("scale",)
+    assert [s.name for s in read_lock(tmp_path / "out").stages] == ["scale"]
     assert not (tmp_path / "out" / "values.csv").exists()
+    # A file-writing stage comes along once every stage it reads is selected.
+    result = go(numbers, tmp_path, until="offset")
+    assert result.executed == ("offset", "export")
+    assert (tmp_path / "out" / "values.csv").exists()
     go(numbers, tmp_path)
     with caplog.at_level(logging.WARNING):
         forced = go(numbers, tmp_path, force=["offset"])
@@ -344,7 +349,8 @@ def test_exported_files_reach_every_out_from_the_cache(numbers: Path, tmp_path: 
     for rel in ("values.csv", "sub/summary.json"):
         assert (tmp_path / "second" / rel).read_bytes() == (tmp_path / "first" / rel).read_bytes()
     names = sorted(p.name for p in (tmp_path / "second").rglob("*"))
-    assert names == sorted([LOCK_NAME, "values.csv", "sub", "summary.json"])  # no temp files
+    # No temp files left behind.
+    assert names == sorted([LOCK_NAME, REPORT_NAME, "values.csv", "sub", "summary.json"])
 
 
 # --- status and errors ----------------------------------------------------------------------
@@ -388,3 +394,12 @@ def test_missing_input_and_bad_config_are_pipeline_errors(numbers: Path,
         engine.run(inputs(numbers), None, out_dir=tmp_path / "o",
                    stages=(si.OFFSET, si.SCALE), cache_dir=tmp_path / "c")
     assert not (tmp_path / "o").exists()
+
+
+def test_report_json_holds_every_stage_report(numbers: Path, tmp_path: Path) -> None:
+    first = go(numbers, tmp_path)
+    report = json.loads((tmp_path / "out" / REPORT_NAME).read_text())
+    assert sorted(report) == sorted(s.name for s in first.stages)
+    assert report == {s.name: dict(s.report) for s in first.stages}
+    go(numbers, tmp_path)  # all cached: the same reports again
+    assert json.loads((tmp_path / "out" / REPORT_NAME).read_text()) == report
