@@ -1,0 +1,486 @@
+"""The character's MuJoCo model, built from a `mocap.Skeleton` with `mujoco.MjSpec`.
+
+One body per segment (body name = segment name, joint name = segment name), a free root and
+ball or hinge joints, a capsule per segment carrying the segment's mass, one site per landmark
+(site name = marker name), a contact box under each foot segment, and a floor plane. The
+marker springs of the native mapping (a mocap body per marker and a soft `connect` equality)
+are added on top by `add_marker_targets`; the character's MJCF text (`CharacterModel.mjcf_xml`)
+is written before that, so it holds the character and the floor only.
+
+MuJoCo's body order is depth-first and may differ from the skeleton's order, so every lookup
+goes through names (`model.jnt_qposadr`, `model.body(name)`), never through positions.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from mocap.errors import SimulateError
+from mocap.motion import Motion
+from mocap.skeleton import JointType, Skeleton
+from mocap.units import GRAVITY_M_PER_S2, axis_angle_to_quat, quat_normalize
+
+log = logging.getLogger(__name__)
+
+# Segment mass fractions of total body mass (de Leva 1996, male; the trunk split over
+# pelvis/lumbar/thorax/clavicles and the foot over foot/toes as in `mocap.human_template`).
+# Matched by keyword, first match wins, so "forearm" precedes "arm" and "upleg" precedes "leg".
+_DE_LEVA_FRACTIONS: tuple[tuple[tuple[str, ...], float], ...] = (
+    (("toe",), 0.0027),
+    (("foot", "ankle"), 0.0110),
+    (("hand", "wrist", "finger"), 0.0061),
+    (("forearm", "lowerarm", "radius", "ulna"), 0.0162),
+    (("upperarm", "humerus", "arm"), 0.0271),
+    (("clavicle", "collar", "shoulder", "scapula"), 0.0100),
+    (("thigh", "upleg", "femur"), 0.1416),
+    (("shank", "shin", "calf", "tibia", "leg", "knee"), 0.0433),
+    (("head", "skull"), 0.0594),
+    (("neck",), 0.0100),
+    (("thorax", "chest", "upperback", "torso"), 0.1396),
+    (("lumbar", "abdomen", "spine", "lowerback", "back"), 0.1633),
+    (("pelvis", "hip", "root"), 0.1117),
+)
+# Body mass index used when neither the segments nor the config give a mass: 75 kg at 1.75 m.
+_DEFAULT_BMI_KG_PER_M2 = 75.0 / 1.75**2
+
+# Geometry collision bits: foot boxes collide with the floor only (not with each other);
+# capsules are shape and mass only.
+_FOOT_CONTYPE, _FLOOR_CONAFFINITY = 1, 1
+
+FLOOR_GEOM = "floor"
+TARGET_PREFIX = "target_"
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Everything `build_character` needs, in SI units (filled from `SimulateConfig`).
+
+    Attributes:
+        timestep_s: physics step [s].
+        servo_frequency_hz: natural frequency of the rest-pose servo at every joint [Hz].
+        servo_damping_ratio: damping ratio of that servo [-].
+        body_damping_per_s: viscous damping of the free root's 6 DOFs, as a rate [1/s]
+            (damping = rate x the DOF's rest inertia).
+        total_mass_kg: total mass, or None for the segments' own masses.
+        contact_time_constant_s: foot-floor contact stiffness as MuJoCo's solref time
+            constant [s].
+        contact_damping_ratio: foot-floor contact damping ratio [-].
+        friction_sliding: foot friction coefficient while not planted [-].
+        joint_limits: apply the skeleton's joint ranges.
+        gravity: simulate gravity (9.81 m/s^2 down).
+    """
+
+    timestep_s: float
+    servo_frequency_hz: float
+    servo_damping_ratio: float
+    body_damping_per_s: float
+    total_mass_kg: float | None
+    contact_time_constant_s: float
+    contact_damping_ratio: float
+    friction_sliding: float
+    joint_limits: bool
+    gravity: bool = True
+
+
+@dataclass(frozen=True)
+class Foot:
+    """One foot of the character, found from the skeleton's geometry.
+
+    Attributes:
+        side: "left" or "right".
+        segments: the foot's segments (ankle segment first, then toes if any).
+        ankle_segment: the segment whose joint is the ankle.
+        toe_segment: the segment whose joint is the toe point (the toes' joint, or the ankle
+            segment itself when the foot has no toes; see `toe_offset_m`).
+        toe_offset_m: the toe point in `toe_segment`'s frame [m].
+        heel_marker: the foot landmark furthest back at rest, or None.
+        toe_marker: the foot landmark furthest forward at rest, or None.
+    """
+
+    side: str
+    segments: tuple[str, ...]
+    ankle_segment: str
+    toe_segment: str
+    toe_offset_m: tuple[float, float, float]
+    heel_marker: str | None
+    toe_marker: str | None
+
+
+@dataclass(frozen=True)
+class Limb:
+    """A knee or elbow: the joint of `middle`, between `proximal` and `distal`'s joints."""
+
+    name: str
+    proximal: str
+    middle: str
+    distal: str
+
+
+def find_feet(character: Skeleton) -> tuple[Foot, Foot]:
+    """The left and right feet: on each side, the leaf segment reaching lowest at rest.
+
+    A leaf whose joint sits within 2.5% of the standing height above the sole is a toe segment
+    (its parent's joint is the ankle; toe joints sit at ~1%, ankles at ~4.5% of the height);
+    otherwise the leaf is the whole foot and its far end is the toe point.
+    """
+    joints = character.rest_positions_m()
+    parents = character.parent_indices()
+    height = character.height_m()
+    has_child = np.zeros(len(character.segments), dtype=bool)
+    has_child[parents[parents >= 0]] = True
+    lows = np.array([
+        float((joints[j] + s.capsule_ends_m)[:, 2].min() - s.radius_m)
+        for j, s in enumerate(character.segments)])
+    sole_z = float(lows.min())
+    feet = []
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        leaves = [j for j in range(len(character.segments))
+                  if not has_child[j] and sign * joints[j, 1] > 1e-6]
+        if not leaves:
+            raise SimulateError(
+                f"character {character.name!r}: no leaf segment on the {side} side (+Y is left), "
+                "so no foot can be found; simulate needs two feet")
+        leaf = min(leaves, key=lambda j: lows[j])
+        if lows[leaf] - sole_z > 0.05 * height:
+            raise SimulateError(
+                f"character {character.name!r}: the lowest {side} leaf "
+                f"{character.segments[leaf].name!r} does not reach the ground at rest")
+        seg = character.segments[leaf]
+        if joints[leaf, 2] - sole_z < 0.025 * height and parents[leaf] > 0:
+            ankle = character.segments[parents[leaf]]
+            segments: tuple[str, ...] = (ankle.name, seg.name)
+            toe_segment, toe_offset = seg.name, (0.0, 0.0, 0.0)
+        else:
+            ankle = seg
+            segments = (seg.name,)
+            end = seg.end_m
+            toe_segment, toe_offset = seg.name, (float(end[0]), float(end[1]), float(end[2]))
+        on_foot = [(lm.marker, joints[character.index(lm.segment)] + lm.offset_m)
+                   for lm in character.landmarks if lm.segment in segments]
+        heel = min(on_foot, key=lambda m: m[1][0])[0] if on_foot else None
+        toe = max(on_foot, key=lambda m: m[1][0])[0] if on_foot else None
+        feet.append(Foot(side, segments, ankle.name, toe_segment, toe_offset, heel, toe))
+    return feet[0], feet[1]
+
+
+def find_limbs(character: Skeleton, feet: tuple[Foot, Foot]) -> tuple[Limb, ...]:
+    """Knees (the ankle segment's parent) and elbows (the parent of each side's leaf reaching
+    furthest sideways at rest, i.e. the hand in a T-pose)."""
+    parents = character.parent_indices()
+    names = character.segment_names
+    limbs = []
+    for foot in feet:
+        a = character.index(foot.ankle_segment)
+        knee = parents[a]
+        if knee > 0 and parents[knee] >= 0:
+            limbs.append(Limb(f"{foot.side}_knee", names[parents[knee]], names[knee],
+                              foot.ankle_segment))
+    joints = character.rest_positions_m()
+    has_child = np.zeros(len(names), dtype=bool)
+    has_child[parents[parents >= 0]] = True
+    foot_segments = {s for f in feet for s in f.segments}
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        leaves = [j for j in range(len(names))
+                  if not has_child[j] and names[j] not in foot_segments and
+                  sign * joints[j, 1] > 1e-6]
+        if not leaves:
+            continue
+        hand = max(leaves, key=lambda j: sign * joints[j, 1])
+        elbow = parents[hand]
+        if elbow > 0 and parents[elbow] >= 0:
+            limbs.append(Limb(f"{side}_elbow", names[parents[elbow]], names[elbow], names[hand]))
+    return tuple(limbs)
+
+
+def observed_segments(character: Skeleton) -> set[str]:
+    """Segments with a landmark on them or on a descendant (their pose is seen)."""
+    parents = character.parent_indices()
+    seen = {character.index(lm.segment) for lm in character.landmarks}
+    out: set[int] = set()
+    for j in seen:
+        while j >= 0 and j not in out:
+            out.add(j)
+            j = parents[j]
+    return {character.segments[j].name for j in out}
+
+
+def segment_masses_kg(character: Skeleton, total_mass_kg: float | None) -> np.ndarray:
+    """(J,) segment masses [kg].
+
+    The segments' own masses when all are given (rescaled to `total_mass_kg` if set);
+    otherwise de Leva fractions matched by name, with unmatched segments given mass in
+    proportion to their capsule volume, all scaled to `total_mass_kg` or, without one, to a
+    body mass index of 24.5 kg/m^2 at the skeleton's standing height.
+    """
+    own = [s.mass_kg for s in character.segments]
+    if all(m is not None for m in own):
+        masses = np.array(own, dtype=float)
+        if total_mass_kg is not None:
+            masses *= total_mass_kg / masses.sum()
+        return masses
+    total = total_mass_kg if total_mass_kg is not None else (
+        _DEFAULT_BMI_KG_PER_M2 * character.height_m() ** 2)
+    fractions = np.full(len(character.segments), np.nan)
+    volumes = np.zeros(len(character.segments))
+    for j, s in enumerate(character.segments):
+        ends = s.capsule_ends_m
+        length = float(np.linalg.norm(ends[1] - ends[0]))
+        volumes[j] = np.pi * s.radius_m**2 * length + 4.0 / 3.0 * np.pi * s.radius_m**3
+        key = s.name.lower()
+        for words, fraction in _DE_LEVA_FRACTIONS:
+            if any(w in key for w in words):
+                fractions[j] = fraction
+                break
+    matched = ~np.isnan(fractions)
+    if matched.any():
+        density = fractions[matched].sum() / volumes[matched].sum()
+        fractions[~matched] = volumes[~matched] * density
+    else:
+        fractions = volumes
+    return total * fractions / fractions.sum()
+
+
+@dataclass
+class CharacterModel:
+    """A compiled model plus the name-based index maps the stage needs (internal, mutable)."""
+
+    character: Skeleton
+    spec: mujoco.MjSpec
+    model: mujoco.MjModel
+    mjcf_xml: str
+    floor_height_m: float
+    feet: tuple[Foot, Foot]
+    limbs: tuple[Limb, ...]
+    masses_kg: np.ndarray
+    body_ids: np.ndarray  # (J,) body id per skeleton segment
+    qpos_adr: np.ndarray  # (J,) first qpos index of each segment's joint
+    dof_adr: np.ndarray  # (J,) first dof index of each segment's joint
+    site_ids: np.ndarray  # (M,) site id per landmark, skeleton.landmarks order
+    foot_geom_ids: tuple[np.ndarray, np.ndarray]  # contact boxes of the left / right foot
+    servo_stiffness: np.ndarray  # (J,) rest-pose servo stiffness per joint [N m/rad]
+    servo_damping: np.ndarray  # (J,) servo damping per joint [N m s/rad]
+    mocap_ids: np.ndarray | None = None  # (M,) mocap index per landmark's target
+    eq_ids: np.ndarray | None = None  # (M,) equality id per landmark's connect
+
+    @property
+    def marker_names(self) -> tuple[str, ...]:
+        return self.character.landmark_names
+
+    # --- qpos <-> Motion ------------------------------------------------------------------
+    def qpos_from_motion(self, motion: Motion) -> np.ndarray:
+        """(T, nq) generalised positions of a motion of the character."""
+        motion.check_skeleton(self.character)
+        out = np.tile(self.model.qpos0, (motion.n_frames, 1))
+        for j, seg in enumerate(self.character.segments):
+            a = self.qpos_adr[j]
+            q = motion.joint_rotations[:, j]
+            if seg.joint is JointType.FREE:
+                out[:, a:a + 3] = motion.root_position_m
+                out[:, a + 3:a + 7] = q
+            elif seg.joint is JointType.BALL:
+                out[:, a:a + 4] = q
+            else:
+                out[:, a] = 2.0 * np.arctan2(q[:, 1:] @ seg.axis, q[:, 0])
+        return out
+
+    def motion_from_qpos(self, qpos: np.ndarray, rate_hz: float) -> Motion:
+        """The Motion of (T, nq) generalised positions."""
+        n_frames = qpos.shape[0]
+        rotations = np.empty((n_frames, len(self.character.segments), 4))
+        root = np.zeros((n_frames, 3))
+        for j, seg in enumerate(self.character.segments):
+            a = self.qpos_adr[j]
+            if seg.joint is JointType.FREE:
+                root = qpos[:, a:a + 3]
+                rotations[:, j] = qpos[:, a + 3:a + 7]
+            elif seg.joint is JointType.BALL:
+                rotations[:, j] = qpos[:, a:a + 4]
+            else:
+                rotations[:, j] = axis_angle_to_quat(qpos[:, a:a + 1] * seg.axis)
+        return Motion(rate_hz, self.character.segment_names, root, quat_normalize(rotations))
+
+
+def _add_segment(spec: mujoco.MjSpec, parent_body: mujoco.MjsBody, character: Skeleton,
+                 j: int, mass_kg: float, params: ModelParams, foot_segments: set[str],
+                 contact_solref: tuple[float, float]) -> mujoco.MjsBody:
+    seg = character.segments[j]
+    body = parent_body.add_body(name=seg.name, pos=seg.offset_m.tolist())
+    if seg.joint is JointType.FREE:
+        body.add_freejoint(name=seg.name)
+    elif seg.joint is JointType.BALL:
+        joint = body.add_joint(name=seg.name, type=mujoco.mjtJoint.mjJNT_BALL)
+        if params.joint_limits and seg.range_rad is not None:
+            joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+            joint.range = [0.0, float(seg.range_rad[1])]
+    else:
+        joint = body.add_joint(name=seg.name, type=mujoco.mjtJoint.mjJNT_HINGE,
+                               axis=seg.axis.tolist())
+        if params.joint_limits and seg.range_rad is not None:
+            joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+            joint.range = [float(seg.range_rad[0]), float(seg.range_rad[1])]
+    ends = seg.capsule_ends_m
+    shape = dict(name=f"{seg.name}_shape", mass=float(mass_kg), contype=0, conaffinity=0,
+                 size=[seg.radius_m, 0.0, 0.0], rgba=[0.7, 0.6, 0.5, 1.0])
+    if np.linalg.norm(ends[1] - ends[0]) > 1e-6:
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                      fromto=np.concatenate(ends).tolist(), **shape)
+    else:
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=ends[0].tolist(), **shape)
+    if seg.name in foot_segments:
+        # The capsule's bounding box in the segment frame: a flat sole for foot-floor contact.
+        lo = ends.min(axis=0) - seg.radius_m
+        hi = ends.max(axis=0) + seg.radius_m
+        body.add_geom(name=f"{seg.name}_contact", type=mujoco.mjtGeom.mjGEOM_BOX,
+                      pos=(0.5 * (lo + hi)).tolist(), size=(0.5 * (hi - lo)).tolist(),
+                      density=0.0, contype=_FOOT_CONTYPE, conaffinity=0, condim=3,
+                      friction=[params.friction_sliding, 0.0, 0.0],
+                      solref=list(contact_solref), rgba=[0.3, 0.3, 0.8, 0.4])
+    for lm in character.landmarks:
+        if lm.segment == seg.name:
+            body.add_site(name=lm.marker, pos=lm.offset_m.tolist(), size=[0.01, 0, 0])
+    return body
+
+
+def build_character(character: Skeleton, floor_height_m: float,
+                    params: ModelParams) -> CharacterModel:
+    """Compile the character with its servo gains set from its rest-pose mass matrix.
+
+    Gains (Zordan & Hodgins 2002, scaled by inertia): with w = 2 pi servo_frequency_hz and I
+    the smallest diagonal entry of the joint-space mass matrix over the joint's DOFs at rest,
+    stiffness = w^2 I [N m/rad] and damping = 2 zeta w I [N m s/rad]. The smallest entry keeps
+    every axis at or below the servo frequency (a ball joint has one scalar stiffness), which
+    keeps light segments stable at one step per frame. The spring's rest pose
+    (`model.qpos_spring`) is the skeleton's rest pose.
+    """
+    if not character.landmarks:
+        raise SimulateError(f"character {character.name!r} has no landmarks, so no marker "
+                            "can pull on it; give it landmarks (estimate or retarget stage)")
+    feet = find_feet(character)
+    limbs = find_limbs(character, feet)
+    masses = segment_masses_kg(character, params.total_mass_kg)
+    foot_segments = {s for f in feet for s in f.segments}
+    contact_solref = (params.contact_time_constant_s, params.contact_damping_ratio)
+
+    spec = mujoco.MjSpec()
+    spec.modelname = character.name
+    spec.compiler.degree = False
+    spec.option.timestep = params.timestep_s
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.gravity = [0.0, 0.0, -GRAVITY_M_PER_S2 if params.gravity else 0.0]
+    spec.worldbody.add_geom(name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE,
+                            pos=[0.0, 0.0, floor_height_m], size=[0.0, 0.0, 0.05],
+                            contype=0, conaffinity=_FLOOR_CONAFFINITY, condim=3,
+                            friction=[0.0, 0.0, 0.0], rgba=[0.8, 0.8, 0.8, 1.0])
+    bodies: dict[str, mujoco.MjsBody] = {}
+    for j, seg in enumerate(character.segments):
+        parent = spec.worldbody if seg.parent is None else bodies[seg.parent]
+        bodies[seg.name] = _add_segment(spec, parent, character, j, masses[j], params,
+                                        foot_segments, contact_solref)
+    model = _compile(spec, character)
+
+    # Servo gains from the rest-pose mass matrix.
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    mass_matrix = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass_matrix)
+    diag = np.diag(mass_matrix)
+    stiffness = np.zeros(len(character.segments))
+    damping = np.zeros(len(character.segments))
+    for j, seg in enumerate(character.segments):
+        jid = model.joint(seg.name).id
+        dof = model.jnt_dofadr[jid]
+        if seg.joint is JointType.FREE:
+            damping[j] = params.body_damping_per_s * float(diag[dof:dof + 6].min())
+            spec.joint(seg.name).damping = [float(damping[j]), 0.0, 0.0]
+            continue
+        n = 3 if seg.joint is JointType.BALL else 1
+        w = 2.0 * np.pi * params.servo_frequency_hz
+        inertia_min = float(diag[dof:dof + n].min())
+        stiffness[j] = w * w * inertia_min
+        damping[j] = 2.0 * params.servo_damping_ratio * w * inertia_min
+        joint = spec.joint(seg.name)
+        # MuJoCo 4 joints take polynomial coefficients; only the linear term is used.
+        joint.stiffness = [float(stiffness[j]), 0.0, 0.0]
+        joint.damping = [float(damping[j]), 0.0, 0.0]
+    model = _compile(spec, character)
+    mjcf_xml = spec.to_xml()
+
+    body_ids = np.array([model.body(s.name).id for s in character.segments])
+    jids = [model.joint(s.name).id for s in character.segments]
+    return CharacterModel(
+        character=character, spec=spec, model=model, mjcf_xml=mjcf_xml,
+        floor_height_m=float(floor_height_m), feet=feet, limbs=limbs, masses_kg=masses,
+        body_ids=body_ids,
+        qpos_adr=np.array([model.jnt_qposadr[i] for i in jids]),
+        dof_adr=np.array([model.jnt_dofadr[i] for i in jids]),
+        site_ids=np.array([model.site(lm.marker).id for lm in character.landmarks]),
+        foot_geom_ids=tuple(  # type: ignore[arg-type]
+            np.array([model.geom(f"{s}_contact").id for s in f.segments]) for f in feet),
+        servo_stiffness=stiffness, servo_damping=damping)
+
+
+def add_marker_targets(cm: CharacterModel, time_constants_s: np.ndarray, damping_ratio: float,
+                       impedance: tuple[float, float, float]) -> None:
+    """Add a mocap body per landmark and a soft `connect` equality from it to the landmark's
+    site, then recompile `cm.model` in place (the MJCF text is left as the character only).
+
+    Args:
+        cm: the character model to extend.
+        time_constants_s: (M,) solref time constant per marker [s] (stiffer = smaller).
+        damping_ratio: solref damping ratio [-]; it damps the landmark's absolute velocity.
+        impedance: solimp (d_min, d_max, width [m]).
+    """
+    spec = cm.spec
+    rest = cm.character.rest_landmarks_m()
+    for i, lm in enumerate(cm.character.landmarks):
+        body = spec.worldbody.add_body(name=TARGET_PREFIX + lm.marker, mocap=True,
+                                       pos=rest[i].tolist())
+        body.add_site(name=TARGET_PREFIX + lm.marker, size=[0.005, 0, 0])
+        spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                          name=TARGET_PREFIX + lm.marker, name1=lm.marker,
+                          name2=TARGET_PREFIX + lm.marker,
+                          solref=[float(time_constants_s[i]), float(damping_ratio)],
+                          solimp=[*impedance, 0.5, 2.0])
+    model = _compile(spec, cm.character)
+    cm.model = model
+    cm.mocap_ids = np.array([model.body_mocapid[model.body(TARGET_PREFIX + lm.marker).id]
+                             for lm in cm.character.landmarks])
+    cm.eq_ids = np.array([model.equality(TARGET_PREFIX + lm.marker).id
+                          for lm in cm.character.landmarks])
+
+
+# The welds of unobserved segments are as stiff as MuJoCo allows at the step (solref time
+# constant clamped to 2 steps) and critically damped.
+_WELD_SOLREF = (0.02, 1.0)
+WELD_PREFIX = "weld_"
+
+
+def weld_unobserved(cm: CharacterModel) -> None:
+    """Weld each segment with no landmark on it or below it (the toes of the CMU set) to its
+    parent at the rest pose with a stiff soft `weld` equality, and recompile `cm.model`.
+
+    Nothing in the data says how such a segment moves; a servo soft enough not to bias the
+    observed joints lets it flap under the foot's accelerations (into the floor at take-off).
+    """
+    observed = observed_segments(cm.character)
+    loose = [s for s in cm.character.segments if s.parent is not None and s.name not in observed]
+    if not loose:
+        return
+    for seg in loose:
+        cm.spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                             name=WELD_PREFIX + seg.name, name1=seg.name, name2=seg.parent,
+                             solref=list(_WELD_SOLREF))
+    cm.model = _compile(cm.spec, cm.character)
+    log.debug("welded unobserved segments %s at their rest pose", [s.name for s in loose])
+
+
+def _compile(spec: mujoco.MjSpec, character: Skeleton) -> mujoco.MjModel:
+    try:
+        return spec.compile()
+    except ValueError as exc:
+        raise SimulateError(
+            f"MuJoCo could not compile character {character.name!r}: {exc}") from None

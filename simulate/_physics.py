@@ -1,0 +1,331 @@
+"""The physical mapping, frame by frame, in two forms.
+
+Native (`form = "native"`): a mocap body per marker follows the target; a soft `connect`
+equality ties it to the landmark's site (the marker spring, MuJoCo's solref/solimp); joint
+stiffness and damping toward `qpos_spring` (the rest pose) are the PD servos; MuJoCo contacts
+give the ground. Everything runs inside `mj_step`, so one step per 120 Hz frame suffices.
+
+Explicit (`form = "explicit"`, Zordan & Van Der Horst 2003): every substep the marker springs
+(stiffness and damping against the target's velocity) and the servo torques toward the rest
+pose are computed in numpy and applied through `xfrc_applied` and `qfrc_applied`; MuJoCo
+integrates, resolves the soft foot contacts and applies the servos' joint damping implicitly
+(explicit damping of the lumbar/thorax counter-twist, a mode with the lumbar's small inertia,
+diverges at 0.5 ms steps).
+
+Both step from the previous frame's state towards frame t's targets and record the state after
+the steps as frame t. Stability is checked after every frame (MuJoCo's warnings, which
+otherwise reset the simulation silently, and a velocity bound); a failed frame is restored and
+retried with the step halved, up to `max_retries` times, before `SimulateError` names it.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from mocap.errors import SimulateError
+from mocap.skeleton import JointType
+from mocap.units import quat_to_axis_angle
+from simulate._ik import IKSolver
+from simulate._model import CharacterModel
+
+log = logging.getLogger(__name__)
+
+# A generalised velocity beyond this [rad/s or m/s] is a divergence even if MuJoCo has not
+# flagged it yet (a limb of a person turns at most a few tens of rad/s).
+MAX_SPEED = 200.0
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Per-frame inputs of the mapping.
+
+    Attributes:
+        targets_m: (T, M, 3) marker targets [m], occluded samples filled with the last
+            (or next) seen value so they can be interpolated.
+        visible: (T, M) bool, markers that pull in each frame (seen and weight > 0).
+        planted: (T, 2) bool, left / right foot planted.
+        period_s: frame period [s].
+        lead_s: how far ahead of the frame the targets are sampled [s].
+    """
+
+    targets_m: np.ndarray
+    visible: np.ndarray
+    planted: np.ndarray
+    period_s: float
+    lead_s: float
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.targets_m.shape[0])
+
+    def sample(self, frame: int, n_sub: int) -> np.ndarray:
+        """(n_sub, M, 3) targets at the end of each of `n_sub` equal substeps from frame - 1
+        to frame, shifted by the lead, linearly interpolated between frames."""
+        steps = (frame - 1.0 + np.arange(1, n_sub + 1) / n_sub) + self.lead_s / self.period_s
+        steps = np.clip(steps, 0.0, self.n_frames - 1.0)
+        lo = np.floor(steps).astype(int)
+        hi = np.minimum(lo + 1, self.n_frames - 1)
+        frac = (steps - lo)[:, None, None]
+        return (1.0 - frac) * self.targets_m[lo] + frac * self.targets_m[hi]
+
+
+@dataclass
+class Result:
+    qpos: np.ndarray  # (T, nq)
+    retried_frames: list[int]
+    steps_per_frame: int
+
+
+# Everything mj_step reads or changes: time, qpos, qvel, act, warm start, applied forces,
+# equality activation and mocap poses (one C call to save, one to restore).
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+def _diverged(data: mujoco.MjData, warnings_before: int) -> bool:
+    """MuJoCo flagged (and silently reset) an instability, or the velocities ran away; a NaN
+    velocity fails the comparison too."""
+    if int(data.warning.number.sum()) != warnings_before:
+        return True
+    return not (np.abs(data.qvel).max(initial=0.0) < MAX_SPEED
+                and np.isfinite(data.qpos).all())
+
+
+def _changes(tags: np.ndarray) -> np.ndarray:
+    """(T,) bool: frame t's row differs from frame t - 1's (frame 0 always counts)."""
+    out = np.ones(tags.shape[0], dtype=bool)
+    out[1:] = np.any(tags[1:] != tags[:-1], axis=1)
+    return out
+
+
+class _FrictionSwitch:
+    """Sets the foot boxes' sliding friction from the planted tags."""
+
+    def __init__(self, cm: CharacterModel, model: mujoco.MjModel, planted_mu: float,
+                 sliding_mu: float) -> None:
+        self.geoms = cm.foot_geom_ids
+        self.model = model
+        self.mu = (sliding_mu, planted_mu)
+
+    def set(self, planted: np.ndarray) -> None:
+        for side in (0, 1):
+            self.model.geom_friction[self.geoms[side], 0] = self.mu[int(bool(planted[side]))]
+
+
+def _run_frames(model: mujoco.MjModel, data: mujoco.MjData, schedule: Schedule,
+                steps: np.ndarray, max_retries: int, frame_step: Callable[[int, int], None],
+                prepare: Callable[[int], None]) -> Result:
+    """The frame loop shared by both forms, with the stability checks.
+
+    Args:
+        steps: (T,) physics steps for each frame (the step is the frame period / steps).
+        frame_step: frame_step(t, n_sub) steps frame t in n_sub equal steps.
+        prepare: prepare(t) sets what changes per frame but not per step (which markers
+            pull, foot friction); it is called again before a retry.
+    """
+    n_frames = schedule.n_frames
+    qpos = np.empty((n_frames, model.nq))
+    retried: list[int] = []
+    saved = np.empty(mujoco.mj_stateSize(model, _STATE))
+    current = 0
+    warnings = int(data.warning.number.sum())
+    for t in range(n_frames):
+        n_sub = int(steps[t])
+        if n_sub != current:
+            model.opt.timestep = schedule.period_s / n_sub
+            current = n_sub
+        prepare(t)
+        mujoco.mj_getState(model, data, saved, _STATE)
+        frame_step(t, n_sub)
+        if _diverged(data, warnings):
+            ok = False
+            k = 0
+            for k in range(1, max_retries + 1):
+                finer = n_sub * 2**k
+                mujoco.mj_setState(model, data, saved, _STATE)
+                model.opt.timestep = schedule.period_s / finer
+                warnings = int(data.warning.number.sum())
+                frame_step(t, finer)
+                ok = not _diverged(data, warnings)
+                if ok:
+                    break
+            model.opt.timestep = schedule.period_s / n_sub
+            if not ok:
+                raise SimulateError(
+                    f"the simulation diverged at frame {t} ({t * schedule.period_s:.3f} s) "
+                    f"and did not recover with the step halved {max_retries} times; try a "
+                    "smaller timestep_s, a larger marker_time_constant_s or check the targets "
+                    "of that frame")
+            warnings = int(data.warning.number.sum())
+            retried.append(t)
+            log.info("frame %d diverged and was recomputed with a %dx smaller step", t, 2**k)
+        qpos[t] = data.qpos
+    return Result(qpos, retried, int(steps.min(initial=1)))
+
+
+def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0: np.ndarray,
+               steps: np.ndarray, friction_planted: float, friction_sliding: float,
+               max_retries: int) -> Result:
+    """The MuJoCo-native mapping (mocap bodies + soft connect equalities + qpos_spring)."""
+    model = cm.model
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos0
+    data.qvel[:] = qvel0
+    if cm.mocap_ids is None or cm.eq_ids is None:
+        raise SimulateError("internal: the native form needs the marker targets in the model")
+    in_order = (np.array_equal(cm.mocap_ids, np.arange(model.nmocap))
+                and np.array_equal(cm.eq_ids, np.arange(model.neq)))
+    mocap_ids, eq_ids = cm.mocap_ids, cm.eq_ids
+    friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
+    # Frames of one step take their targets from one array precomputed for the whole trial.
+    frame_targets = np.stack([schedule.sample(t, 1)[0] for t in range(schedule.n_frames)])
+    mocap_pos = data.mocap_pos
+    eq_active = data.eq_active
+    visible = schedule.visible
+    planted = schedule.planted
+
+    # MuJoCo keeps equality activation in the state (restored on a retry) and friction in the
+    # model, so both are set only on the frames where they change.
+    visible_changes = _changes(visible)
+    planted_changes = _changes(planted)
+
+    def prepare(t: int) -> None:
+        if visible_changes[t]:
+            if in_order:
+                eq_active[:] = visible[t]
+            else:
+                eq_active[eq_ids] = visible[t]
+        if planted_changes[t]:
+            friction.set(planted[t])
+
+    def frame_step(t: int, n_sub: int) -> None:
+        if n_sub == 1:
+            if in_order:
+                mocap_pos[:] = frame_targets[t]
+            else:
+                mocap_pos[mocap_ids] = frame_targets[t]
+            mujoco.mj_step(model, data)
+            return
+        for x in schedule.sample(t, n_sub):
+            mocap_pos[mocap_ids] = x
+            mujoco.mj_step(model, data)
+
+    return _run_frames(model, data, schedule, steps, max_retries, frame_step, prepare)
+
+
+def run_explicit(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0: np.ndarray,
+                 steps: np.ndarray, friction_planted: float, friction_sliding: float,
+                 max_retries: int, marker_weights: np.ndarray, marker_time_constant_s: float,
+                 marker_damping_ratio: float) -> Result:
+    """The paper's form: springs, servo torques and damping computed in numpy each substep.
+
+    Marker spring i pulls its landmark with force m_i (w0^2 e + 2 zeta w0 e_dot), where e is the
+    target minus the landmark, e_dot its rate, w0 = 1 / (marker_time_constant_s zeta) (the
+    stiffness and damping MuJoCo's solref (time constant, zeta) gives the native form), m_i the
+    landmark's effective mass at rest (1 / mean diag(J M^-1 J^T)) times its normalised weight,
+    shared among the markers on the same segment. The servo torque is -k log(q) - d omega per
+    joint with the native form's inertia-scaled gains.
+    """
+    model = cm.model
+    # This model has no marker equalities (numpy pulls the landmarks) and MuJoCo's own joint
+    # springs are off (numpy computes the servo torques). The joint damping stays with MuJoCo,
+    # which integrates it implicitly (see above), and so do the welds of unobserved segments.
+    if cm.eq_ids is not None:
+        raise SimulateError("internal: the explicit form must not carry marker equalities")
+    model.jnt_stiffness[:] = 0.0
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos0
+    data.qvel[:] = qvel0
+    friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
+
+    sites = cm.site_ids
+    site_body = model.site_bodyid[sites]
+    site_root = model.body_rootid[site_body]
+    mass_per_marker = _effective_masses(model, data, sites, qpos0)
+    counts = np.bincount(site_body, minlength=model.nbody)[site_body]
+    w = np.asarray(marker_weights, dtype=float)
+    w = w / max(w.max(initial=0.0), 1e-12)
+    w0 = 1.0 / (marker_time_constant_s * marker_damping_ratio)
+    k_spring = (mass_per_marker * w / counts) * w0 * w0  # [N/m]
+    b_spring = (mass_per_marker * w / counts) * 2.0 * marker_damping_ratio * w0  # [N s/m]
+
+    ball = [(cm.qpos_adr[j], cm.dof_adr[j], cm.servo_stiffness[j])
+            for j, s in enumerate(cm.character.segments) if s.joint is JointType.BALL]
+    ball_qadr = np.array([a for a, _, _ in ball], dtype=int)
+    ball_dadr = np.array([d for _, d, _ in ball], dtype=int)
+    ball_k = np.array([k for _, _, k in ball])
+    ball_q_idx = (ball_qadr[:, None] + np.arange(4)).ravel()
+    ball_d_idx = (ball_dadr[:, None] + np.arange(3)).ravel()
+    hinge = [(cm.qpos_adr[j], cm.dof_adr[j], cm.servo_stiffness[j])
+             for j, s in enumerate(cm.character.segments) if s.joint is JointType.HINGE]
+    hinge_qadr = np.array([a for a, _, _ in hinge], dtype=int)
+    hinge_dadr = np.array([d for _, d, _ in hinge], dtype=int)
+    hinge_k = np.array([k for _, _, k in hinge])
+    visible = schedule.visible
+    xfrc = data.xfrc_applied
+    qfrc = data.qfrc_applied
+
+    planted_changes = _changes(schedule.planted)
+
+    def prepare(t: int) -> None:
+        if planted_changes[t]:
+            friction.set(schedule.planted[t])
+
+    def frame_step(t: int, n_sub: int) -> None:
+        dt = schedule.period_s / n_sub
+        goals = schedule.sample(t, n_sub)
+        prev = schedule.sample(t - 1, n_sub)[-1] if t > 0 else goals[0]
+        on = visible[t][:, None]
+        for s in range(n_sub):
+            mujoco.mj_step1(model, data)
+            x = data.site_xpos[sites]
+            omega = data.cvel[site_body, :3]
+            v = data.cvel[site_body, 3:] + np.cross(omega, x - data.subtree_com[site_root])
+            goal_v = (goals[s] - (goals[s - 1] if s > 0 else prev)) / dt
+            force = np.where(on, k_spring[:, None] * (goals[s] - x)
+                             + b_spring[:, None] * (goal_v - v), 0.0)
+            xfrc[:] = 0.0
+            np.add.at(xfrc[:, :3], site_body, force)
+            np.add.at(xfrc[:, 3:], site_body, np.cross(x - data.xipos[site_body], force))
+            qfrc[:] = 0.0
+            if ball_q_idx.size:
+                rotvec = quat_to_axis_angle(data.qpos[ball_q_idx].reshape(-1, 4))
+                qfrc[ball_d_idx] = -(ball_k[:, None] * rotvec).ravel()
+            if hinge_qadr.size:
+                qfrc[hinge_dadr] = -hinge_k * data.qpos[hinge_qadr]
+            mujoco.mj_step2(model, data)
+
+    return _run_frames(model, data, schedule, steps, max_retries, frame_step, prepare)
+
+
+def _effective_masses(model: mujoco.MjModel, data: mujoco.MjData, sites: np.ndarray,
+                      qpos: np.ndarray) -> np.ndarray:
+    """(M,) effective mass [kg] of each landmark point: 1 / mean diag(J M^-1 J^T)."""
+    data.qpos[:] = qpos
+    mujoco.mj_forward(model, data)
+    jac = np.zeros((3, model.nv))
+    out = np.empty(len(sites))
+    minv_jt = np.zeros((3, model.nv))  # rows: M^-1 J^T columns
+    for i, sid in enumerate(sites):
+        mujoco.mj_jacSite(model, data, jac, None, int(sid))
+        mujoco.mj_solveM(model, data, minv_jt, jac)
+        out[i] = 1.0 / max(float(np.trace(jac @ minv_jt.T)) / 3.0, 1e-9)
+    return out
+
+
+def run_ik(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, solver: IKSolver,
+           iterations: int) -> Result:
+    """`method = "ik"`: warm-started Gauss-Newton iterations per frame (no physics)."""
+    n_frames = schedule.n_frames
+    qpos = np.empty((n_frames, cm.model.nq))
+    q = qpos0.copy()
+    for t in range(n_frames):
+        x = schedule.targets_m[t]
+        for _ in range(iterations):
+            solver.iterate(q, x, schedule.visible[t])
+        qpos[t] = q
+    return Result(qpos, [], 0)

@@ -1,0 +1,457 @@
+"""The simulate stage: inputs, output, report and `run`."""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import logging
+import math
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from mocap.errors import SimulateError, format_choices
+from mocap.io.artifact import motion_from_arrays, motion_to_arrays
+from mocap.markers import MarkerTrial
+from mocap.motion import Motion, forward_kinematics, landmark_positions
+from mocap.skeleton import Skeleton
+from simulate import _contacts, _metrics, _model, _physics
+from simulate._config import SimulateConfig
+from simulate._ik import IKSolver, rigid_fit_root
+
+log = logging.getLogger(__name__)
+
+ARTIFACT_SCHEMA = 1
+
+
+class Status(enum.Enum):
+    """How the mapping went (divergence beyond recovery raises `SimulateError` instead)."""
+
+    OK = "ok"
+    RECOVERED = "recovered"  # some frames diverged and were recomputed with a smaller step
+
+
+@dataclass(frozen=True)
+class SimulateInputs:
+    """What the simulate stage maps.
+
+    Attributes:
+        character: the character, with landmarks (one per marker it can be pulled by).
+        targets: per-frame marker targets in character space [m]; NaN = no pull that frame.
+            Markers without a landmark are ignored (listed in the report).
+        marker_weights: marker name -> weight >= 0 [-] (stiffness scales with it, 0 = no pull);
+            unnamed markers weigh 1.
+        planted: (T, 2) bool left / right foot contact schedule, or None to detect it from the
+            targets.
+        floor_height_m: floor height [m], or None to estimate it from the planted foot markers.
+    """
+
+    character: Skeleton
+    targets: MarkerTrial
+    marker_weights: Mapping[str, float] = field(default_factory=dict)
+    planted: np.ndarray | None = None
+    floor_height_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if not self.character.landmarks:
+            raise SimulateError(f"character {self.character.name!r} has no landmarks; "
+                                "simulate pulls landmarks towards marker targets")
+        names = set(self.character.landmark_names)
+        weights = dict(self.marker_weights)
+        unknown = sorted(set(weights) - names)
+        if unknown:
+            raise SimulateError(
+                f"marker_weights name markers the character has no landmark for: {unknown}; "
+                f"landmarks: {format_choices(names)}")
+        bad = {k: v for k, v in weights.items() if not (math.isfinite(v) and v >= 0)}
+        if bad:
+            raise SimulateError(f"marker_weights must be finite and >= 0; got {bad}")
+        object.__setattr__(self, "marker_weights", {k: float(v) for k, v in weights.items()})
+        if not set(self.targets.names) & names:
+            raise SimulateError(
+                f"targets ({self.targets.source or 'trial'}) share no marker with character "
+                f"{self.character.name!r}; targets: {format_choices(self.targets.names)}; "
+                f"landmarks: {format_choices(names)}")
+        if self.targets.n_frames < 2:
+            raise SimulateError(f"targets need at least 2 frames; got {self.targets.n_frames}")
+        if self.planted is not None:
+            planted = np.array(self.planted)
+            if planted.shape != (self.targets.n_frames, 2) or planted.dtype != bool:
+                raise SimulateError(
+                    f"planted must be a ({self.targets.n_frames}, 2) bool array (left, right "
+                    f"per frame); got {planted.dtype} {planted.shape}")
+            planted.setflags(write=False)
+            object.__setattr__(self, "planted", planted)
+        if self.floor_height_m is not None:
+            if not math.isfinite(self.floor_height_m):
+                raise SimulateError(f"floor_height_m must be finite; got {self.floor_height_m}")
+            object.__setattr__(self, "floor_height_m", float(self.floor_height_m))
+
+
+def _readonly(a: np.ndarray, dtype: Any = float) -> np.ndarray:
+    out = np.array(a, dtype=dtype, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class SimulateOutput:
+    """The mapped motion.
+
+    Attributes:
+        motion: the character's motion, every frame of the targets.
+        qpos: (T, nq) MuJoCo generalised positions of `mjcf_xml`'s model.
+        mjcf_xml: MJCF text of the character model (bodies = segments, sites = markers,
+            with the floor).
+        joint_positions_m: (T, J) world position of every segment's joint [m].
+        landmarks_m: (T, M, 3) landmark positions of the motion [m].
+        targets_m: (T, M, 3) the targets they were pulled to, landmark order, NaN = no pull [m].
+        marker_names: (M,) landmark / marker names.
+        planted: (T, 2) bool left / right foot tags used.
+        floor_height_m: the floor height used [m].
+    """
+
+    motion: Motion
+    qpos: np.ndarray
+    mjcf_xml: str
+    joint_positions_m: np.ndarray
+    landmarks_m: np.ndarray
+    targets_m: np.ndarray
+    marker_names: tuple[str, ...]
+    planted: np.ndarray
+    floor_height_m: float
+
+    def __post_init__(self) -> None:
+        for name in ("qpos", "joint_positions_m", "landmarks_m", "targets_m"):
+            object.__setattr__(self, name, _readonly(getattr(self, name)))
+        object.__setattr__(self, "planted", _readonly(self.planted, bool))
+        object.__setattr__(self, "marker_names", tuple(self.marker_names))
+        object.__setattr__(self, "floor_height_m", float(self.floor_height_m))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, SimulateOutput):
+            return NotImplemented
+        m, o = self.motion, other.motion
+        same_motion = (m.rate_hz == o.rate_hz and m.segment_names == o.segment_names
+                       and np.array_equal(m.root_position_m, o.root_position_m)
+                       and np.array_equal(m.joint_rotations, o.joint_rotations))
+        return (same_motion and self.mjcf_xml == other.mjcf_xml
+                and self.marker_names == other.marker_names
+                and self.floor_height_m == other.floor_height_m
+                and all(np.array_equal(getattr(self, k), getattr(other, k), equal_nan=True)
+                        for k in ("qpos", "joint_positions_m", "landmarks_m", "targets_m",
+                                  "planted")))
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def to_artifact(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Arrays for `motion.npz` (no object dtype) and a JSON-able doc with the MJCF text."""
+        names = np.array(self.marker_names, dtype=str)
+        arrays = {
+            "qpos": np.asarray(self.qpos),
+            "segment_names": np.array(self.motion.segment_names, dtype=str),
+            "joint_positions_m": np.asarray(self.joint_positions_m),
+            "landmarks_m": np.asarray(self.landmarks_m),
+            "targets_m": np.asarray(self.targets_m),
+            "marker_names": names,
+            "rate_hz": np.array(self.motion.rate_hz),
+            "planted": np.asarray(self.planted),
+            "floor_height_m": np.array(self.floor_height_m),
+            **motion_to_arrays(self.motion, prefix="motion_"),
+        }
+        doc = {"schema": ARTIFACT_SCHEMA, "mjcf_xml": self.mjcf_xml,
+               "floor_height_m": self.floor_height_m}
+        return arrays, doc
+
+    @classmethod
+    def from_artifact(cls, arrays: Mapping[str, np.ndarray], doc: Mapping[str, Any]
+                      ) -> SimulateOutput:
+        if doc.get("schema") != ARTIFACT_SCHEMA:
+            raise SimulateError(f"simulate artifact schema {doc.get('schema')!r}; this version "
+                                f"reads {ARTIFACT_SCHEMA}")
+        return cls(
+            motion=motion_from_arrays(arrays, prefix="motion_"),
+            qpos=arrays["qpos"],
+            mjcf_xml=str(doc["mjcf_xml"]),
+            joint_positions_m=arrays["joint_positions_m"],
+            landmarks_m=arrays["landmarks_m"],
+            targets_m=arrays["targets_m"],
+            marker_names=tuple(str(n) for n in arrays["marker_names"]),
+            planted=np.asarray(arrays["planted"], dtype=bool),
+            floor_height_m=float(arrays["floor_height_m"]),
+        )
+
+
+@dataclass(frozen=True)
+class SimulateReport:
+    """What the mapping measured (`OUT/report.json` under "simulate").
+
+    Attributes:
+        status: `Status` value.
+        method, physics_form: what ran ("physics"/"ik", "native"/"explicit").
+        n_frames, rate_hz: the trial's length and frame rate [Hz].
+        timestep_s, steps_per_frame: the physics step [s] and steps per frame (0 for IK).
+        floor_height_m, floor_source: the floor [m] and "input" or "estimated".
+        planted_source: "input" or "detected"; planted_fraction: (left, right) share of
+            frames tagged planted.
+        marker_error_mm: per-frame mean landmark-target distance [mm], mean/p95/max over frames.
+        skate_mm_per_frame: horizontal displacement of ankle and toe points between
+            consecutive planted frames [mm/frame], mean/p95/max.
+        skate_weighted_mm_per_frame: mean over all frames of displacement x (2 - 2^(h/H)) for
+            h < H (h the point's height above the floor; H = 0.04 m toes, 0.08 m ankles).
+        penetration_mm: depth of the lowest foot contact point below the floor beyond 5 mm
+            [mm], over all foot-frames; floating_mm: its height above the floor beyond 5 mm
+            while planted [mm].
+        jitter_m_per_s3: mean jerk magnitude of the landmarks [m/s^3];
+            data_jitter_m_per_s3: the same of the targets.
+        limb_reach_deg: knee / elbow name -> largest extension reached [deg] (180 = straight),
+            from the output's joints and from a marker triplet on output and data.
+        frames_per_s: mapped frames per second of wall time (the frame loop).
+        retried_frames: frames that diverged and were recomputed with a smaller step.
+        ignored_markers: target markers without a landmark; unpulled_landmarks: landmarks
+            without a target or with weight 0.
+    """
+
+    status: str
+    method: str
+    physics_form: str
+    n_frames: int
+    rate_hz: float
+    timestep_s: float
+    steps_per_frame: int
+    floor_height_m: float
+    floor_source: str
+    planted_source: str
+    planted_fraction: tuple[float, float]
+    marker_error_mm: _metrics.Stats
+    skate_mm_per_frame: _metrics.Stats
+    skate_weighted_mm_per_frame: float
+    penetration_mm: _metrics.Stats
+    floating_mm: _metrics.Stats
+    jitter_m_per_s3: float
+    data_jitter_m_per_s3: float
+    limb_reach_deg: Mapping[str, _metrics.LimbReach]
+    frames_per_s: float
+    retried_frames: tuple[int, ...] = ()
+    ignored_markers: tuple[str, ...] = ()
+    unpulled_landmarks: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "method": self.method,
+            "physics_form": self.physics_form,
+            "n_frames": self.n_frames,
+            "rate_hz": self.rate_hz,
+            "timestep_s": self.timestep_s,
+            "steps_per_frame": self.steps_per_frame,
+            "floor_height_m": self.floor_height_m,
+            "floor_source": self.floor_source,
+            "planted_source": self.planted_source,
+            "planted_fraction": list(self.planted_fraction),
+            "marker_error_mm": self.marker_error_mm.to_dict(),
+            "skate_mm_per_frame": self.skate_mm_per_frame.to_dict(),
+            "skate_weighted_mm_per_frame": self.skate_weighted_mm_per_frame,
+            "penetration_mm": self.penetration_mm.to_dict(),
+            "floating_mm": self.floating_mm.to_dict(),
+            "jitter_m_per_s3": self.jitter_m_per_s3,
+            "data_jitter_m_per_s3": self.data_jitter_m_per_s3,
+            "limb_reach_deg": {k: v.to_dict() for k, v in self.limb_reach_deg.items()},
+            "frames_per_s": self.frames_per_s,
+            "retried_frames": list(self.retried_frames),
+            "ignored_markers": list(self.ignored_markers),
+            "unpulled_landmarks": list(self.unpulled_landmarks),
+        }
+
+
+def _fill_occluded(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Hold each marker's last seen position through occlusions (the next seen before its
+    first sighting, `fallback` if never seen), so targets can be interpolated."""
+    out = np.array(x, copy=True)
+    n_frames = out.shape[0]
+    seen = np.all(np.isfinite(out), axis=-1)  # (T, M)
+    for i in range(out.shape[1]):
+        idx = np.flatnonzero(seen[:, i])
+        if idx.size == 0:
+            out[:, i] = fallback[i]
+            continue
+        last = np.maximum.accumulate(np.where(seen[:, i], np.arange(n_frames), -1))
+        last[last < 0] = idx[0]
+        out[:, i] = out[last, i]
+    return out
+
+
+def _initial_state(cm: _model.CharacterModel, solver: IKSolver, targets_m: np.ndarray,
+                   visible: np.ndarray, iterations: int, period_s: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """qpos fitted to frame 0 (rigid root fit, then IK) and qvel from frames 0 -> 1."""
+    model = cm.model
+    ch = cm.character
+    q0 = model.qpos0.copy()
+    rest = ch.rest_landmarks_m()
+    frame0 = np.where(visible[0][:, None], targets_m[0], np.nan)
+    root_pos, root_quat = rigid_fit_root(rest, frame0, ch.root.offset_m)
+    a = cm.qpos_adr[0]
+    q0[a:a + 3] = root_pos
+    q0[a + 3:a + 7] = root_quat
+    for _ in range(iterations):
+        solver.iterate(q0, targets_m[0], visible[0])
+    q1 = q0.copy()
+    for _ in range(max(1, iterations // 4)):
+        solver.iterate(q1, targets_m[1], visible[1])
+    qvel0 = np.zeros(model.nv)
+    mujoco.mj_differentiatePos(model, qvel0, period_s, q0, q1)
+    return q0, qvel0
+
+
+@contextlib.contextmanager
+def _mujoco_warnings_logged() -> Iterator[None]:
+    """Route MuJoCo's warnings to the log for the duration (by default MuJoCo appends them to
+    MUJOCO_LOG.TXT in the working directory, which a stage must not write); the handler in
+    place before is restored afterwards."""
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda message: log.warning("MuJoCo: %s", message))
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def run(inputs: SimulateInputs, config: SimulateConfig) -> tuple[SimulateOutput, SimulateReport]:
+    """Map the character onto the marker targets (see the package docstring).
+
+    Raises:
+        SimulateError: the inputs cannot be mapped (no marker in common, no floor to be
+            found), or the simulation diverged beyond recovery (names the frame).
+    """
+    with _mujoco_warnings_logged():
+        return _run(inputs, config)
+
+
+def _run(inputs: SimulateInputs, config: SimulateConfig
+         ) -> tuple[SimulateOutput, SimulateReport]:
+    ch = inputs.character
+    trial = inputs.targets
+    rate = trial.rate_hz
+    period = 1.0 / rate
+    n_frames = trial.n_frames
+    marker_names = ch.landmark_names
+    n_markers = len(marker_names)
+
+    # Targets in landmark order; markers the character has no landmark for are ignored.
+    targets = np.full((n_frames, n_markers, 3), np.nan)
+    col = {n: i for i, n in enumerate(trial.names)}
+    for i, name in enumerate(marker_names):
+        if name in col:
+            targets[:, i] = trial.positions_m[:, col[name]]
+    ignored = tuple(n for n in trial.names if n not in set(marker_names))
+    if ignored:
+        log.warning("targets %s have no landmark on %r and are ignored", list(ignored), ch.name)
+    weights = np.array([inputs.marker_weights.get(n, 1.0) for n in marker_names])
+    visible = np.all(np.isfinite(targets), axis=-1) & (weights > 0)[None, :]
+    unpulled = tuple(n for i, n in enumerate(marker_names) if not visible[:, i].any())
+    if visible.sum(axis=1).min() < 1:
+        bad = int(np.argmin(visible.sum(axis=1)))
+        raise SimulateError(f"frame {bad} of {trial.source or 'the targets'} has no visible "
+                            "marker with weight > 0; nothing pulls the character there")
+
+    feet = _model.find_feet(ch)
+    thresholds = _contacts.PlantedThresholds(
+        config.planted_heel_height_m, config.planted_toe_height_m,
+        config.planted_speed_m_per_s, config.planted_hysteresis_ratio)
+    if inputs.floor_height_m is not None:
+        floor, floor_source = inputs.floor_height_m, "input"
+    else:
+        est = _contacts.estimate_floor_height_m(ch, feet, marker_names,
+                                                np.where(visible[..., None], targets, np.nan),
+                                                rate, config.planted_speed_m_per_s)
+        if est is None:
+            raise SimulateError(
+                f"cannot estimate the floor: character {ch.name!r} has no foot landmark with "
+                "targets; give SimulateInputs.floor_height_m")
+        floor, floor_source = est, "estimated"
+    if inputs.planted is not None:
+        planted, planted_source = np.array(inputs.planted), "input"
+    else:
+        planted = _contacts.detect_planted(ch, feet, marker_names,
+                                           np.where(visible[..., None], targets, np.nan),
+                                           rate, floor, thresholds)
+        planted_source = "detected"
+
+    steps = config.steps_for(rate) if config.method == "physics" else 1
+    params = _model.ModelParams(
+        timestep_s=period / steps, servo_frequency_hz=config.servo_frequency_hz,
+        servo_damping_ratio=config.servo_damping_ratio,
+        body_damping_per_s=config.body_damping_per_s, total_mass_kg=config.total_mass_kg,
+        contact_time_constant_s=config.contact_time_constant_s,
+        contact_damping_ratio=config.contact_damping_ratio,
+        friction_sliding=config.friction_sliding, joint_limits=config.joint_limits,
+        gravity=config.gravity)
+    cm = _model.build_character(ch, floor, params)
+    w_norm = weights / max(float(weights.max()), 1e-12)
+    if config.method == "physics" and config.physics_form == "native":
+        # Stiffness scales with the weight: time constant / sqrt(weight / largest weight).
+        tcs = config.marker_time_constant_s / np.sqrt(np.where(w_norm > 0, w_norm, 1.0))
+        _model.add_marker_targets(cm, tcs, config.marker_damping_ratio, config.marker_impedance)
+    if config.method == "physics":
+        _model.weld_unobserved(cm)
+
+    filled = _fill_occluded(targets, ch.rest_landmarks_m())
+    lead = config.lead_for(period / steps) if config.method == "physics" else 0.0
+    schedule = _physics.Schedule(filled, visible, planted, period, lead)
+    solver = IKSolver(cm.model, cm.site_ids, w_norm, config.ik_damping)
+    q0, qvel0 = _initial_state(cm, solver, filled, visible, config.initial_ik_iterations,
+                               period)
+
+    substeps = np.full(n_frames, steps, dtype=int)
+    start = time.perf_counter()
+    if config.method == "ik":
+        result = _physics.run_ik(cm, schedule, q0, solver, config.ik_iterations)
+    elif config.physics_form == "native":
+        result = _physics.run_native(cm, schedule, q0, qvel0, substeps, config.friction_planted,
+                                     config.friction_sliding, config.max_retries)
+    else:
+        result = _physics.run_explicit(cm, schedule, q0, qvel0, substeps,
+                                       config.friction_planted,
+                                       config.friction_sliding, config.max_retries, w_norm,
+                                       config.marker_time_constant_s,
+                                       config.marker_damping_ratio)
+    elapsed = time.perf_counter() - start
+
+    motion = cm.motion_from_qpos(result.qpos, rate)
+    poses = forward_kinematics(ch, motion)
+    landmarks = landmark_positions(ch, motion, poses)
+    pulled = np.where(visible[..., None], targets, np.nan)
+    metrics = _metrics.compute(cm, motion, pulled, planted, floor)
+
+    output = SimulateOutput(
+        motion=motion, qpos=result.qpos, mjcf_xml=cm.mjcf_xml,
+        joint_positions_m=poses.positions_m, landmarks_m=landmarks, targets_m=pulled,
+        marker_names=marker_names, planted=planted, floor_height_m=floor)
+    report = SimulateReport(
+        status=(Status.RECOVERED if result.retried_frames else Status.OK).value,
+        method=config.method,
+        physics_form=config.physics_form if config.method == "physics" else "",
+        n_frames=n_frames, rate_hz=rate,
+        timestep_s=period / steps if config.method == "physics" else 0.0,
+        steps_per_frame=steps if config.method == "physics" else 0,
+        floor_height_m=floor, floor_source=floor_source, planted_source=planted_source,
+        planted_fraction=(float(planted[:, 0].mean()), float(planted[:, 1].mean())),
+        marker_error_mm=metrics.marker_error_mm,
+        skate_mm_per_frame=metrics.skate_mm_per_frame,
+        skate_weighted_mm_per_frame=metrics.skate_weighted_mm_per_frame,
+        penetration_mm=metrics.penetration_mm, floating_mm=metrics.floating_mm,
+        jitter_m_per_s3=metrics.jitter_m_per_s3,
+        data_jitter_m_per_s3=metrics.data_jitter_m_per_s3,
+        limb_reach_deg=metrics.limb_reach_deg,
+        frames_per_s=n_frames / elapsed if elapsed > 0 else float("inf"),
+        retried_frames=tuple(result.retried_frames),
+        ignored_markers=ignored, unpulled_landmarks=unpulled)
+    log.info("simulate %s: marker error %.2f mm mean, skate %.3f mm/frame, %.0f frames/s",
+             config.method, metrics.marker_error_mm.mean, metrics.skate_mm_per_frame.mean,
+             report.frames_per_s)
+    return output, report
