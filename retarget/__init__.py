@@ -1,0 +1,50 @@
+"""Pass two: the actor's fitted landmarks become marker targets on another character.
+
+The character may be the actor itself, the actor rescaled (built-in `child`, `giant`, `toon`, or
+a TOML spec), a MuJoCo humanoid (MJCF) or any skeleton (e.g. a BVH file's). Every landmark is
+carried onto the character's corresponding segment, scaled by that segment's length ratio; the
+character turns like the actor; root height and travel scale with the leg-length ratio; the
+actor's foot (and resting hand) contacts are held on the character's floor and blended in and
+out smoothly. The output carries the contact schedule that simulate uses for planted feet.
+"""
+
+from retarget._characters import (
+    BUILTIN_CHARACTERS,
+    SCALE_GROUPS,
+    CharacterSpec,
+    builtin_character_names,
+    character_from_mjcf,
+    character_from_skeleton,
+    character_from_toml,
+    load_character,
+)
+from retarget.config import ContactAnchor, RetargetConfig
+from retarget.stage import (
+    STAGE_VERSION,
+    LimbReport,
+    RetargetInputs,
+    RetargetOutput,
+    RetargetReport,
+    Status,
+    run,
+)
+
+__all__ = [
+    "BUILTIN_CHARACTERS",
+    "SCALE_GROUPS",
+    "STAGE_VERSION",
+    "CharacterSpec",
+    "ContactAnchor",
+    "LimbReport",
+    "RetargetConfig",
+    "RetargetInputs",
+    "RetargetOutput",
+    "RetargetReport",
+    "Status",
+    "builtin_character_names",
+    "character_from_mjcf",
+    "character_from_skeleton",
+    "character_from_toml",
+    "load_character",
+    "run",
+]

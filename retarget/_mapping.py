@@ -1,0 +1,331 @@
+"""Pass two's mapping: the actor's landmarks carried onto a character, posed like the actor.
+
+Correspondence. Each actor segment maps to the character segment of the same name, or to the
+one `segment_map` names; it must be one to one. Actor segments that carry landmarks (and the
+root) must map; others may be left out.
+
+Rest alignment. At rest every segment frame of either skeleton is parallel to the world, but
+the bones may point differently (a character in an A-pose, an actor in a T-pose). For each
+mapped actor segment `a` with character segment `c`, A_a is the smallest rotation taking the
+character's bone direction to the actor's (identity when they agree, as for every character
+made by scaling the actor). The character's segment then turns as R_c(t) = R_a(t) A_a in the
+world, so its bone points where the actor's does; a character segment without an actor
+counterpart keeps its rest pose relative to its parent.
+
+Length ratio. k_a = |character bone| / |actor bone|, the bone running from the segment's joint
+to the joint of the first mapped segment down its chain of main children (the child at
+`end_m`), or for a leaf to the far end of its capsule. A zero-length bone (e.g. an ASF root)
+takes the size ratio of its mapped descendants about its joint (RMS distance), and failing that
+its parent's ratio.
+
+Landmarks. A landmark at world offset d(t) from its actor segment's joint lands at offset
+k_a d(t) from the character segment's joint: its position expressed in the actor segment's
+frame, scaled by k_a and read in the character segment's frame (R_c A_a^T = R_a makes the two
+the same). The character skeleton's static landmarks are the actor's offsets so carried.
+
+Root. The world is scaled about the ground point under the actor's root at the first frame,
+g0 = (x_root(0), y_root(0), floor), by the leg-length ratio r (the root joint's rest height
+above the skeleton's lowest point, character over actor): the character's root joint follows
+S(p) = g0 + r (p - g0), which scales root height and horizontal travel alike.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocap.errors import RetargetError, format_choices
+from mocap.motion import Motion, SegmentPoses
+from mocap.skeleton import Landmark, Segment, Skeleton
+from mocap.units import matrix_to_quat
+
+# Bones shorter than this [m] have no direction or length to compare.
+_MIN_BONE_M = 1e-9
+# Directions closer than this [rad] are taken as equal (alignment = identity exactly).
+_SAME_DIRECTION_RAD = 1e-9
+
+
+@dataclass(frozen=True)
+class CharacterMapping:
+    """How an actor's segments, landmarks and root map onto a character.
+
+    Attributes:
+        actor: the actor skeleton.
+        character: the character skeleton, with the actor's landmarks carried over.
+        segment_of: actor segment -> character segment (mapped segments only).
+        ratio: actor segment -> length ratio k (character over actor).
+        alignment: actor segment -> (3, 3) rest alignment A (R_c = R_a A).
+        leg_ratio: leg-length ratio r (character over actor).
+    """
+
+    actor: Skeleton
+    character: Skeleton
+    segment_of: Mapping[str, str]
+    ratio: Mapping[str, float]
+    alignment: Mapping[str, np.ndarray]
+    leg_ratio: float
+
+    def character_ratios(self) -> dict[str, float]:
+        """Character segment -> length ratio, for mapped segments."""
+        return {self.segment_of[a]: k for a, k in self.ratio.items()}
+
+
+def correspondence(actor: Skeleton, character: Skeleton,
+                   segment_map: Mapping[str, str]) -> dict[str, str]:
+    """Actor segment -> character segment, by name or through `segment_map`.
+
+    Raises:
+        RetargetError: `segment_map` names segments neither skeleton has, or an actor segment
+            that carries landmarks (or the root) has no counterpart (the message lists the
+            character's segments, closest first).
+    """
+    actor_names, char_names = actor.segment_names, character.segment_names
+    unknown = sorted(set(segment_map) - set(actor_names))
+    if unknown:
+        raise RetargetError(
+            f"segment_map names actor segments {unknown} that actor {actor.name!r} lacks; "
+            f"actor segments: {format_choices(actor_names)}")
+    wrong = sorted({v for v in segment_map.values() if v not in char_names})
+    if wrong:
+        raise RetargetError(
+            f"segment_map names character segments {wrong} that character "
+            f"{character.name!r} lacks; character segments: {format_choices(char_names)}")
+    needed = {lm.segment for lm in actor.landmarks} | {actor.root.name}
+    out: dict[str, str] = {}
+    for a in actor_names:
+        c = segment_map.get(a, a if a in char_names else None)
+        if c is None:
+            if a in needed:
+                carried = [lm.marker for lm in actor.landmarks if lm.segment == a]
+                why = f"carries landmarks {carried}" if carried else "is the actor's root"
+                hint = _closest(a, char_names)
+                raise RetargetError(
+                    f"actor segment {a!r} {why} but character {character.name!r} has no "
+                    f"segment of that name; add it to RetargetConfig.segment_map, e.g. "
+                    f"segment_map={{{a!r}: '<character segment>'}}{hint}; candidates: "
+                    f"{format_choices(char_names)}")
+            continue
+        out[a] = c
+    used = list(out.values())
+    dupes = sorted({c for c in used if used.count(c) > 1})
+    if dupes:
+        sources = {c: [a for a, v in out.items() if v == c] for c in dupes}
+        raise RetargetError(
+            f"character segments are matched by several actor segments: {sources}; map each "
+            "actor segment to its own character segment with RetargetConfig.segment_map")
+    return out
+
+
+def _closest(name: str, choices: tuple[str, ...]) -> str:
+    """' (likely: ...)' naming the choices that contain the name (case aside) or look like it."""
+    low = name.lower()
+    lowered = {c.lower(): c for c in choices}
+    likely = [c for c in choices if low in c.lower() or c.lower() in low]
+    for match in difflib.get_close_matches(low, list(lowered), n=3, cutoff=0.5):
+        if lowered[match] not in likely:
+            likely.append(lowered[match])
+    return f" (likely: {likely[:3]})" if likely else ""
+
+
+def _main_child(skeleton: Skeleton, name: str) -> str | None:
+    """The child whose joint sits at the segment's bone end (None for a leaf)."""
+    seg = skeleton.segment(name)
+    best, best_d = None, np.inf
+    for child in skeleton.children(name):
+        d = float(np.linalg.norm(skeleton.segment(child).offset_m - seg.end_m))
+        if d < best_d:
+            best, best_d = child, d
+    scale = max(float(np.linalg.norm(seg.end_m)), 1e-3)
+    return best if best is not None and best_d <= 1e-6 * scale else None
+
+
+def _far_end(segment: Segment) -> np.ndarray:
+    """The capsule end point farthest from the joint, in the segment frame [m]."""
+    ends = segment.capsule_ends_m
+    return ends[int(np.argmax(np.linalg.norm(ends, axis=1)))]
+
+
+def _rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The smallest rotation A with A u = v (u, v unit vectors)."""
+    axis = np.cross(u, v)
+    s = float(np.linalg.norm(axis))
+    c = float(np.clip(np.dot(u, v), -1.0, 1.0))
+    angle = float(np.arctan2(s, c))
+    if angle < _SAME_DIRECTION_RAD:
+        return np.eye(3)
+    if s < 1e-12:  # opposite: half a turn about any axis perpendicular to u
+        perp = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
+        axis = perp / np.linalg.norm(perp)
+    else:
+        axis = axis / s
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def _subtree_ratio(actor: Skeleton, character: Skeleton, seg_of: Mapping[str, str], name: str,
+                   a_rest: np.ndarray, c_rest: np.ndarray) -> float:
+    """Size ratio of a segment's mapped descendants about its joint (RMS distance, character
+    over actor); NaN when there is nothing to measure."""
+    todo, found = list(actor.children(name)), []
+    while todo:
+        n = todo.pop()
+        todo.extend(actor.children(n))
+        if n in seg_of:
+            found.append(n)
+    if not found:
+        return float("nan")
+    a0, c0 = a_rest[actor.index(name)], c_rest[character.index(seg_of[name])]
+    da = np.array([a_rest[actor.index(n)] - a0 for n in found])
+    dc = np.array([c_rest[character.index(seg_of[n])] - c0 for n in found])
+    size_a, size_c = float(np.sqrt(np.mean(da**2))), float(np.sqrt(np.mean(dc**2)))
+    return size_c / size_a if size_a > _MIN_BONE_M and size_c > _MIN_BONE_M else float("nan")
+
+
+def leg_length_m(skeleton: Skeleton, root_segment: str) -> float:
+    """Rest height of a segment's joint above the skeleton's lowest point (capsules) [m]."""
+    joints = skeleton.rest_positions_m()
+    lowest = min(float((joints[j] + s.capsule_ends_m)[:, 2].min() - s.radius_m)
+                 for j, s in enumerate(skeleton.segments))
+    return float(joints[skeleton.index(root_segment)][2] - lowest)
+
+
+def build_mapping(actor: Skeleton, character: Skeleton,
+                  segment_map: Mapping[str, str]) -> CharacterMapping:
+    """Correspondence, ratios, rest alignments and the character's landmarks.
+
+    Raises:
+        RetargetError: see `correspondence`; or a skeleton whose root stands no higher than
+            its lowest point (no leg length to compare).
+    """
+    seg_of = correspondence(actor, character, segment_map)
+    a_rest = actor.rest_positions_m()
+    c_rest = character.rest_positions_m()
+    ratio: dict[str, float] = {}
+    alignment: dict[str, np.ndarray] = {}
+    parents = actor.parent_indices()
+    for j, seg in enumerate(actor.segments):
+        a = seg.name
+        if a not in seg_of:
+            continue
+        c = seg_of[a]
+        # The bone runs to the first mapped segment down the chain of main children (the
+        # next joint the two skeletons share); a leaf's runs to the far end of its capsule.
+        child = _main_child(actor, a)
+        while child is not None and child not in seg_of:
+            child = _main_child(actor, child)
+        if child is not None:
+            bone_a = a_rest[actor.index(child)] - a_rest[j]
+            bone_c = c_rest[character.index(seg_of[child])] - c_rest[character.index(c)]
+        else:
+            bone_a, bone_c = _far_end(seg), _far_end(character.segment(c))
+        len_a, len_c = float(np.linalg.norm(bone_a)), float(np.linalg.norm(bone_c))
+        if len_a > _MIN_BONE_M and len_c > _MIN_BONE_M:
+            ratio[a] = len_c / len_a
+            alignment[a] = _rotation_between(bone_c / len_c, bone_a / len_a)
+        else:
+            ratio[a] = float("nan")  # filled from the parent below
+            alignment[a] = np.eye(3)
+    for j, seg in enumerate(actor.segments):  # parents come first
+        if seg.name in ratio and not np.isfinite(ratio[seg.name]):
+            ratio[seg.name] = _subtree_ratio(actor, character, seg_of, seg.name, a_rest, c_rest)
+        if seg.name in ratio and not np.isfinite(ratio[seg.name]):
+            p = parents[j]
+            while p >= 0 and actor.segments[p].name not in ratio:
+                p = parents[p]
+            ratio[seg.name] = ratio[actor.segments[p].name] if p >= 0 else 1.0
+    for arr in alignment.values():
+        arr.setflags(write=False)
+
+    root_a = actor.root.name
+    len_a = leg_length_m(actor, root_a)
+    len_c = leg_length_m(character, seg_of[root_a])
+    if not (len_a > 0 and len_c > 0):
+        raise RetargetError(
+            f"cannot compare leg lengths: the root joint stands {len_a:.3f} m (actor "
+            f"{actor.name!r}) and {len_c:.3f} m (character {character.name!r}) above the "
+            "skeleton's lowest point at rest; both must stand on their feet at rest")
+    landmarks = tuple(
+        Landmark(lm.marker, seg_of[lm.segment],
+                 ratio[lm.segment] * (alignment[lm.segment].T @ lm.offset_m))
+        for lm in actor.landmarks)
+    return CharacterMapping(actor, character.with_landmarks(landmarks), seg_of, ratio,
+                            alignment, len_c / len_a)
+
+
+@dataclass(frozen=True)
+class PosedCharacter:
+    """The character posed like the actor, before any contact correction.
+
+    Attributes:
+        motion: the character's kinematic motion.
+        poses: its segment poses (world positions (T, J, 3), rotations (T, J, 3, 3)).
+        targets_m: (T, M, 3) landmark targets [m] in the actor's landmark order.
+        ground_point_m: g0, the fixed point of the world scaling [m].
+    """
+
+    motion: Motion
+    poses: SegmentPoses
+    targets_m: np.ndarray
+    ground_point_m: np.ndarray
+
+    def scale_world(self, points_m: np.ndarray, leg_ratio: float) -> np.ndarray:
+        """S(p) = g0 + r (p - g0) for points (..., 3) [m]."""
+        return self.ground_point_m + leg_ratio * (points_m - self.ground_point_m)
+
+
+def pose_character(mapping: CharacterMapping, actor_motion: Motion, actor_poses: SegmentPoses,
+                   fitted_m: np.ndarray, floor_height_m: float) -> PosedCharacter:
+    """Pose the character with the actor's rotations and carry the fitted landmarks onto it.
+
+    Args:
+        mapping: from `build_mapping`.
+        actor_motion: the actor's motion (T frames).
+        actor_poses: the actor's forward kinematics for it.
+        fitted_m: (T, M, 3) fitted landmark positions [m], in `actor.landmarks` order.
+        floor_height_m: the floor's height [m] (fixed by the world scaling).
+    """
+    actor, character = mapping.actor, mapping.character
+    n_frames = actor_motion.n_frames
+    a_index = {n: i for i, n in enumerate(actor.segment_names)}
+    driver = {c: a for a, c in mapping.segment_of.items()}  # character -> actor segment
+    c_parents = character.parent_indices()
+    offsets = character.offsets_m()
+    n_c = len(character.segments)
+
+    rot = np.empty((n_frames, n_c, 3, 3))
+    root_a = actor.root.name
+    for j, seg in enumerate(character.segments):
+        a = driver.get(seg.name)
+        if a is not None:
+            rot[:, j] = actor_poses.rotations[:, a_index[a]] @ mapping.alignment[a]
+        elif c_parents[j] >= 0:
+            rot[:, j] = rot[:, c_parents[j]]
+        else:  # an unmatched character root turns with the segment the actor's root drives
+            rot[:, j] = (actor_poses.rotations[:, 0] @ mapping.alignment[root_a])
+    # Forward kinematics from a root at the origin, then shifted so the joint of the segment
+    # the actor's root drives lands on the scaled actor root.
+    pos = np.zeros((n_frames, n_c, 3))
+    for j in range(1, n_c):
+        p = c_parents[j]
+        pos[:, j] = pos[:, p] + rot[:, p] @ offsets[j]
+    ground = np.array([actor_poses.positions_m[0, 0, 0], actor_poses.positions_m[0, 0, 1],
+                       floor_height_m])
+    scaled_root = ground + mapping.leg_ratio * (actor_poses.positions_m[:, 0] - ground)
+    shift = scaled_root - pos[:, character.index(mapping.segment_of[root_a])]
+    pos += shift[:, None, :]
+
+    local = rot.copy()
+    for j in range(1, n_c):
+        local[:, j] = np.swapaxes(rot[:, c_parents[j]], -1, -2) @ rot[:, j]
+    motion = Motion(actor_motion.rate_hz, character.segment_names, pos[:, 0],
+                    matrix_to_quat(local))
+
+    seg_a = np.array([a_index[lm.segment] for lm in actor.landmarks], dtype=int)
+    seg_c = np.array([character.index(mapping.segment_of[lm.segment]) for lm in actor.landmarks],
+                     dtype=int)
+    k = np.array([mapping.ratio[lm.segment] for lm in actor.landmarks])
+    targets = pos[:, seg_c] + k[None, :, None] * (fitted_m - actor_poses.positions_m[:, seg_a])
+    return PosedCharacter(motion, SegmentPoses(pos, rot), targets, ground)

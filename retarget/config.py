@@ -1,0 +1,192 @@
+"""The retarget stage's settings: one frozen, keyword-only, JSON-able dataclass."""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, NoReturn
+
+from mocap.errors import ConfigError
+
+__all__ = ["ContactAnchor", "RetargetConfig"]
+
+
+class ContactAnchor(enum.Enum):
+    """Where a planted foot (or a resting hand) of the character is held during a contact."""
+
+    # One spot for the whole contact: the actor's planted spot carried into the character's
+    # space; the actor's own slip during the contact is removed too. The foot sits on the floor.
+    FIXED = "fixed"
+    # Wherever the actor's planted point is, carried into the character's space frame by frame:
+    # only the slip the proportion change would add is removed (the actor's own slip is kept,
+    # scaled), so retargeting onto the actor is exactly the identity.
+    FOLLOW = "follow"
+
+
+class ReadOnlyDict(dict[str, Any]):
+    """A dict that refuses changes; `dataclasses.asdict`, `copy`, `pickle` and `json` treat it
+    as a dict (internal to the stage: config and character mappings)."""
+
+    def _refuse(self, *args: Any, **kwargs: Any) -> NoReturn:
+        raise TypeError("this mapping is read-only; use dataclasses.replace")
+
+    __setitem__ = __delitem__ = __ior__ = _refuse
+    clear = pop = popitem = setdefault = update = _refuse
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> ReadOnlyDict:
+        return self
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (dict(self),))
+
+
+def _fail(message: str) -> NoReturn:
+    raise ConfigError(f"RetargetConfig: {message}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RetargetConfig:
+    """Settings of `retarget.run`.
+
+    Attributes:
+        segment_map: actor segment -> character segment, for characters named otherwise (an
+            MJCF or BVH skeleton). Actor segments not listed map to the character segment of
+            the same name. Every actor segment that carries a landmark must map somewhere.
+        contact_anchor: "follow" (default: the character's planted point follows the actor's,
+            carried through the world scaling, so only the slip the proportion change would add
+            is removed and retargeting onto the actor is exactly the identity; simulate's
+            planted-foot friction then holds the foot) or "fixed" (a planted foot stays at one
+            spot of the character's floor for the whole contact, the actor's own slip removed
+            too). See `ContactAnchor`.
+        correct_contacts: False leaves the targets as the proportion change makes them (for
+            comparisons); contacts are still detected and reported.
+        floor_height_m: the floor's height [m]; None estimates it from the actor's feet. The
+            character stands on the same floor.
+        left_foot_markers, right_foot_markers: the markers whose landmarks detect and hold each
+            foot's contacts (heel, toe, fifth metatarsal, ankle of the CMU set); () for none.
+        contact_height_m: a contact starts where a foot marker is lower than this above its
+            planted height [m] ...
+        contact_speed_m_per_s: ... and slower than this [m/s].
+        release_height_m: a contact lasts while some foot marker stays lower than this [m] ...
+        release_speed_m_per_s: ... and slower than this [m/s] (hysteresis: release >= entry).
+        speed_window_s: speeds are central differences over this window [s] (the hold weights
+            take the smaller of the backward and forward differences over half of it).
+        min_contact_s: shorter contacts are dropped [s].
+        min_gap_s: shorter breaks between two contacts of one limb are closed [s].
+        plant_height_scale_m: within a contact each held marker weighs
+            exp(-(lift / this)^2 - (speed / plant_speed_scale)^2), so the markers actually on the
+            floor (the heel at heel strike, the toe at toe-off) carry the hold, and a foot none
+            of whose markers is still is held little [m].
+        plant_speed_scale_m_per_s: see `plant_height_scale_m` [m/s].
+        blend_s: the correction ramps in before and out after a contact over this [s] (a
+            smootherstep, the contact's rate of correction carried on and faded out).
+        bridge_s: breaks between contacts up to this long [s] (a step's swing, a jump's flight)
+            interpolate the correction from one contact to the next instead of ramping to 0.
+        detect_hand_contacts: look for hands resting on something.
+        left_hand_markers, right_hand_markers: markers of each hand; () for none.
+        hand_speed_m_per_s: a hand is still once all its markers are slower than this [m/s] ...
+        hand_release_speed_m_per_s: ... and while they stay slower than this [m/s].
+        hand_min_contact_s: a hand rests when it is still at least this long [s] and, during
+            that time, comes within `hand_floor_clearance_m` of the floor or the body moves at
+            least `hand_support_motion_m` relative to it (a hand hanging still beside a still
+            body rests on nothing).
+        hand_floor_clearance_m: see `hand_min_contact_s` [m].
+        hand_support_motion_m: see `hand_min_contact_s` [m].
+        max_landmark_mismatch_m: largest accepted distance between the given fitted landmark
+            positions and the actor's forward kinematics [m]; beyond it the inputs do not
+            belong together and the stage refuses them.
+    """
+
+    segment_map: Mapping[str, str] = field(default_factory=dict)
+    contact_anchor: str = ContactAnchor.FOLLOW.value
+    correct_contacts: bool = True
+    floor_height_m: float | None = None
+    left_foot_markers: tuple[str, ...] = ("LHEE", "LTOE", "LMT5", "LANK")
+    right_foot_markers: tuple[str, ...] = ("RHEE", "RTOE", "RMT5", "RANK")
+    contact_height_m: float = 0.02
+    release_height_m: float = 0.04
+    contact_speed_m_per_s: float = 0.2
+    release_speed_m_per_s: float = 0.4
+    speed_window_s: float = 0.05
+    min_contact_s: float = 0.05
+    min_gap_s: float = 0.03
+    plant_height_scale_m: float = 0.02
+    plant_speed_scale_m_per_s: float = 0.1
+    blend_s: float = 0.15
+    bridge_s: float = 1.0
+    detect_hand_contacts: bool = True
+    left_hand_markers: tuple[str, ...] = ("LFIN", "LWRA", "LWRB")
+    right_hand_markers: tuple[str, ...] = ("RFIN", "RWRA", "RWRB")
+    hand_speed_m_per_s: float = 0.08
+    hand_release_speed_m_per_s: float = 0.15
+    hand_min_contact_s: float = 0.3
+    hand_floor_clearance_m: float = 0.08
+    hand_support_motion_m: float = 0.05
+    max_landmark_mismatch_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        seg_map = self.segment_map
+        if not isinstance(seg_map, Mapping) or not all(
+                isinstance(k, str) and k and isinstance(v, str) and v
+                for k, v in seg_map.items()):
+            _fail(f"segment_map must map actor segment names to character segment names "
+                  f"(non-empty strings); got {seg_map!r}")
+        targets = list(seg_map.values())
+        dupes = sorted({v for v in targets if targets.count(v) > 1})
+        if dupes:
+            _fail(f"segment_map sends several actor segments to {dupes}; each character "
+                  "segment can stand for one actor segment")
+        object.__setattr__(self, "segment_map", ReadOnlyDict(sorted(seg_map.items())))
+        anchors = [a.value for a in ContactAnchor]
+        if self.contact_anchor not in anchors:
+            _fail(f"contact_anchor must be one of {anchors}; got {self.contact_anchor!r}")
+        for name in ("correct_contacts", "detect_hand_contacts"):
+            if not isinstance(getattr(self, name), bool):
+                _fail(f"{name} must be true or false; got {getattr(self, name)!r}")
+        if self.floor_height_m is not None:
+            self._number("floor_height_m", lower=None)
+        for name in ("contact_height_m", "release_height_m", "contact_speed_m_per_s",
+                     "release_speed_m_per_s", "speed_window_s", "plant_height_scale_m",
+                     "plant_speed_scale_m_per_s", "blend_s", "hand_floor_clearance_m",
+                     "hand_speed_m_per_s", "hand_release_speed_m_per_s",
+                     "max_landmark_mismatch_m"):
+            self._number(name, lower=0.0, strict=True)
+        for name in ("min_contact_s", "min_gap_s", "bridge_s", "hand_min_contact_s",
+                     "hand_support_motion_m"):
+            self._number(name, lower=0.0)
+        if self.release_height_m < self.contact_height_m:
+            _fail(f"release_height_m ({self.release_height_m}) must be >= contact_height_m "
+                  f"({self.contact_height_m}) (hysteresis)")
+        if self.release_speed_m_per_s < self.contact_speed_m_per_s:
+            _fail(f"release_speed_m_per_s ({self.release_speed_m_per_s}) must be >= "
+                  f"contact_speed_m_per_s ({self.contact_speed_m_per_s}) (hysteresis)")
+        if self.hand_release_speed_m_per_s < self.hand_speed_m_per_s:
+            _fail(f"hand_release_speed_m_per_s ({self.hand_release_speed_m_per_s}) must be >= "
+                  f"hand_speed_m_per_s ({self.hand_speed_m_per_s}) (hysteresis)")
+        for name in ("left_foot_markers", "right_foot_markers", "left_hand_markers",
+                     "right_hand_markers"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not isinstance(value, tuple | list) or not all(
+                    isinstance(m, str) and m for m in value):
+                _fail(f"{name} must be a tuple of marker names; got {value!r}")
+            if len(set(value)) != len(value):
+                _fail(f"{name} has duplicates: {list(value)}")
+            object.__setattr__(self, name, tuple(value))
+
+    def _number(self, name: str, lower: float | None, strict: bool = False) -> None:
+        value = getattr(self, name)
+        ok = isinstance(value, int | float) and not isinstance(value, bool) \
+            and math.isfinite(value)
+        if ok and lower is not None:
+            ok = value > lower if strict else value >= lower
+        if not ok:
+            rule = "a finite number" if lower is None else \
+                f"a finite number {'>' if strict else '>='} {lower:g}"
+            _fail(f"{name} must be {rule}; got {value!r}")
+        object.__setattr__(self, name, float(value))
+
+    @property
+    def anchor(self) -> ContactAnchor:
+        return ContactAnchor(self.contact_anchor)

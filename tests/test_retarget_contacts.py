@@ -1,0 +1,194 @@
+"""Contact detection, floor estimation and blending of the retarget stage (`retarget._contacts`).
+
+Truth comes from the simulate engineers' planted-truth scenes (`tests/synthetic_scenes.py`):
+a walk and a jump whose contacts and floor height are exact by construction.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import mocap
+from retarget import RetargetConfig
+from retarget import _contacts as contacts
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import synthetic_scenes  # noqa: E402
+
+RATE_HZ = 120.0
+# The detector's speeds span +-3 frames; a boundary may move by up to that.
+BOUNDARY_FRAMES = 3
+# Noise-free landmarks on the template's own geometry: the floor comes out to round-off.
+FLOOR_ATOL_M = 1e-9
+# With 1 mm marker noise the 5th-percentile planted height sits ~1.6 sigma low.
+NOISY_FLOOR_ATOL_M = 0.003
+# smootherstep's largest second derivative, 10/sqrt(3).
+SMOOTHERSTEP_MAX_CURVATURE = 10.0 / np.sqrt(3.0)
+
+
+def detect(scene: synthetic_scenes.Scene, positions_m: np.ndarray | None = None,
+           config: RetargetConfig | None = None) -> tuple[float, dict[str, np.ndarray]]:
+    config = config or RetargetConfig()
+    actor = scene.character
+    fitted = mocap.landmark_positions(actor, scene.motion) if positions_m is None else positions_m
+    feet = [contacts.make_limb(actor, "left_foot", True, config.left_foot_markers, "l"),
+            contacts.make_limb(actor, "right_foot", True, config.right_foot_markers, "r")]
+    floor, estimated, masks, _ = contacts.detect_feet_and_floor(
+        actor, fitted, RATE_HZ, [f for f in feet if f is not None],
+        contact_height_m=config.contact_height_m, release_height_m=config.release_height_m,
+        contact_speed_m_per_s=config.contact_speed_m_per_s,
+        release_speed_m_per_s=config.release_speed_m_per_s,
+        speed_window_s=config.speed_window_s, min_contact_s=config.min_contact_s,
+        min_gap_s=config.min_gap_s, floor_height_m=None)
+    assert estimated
+    return floor, masks
+
+
+def assert_same_runs(found: np.ndarray, truth: np.ndarray) -> None:
+    runs_found, runs_true = contacts.intervals(found), contacts.intervals(truth)
+    assert len(runs_found) == len(runs_true), (runs_found, runs_true)
+    for (s0, e0), (s1, e1) in zip(runs_found, runs_true, strict=True):
+        assert abs(s0 - s1) <= BOUNDARY_FRAMES and abs(e0 - e1) <= BOUNDARY_FRAMES, \
+            (runs_found, runs_true)
+
+
+@pytest.mark.parametrize("make", [synthetic_scenes.walk, synthetic_scenes.jump,
+                                  synthetic_scenes.stance], ids=["walk", "jump", "stance"])
+def test_contacts_and_floor_match_the_truth(make: object) -> None:
+    scene = make()  # type: ignore[operator]
+    floor, masks = detect(scene)
+    assert floor == pytest.approx(scene.floor_height_m, abs=FLOOR_ATOL_M)
+    assert_same_runs(masks["left_foot"], scene.planted[:, 0])
+    assert_same_runs(masks["right_foot"], scene.planted[:, 1])
+
+
+@pytest.mark.parametrize("make", [synthetic_scenes.walk, synthetic_scenes.jump],
+                         ids=["walk", "jump"])
+def test_detection_survives_marker_noise(make: object) -> None:
+    """The scenes' targets carry 1 mm (per axis) noise: contacts and floor hold up."""
+    scene = make()  # type: ignore[operator]
+    floor, masks = detect(scene, np.asarray(scene.targets.positions_m))
+    assert floor == pytest.approx(scene.floor_height_m, abs=NOISY_FLOOR_ATOL_M)
+    assert_same_runs(masks["left_foot"], scene.planted[:, 0])
+    assert_same_runs(masks["right_foot"], scene.planted[:, 1])
+
+
+def test_hysteresis_does_not_chatter() -> None:
+    rng = np.random.default_rng(0)
+    speed = np.concatenate([np.full(50, 0.05), np.linspace(0.05, 0.6, 50), np.full(50, 0.6)])
+    noisy = speed + rng.normal(0.0, 0.03, speed.size)
+    plain = contacts.intervals(noisy < 0.2)
+    held = contacts.intervals(contacts.hysteresis(noisy < 0.2, noisy < 0.4))
+    assert len(plain) > 1  # a single threshold flickers where the speed crosses it
+    assert len(held) == 1 and held[0][0] == 0
+    assert 50 + 50 * (0.4 - 0.05) / 0.55 - 10 < held[0][1] < 50 + 50 * (0.4 - 0.05) / 0.55 + 10
+
+
+def test_intervals_and_clean() -> None:
+    mask = np.array([1, 1, 0, 1, 1, 1, 0, 0, 0, 1, 0, 0, 0, 1, 1, 1, 1], dtype=bool)
+    assert contacts.intervals(mask) == [(0, 2), (3, 6), (9, 10), (13, 17)]
+    assert contacts.intervals(np.zeros(4, dtype=bool)) == []
+    # The 1-frame break closes; the lone frame 9 is too short a contact.
+    cleaned = contacts.clean(mask, min_frames=3, min_gap_frames=2)
+    assert contacts.intervals(cleaned) == [(0, 6), (13, 17)]
+
+
+def test_speeds() -> None:
+    t = np.arange(40) / RATE_HZ
+    moving = np.stack([0.5 * t, np.zeros_like(t), np.zeros_like(t)], axis=1)[:, None, :]
+    np.testing.assert_allclose(contacts.speeds_m_per_s(moving, RATE_HZ, 0.05), 0.5, rtol=1e-12)
+    np.testing.assert_allclose(contacts.still_speeds_m_per_s(moving, RATE_HZ, 0.05), 0.5,
+                               rtol=1e-12)
+    # At rest, then moving from frame 20: the central speed smears the start, the smaller of
+    # the one-sided speeds does not.
+    start = np.where(np.arange(40)[:, None] < 20, 0.0, moving[:, 0] - moving[20, 0])[:, None]
+    central = contacts.speeds_m_per_s(start, RATE_HZ, 0.05)[:, 0]
+    still = contacts.still_speeds_m_per_s(start, RATE_HZ, 0.05)[:, 0]
+    assert central[18] > 0 and central[20] > 0
+    assert np.all(still[:21] == 0.0) and still[24] == pytest.approx(0.5)
+
+
+def test_planted_height_is_a_low_percentile_of_the_slow_frames() -> None:
+    z = np.concatenate([np.full(100, 0.05), np.linspace(0.05, 0.30, 50)])[:, None]
+    speed = np.concatenate([np.zeros(100), np.full(50, 1.0)])[:, None]
+    assert contacts.planted_heights_m(z, speed, 0.2)[0] == pytest.approx(0.05)
+    # Too few slow frames: all frames count.
+    few = np.concatenate([np.zeros(5), np.full(145, 1.0)])[:, None]
+    assert contacts.planted_heights_m(z, few, 0.2)[0] == pytest.approx(np.percentile(z, 5))
+
+
+def test_blend_is_smooth_and_bridges() -> None:
+    n, nb = 200, 18
+    inside = np.zeros((n, 3))
+    inside[:, 0] = 1.0  # a constant correction of 1 m on the contacts
+    runs = [(40, 60), (80, 100), (170, 180)]
+    out = contacts.blend(n, runs, inside, blend_frames=nb, bridge_frames=30)
+    for s, e in runs:
+        np.testing.assert_array_equal(out[s:e, 0], 1.0)
+    np.testing.assert_allclose(out[60:80, 0], 1.0)  # a 20-frame break is bridged
+    assert np.all(out[:40 - nb - 1, 0] == 0.0) and np.all(out[100 + nb + 1:170 - nb - 1] == 0.0)
+    assert out[100 + nb // 2, 0] == pytest.approx(0.5, abs=0.05)  # ramping out
+    curvature = np.max(np.abs(np.diff(out[:, 0], 2)))
+    assert curvature <= SMOOTHERSTEP_MAX_CURVATURE / (nb + 1) ** 2 * 1.0001
+    # A bridge between two different values is one smootherstep across the break.
+    inside[80:100, 0] = -1.0
+    out = contacts.blend(n, runs, inside, blend_frames=nb, bridge_frames=30)
+    gap = 80 - 60
+    assert np.max(np.abs(np.diff(out[59:81, 0], 2))) <= \
+        2.0 * SMOOTHERSTEP_MAX_CURVATURE / (gap + 1) ** 2 * 1.0001
+    assert np.all(np.diff(out[59:81, 0]) <= 0)
+    np.testing.assert_array_equal(contacts.blend(n, [], inside, nb, 30), 0.0)
+    # A correction changing during a contact carries on at its rate as the contact ends: the
+    # held limb's velocity has no jump.
+    inside[:, 0] = 0.002 * np.arange(n)
+    out = contacts.blend(n, [(40, 60)], inside, blend_frames=nb, bridge_frames=30)
+    velocity = np.diff(out[:, 0])
+    assert velocity[58] == pytest.approx(0.002) and velocity[40] == pytest.approx(0.002)
+    # Across the contact's ends the velocity changes by no more than the ramp's first step
+    # (smootherstep(1 / (nb + 1)) of the value it ramps), not by the rate (0.002).
+    first_step = 10.0 / (nb + 1) ** 3 * np.max(np.abs(out[:, 0]))
+    assert abs(velocity[59] - velocity[58]) <= first_step
+    assert abs(velocity[40] - velocity[39]) <= first_step
+    assert first_step < 0.2 * 0.002
+
+
+def test_spatial_weights_fall_along_the_leg() -> None:
+    actor = mocap.human_template()
+    limb = contacts.make_limb(actor, "left_foot", True, ("LHEE", "LTOE", "LMT5", "LANK"), "x")
+    assert limb is not None and limb.end_segment == "l_foot"
+    assert [actor.landmark_names[i] for i in limb.held_markers] == ["LHEE", "LTOE", "LMT5"]
+    w = dict(zip(actor.landmark_names, limb.spatial_weight, strict=True))
+    assert w["LHEE"] == w["LTOE"] == w["LANK"] == 1.0
+    assert w["LKNE"] == pytest.approx(0.5, abs=0.01)  # at knee height, halfway hip to ankle
+    assert 0.0 < w["LTHI"] < w["LKNE"] < w["LSHN"] < 1.0
+    assert w["LFWT"] == w["RHEE"] == w["LFIN"] == 0.0
+
+
+def test_hand_contacts_need_stillness_and_support() -> None:
+    actor = mocap.human_template()
+    hand = contacts.make_limb(actor, "left_hand", False, ("LFIN", "LWRA", "LWRB"), "x")
+    assert hand is not None and hand.end_segment == "l_hand"
+    n = 240
+    t = np.arange(n) / RATE_HZ
+    fitted = np.zeros((n, len(actor.landmarks), 3))
+    cols = list(hand.markers)
+    fitted[:, cols] = np.array([[0.3, 0.3, 0.9], [0.25, 0.3, 0.9], [0.25, 0.32, 0.9]])
+    fitted[:60, cols, 0] += 0.5 * (t[:60, None] - t[60])  # arriving, then still
+    still_root = np.tile([0.0, 0.0, 0.9], (n, 1))
+    moving_root = still_root + np.stack([0.05 * np.sin(2 * np.pi * t), 0 * t, 0 * t], axis=1)
+    kwargs = dict(contact_speed_m_per_s=0.2, release_speed_m_per_s=0.4, speed_window_s=0.05,
+                  min_gap_s=0.03, hand_min_contact_s=0.3, hand_floor_clearance_m=0.08,
+                  hand_support_motion_m=0.05)
+    leaning = contacts.detect_hand(fitted, moving_root, RATE_HZ, hand, 0.0, **kwargs)
+    assert contacts.intervals(leaning) and abs(contacts.intervals(leaning)[0][0] - 60) <= 4
+    assert not contacts.detect_hand(fitted, still_root, RATE_HZ, hand, 0.0, **kwargs).any()
+    on_floor = contacts.detect_hand(fitted, still_root, RATE_HZ, hand, 0.85, **kwargs)
+    assert on_floor[100:].all()
+    brief = fitted.copy()
+    brief[100:, cols, 1] += 0.4 * (t[100:, None] - t[100])  # still for only 1/3 s - 1 frame
+    assert not contacts.detect_hand(brief, moving_root, RATE_HZ, hand, 0.0,
+                                    **{**kwargs, "hand_min_contact_s": 0.35})[:100].any()
