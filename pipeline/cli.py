@@ -5,6 +5,8 @@
                    [--until STAGE] [--force STAGE] [--set SECTION.KEY=VALUE ...] [--cache DIR]
     marionette run --demo
     marionette status ...          (the options of run; says which stages are stale and why)
+    marionette batch --markers GLOB [GLOB ...] [the options of run] --out DIR
+                     [--workers N | --scheduler tcp://HOST:PORT]
     marionette show STAGE --out DIR [--cache DIR]
     marionette inspect FILE [--units mm|m] [--up x|y|z]
     marionette clean [--cache DIR] [--stage STAGE]
@@ -56,7 +58,7 @@ from pipeline.engine import status as pipeline_status
 from pipeline.lock import LOCK_NAME, read_lock
 from pipeline.progress import stage_progress
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "load_registry", "load_run_config", "main", "run_inputs", "write_atomic"]
 
 log = logging.getLogger(__name__)
 
@@ -71,8 +73,14 @@ EXIT_USER_ERROR = 2
 
 # --- arguments ------------------------------------------------------------------------------
 
-def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--markers", metavar="FILE", help="marker trajectories (.c3d or .trc)")
+def _add_input_options(p: argparse.ArgumentParser, *, batch: bool = False) -> None:
+    """--markers and the options that say how to read it and what to run it with."""
+    if batch:
+        p.add_argument("--markers", metavar="GLOB", nargs="+", required=True,
+                       help="marker files (.c3d or .trc): glob patterns (quote them; '**' "
+                            "recurses) or file names; one trial per file")
+    else:
+        p.add_argument("--markers", metavar="FILE", help="marker trajectories (.c3d or .trc)")
     p.add_argument("--marker-set", metavar="NAME|FILE",
                    help=f"built-in marker set or a marker-set TOML (default: "
                         f"{DEFAULT_MARKER_SET})")
@@ -83,7 +91,10 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="units of the marker file, when it does not say or says wrongly")
     p.add_argument("--up", choices=("x", "y", "z"),
                    help="up axis of the marker file (default: detected)")
-    p.add_argument("--out", metavar="DIR", help="output folder (OUT)")
+
+
+def _add_engine_options(p: argparse.ArgumentParser) -> None:
+    """How the engine runs: --until, --force, --set, --cache."""
     p.add_argument("--until", metavar="STAGE", help="stop after this stage")
     p.add_argument("--force", metavar="STAGE", action="append", default=[],
                    help="recompute this stage even if cached ('all' for every stage); "
@@ -93,6 +104,12 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                                           "repeatable")
     p.add_argument("--cache", metavar="DIR",
                    help="cache folder (default: $MARIONETTE_CACHE or ./.marionette/cache)")
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    _add_input_options(p)
+    p.add_argument("--out", metavar="DIR", help="output folder (OUT)")
+    _add_engine_options(p)
     p.add_argument("--demo", action="store_true",
                    help=f"the bundled sample: {DEMO_MARKERS.relative_to(REPO_ROOT)} with "
                         f"marker set {DEMO_MARKER_SET!r} and character {DEMO_CHARACTER!r} "
@@ -110,6 +127,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(sub.add_parser("run", help="run the pipeline (cached)"))
     _add_run_options(sub.add_parser(
         "status", help="say which stages are fresh or stale, and why (runs nothing)"))
+    batch = sub.add_parser(
+        "batch", help="run the pipeline on many trials, in local processes or on a Dask cluster")
+    _add_input_options(batch, batch=True)
+    batch.add_argument("--out", metavar="DIR", required=True,
+                       help="output folder: DIR/<trial>/ per trial, DIR/summary.csv and "
+                            "DIR/summary.json")
+    _add_engine_options(batch)
+    where = batch.add_mutually_exclusive_group()
+    where.add_argument("--workers", metavar="N", type=int,
+                       help="local worker processes (default: the number of cores)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="a dask.distributed scheduler, e.g. tcp://10.0.0.5:8786; the cache "
+                            "and DIR must be on a filesystem every worker sees")
     show = sub.add_parser("show", help="summary of one stage's result, and its debug pictures")
     show.add_argument("stage", metavar="STAGE")
     show.add_argument("--out", metavar="DIR", required=True,
@@ -127,15 +157,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 # --- the registry and the run inputs --------------------------------------------------------
 
-def _registry() -> ModuleType:
+REGISTRY = "pipeline.stages"
+
+
+def load_registry(name: str = REGISTRY) -> ModuleType:
+    """The stage registry module (`pipeline.stages`, or another module with the same hooks).
+
+    Raises:
+        PipelineError: the module does not exist.
+    """
     try:
-        registry = importlib.import_module("pipeline.stages")
+        registry = importlib.import_module(name)
     except ModuleNotFoundError as exc:
-        if exc.name != "pipeline.stages":
+        if exc.name != name:
             raise
-        raise PipelineError("this installation has no stage registry (pipeline/stages.py); "
-                            "only `inspect` and `clean` work without it") from None
+        if name == REGISTRY:
+            raise PipelineError("this installation has no stage registry (pipeline/stages.py); "
+                                "only `inspect` and `clean` work without it") from None
+        raise PipelineError(f"stage registry {name!r}: no such module") from None
     return registry
+
+
+def _registry() -> ModuleType:
+    return load_registry(REGISTRY)
 
 
 def _stages(registry: ModuleType) -> tuple[StageDef, ...]:
@@ -152,16 +196,34 @@ def _builtin_marker_set_file(name: str) -> Path:
     return Path(str(resources.files("mocap") / "data" / f"{name}.markers.toml"))
 
 
-def _run_inputs(args: argparse.Namespace, registry: ModuleType) -> list[RunInput]:
-    markers = Path(args.markers)
+def run_inputs(markers: str | Path, *, marker_set: str | None, character: str | None,
+               units: str | None, up: str | None, registry: ModuleType) -> list[RunInput]:
+    """The run inputs of one trial: "trial", "marker_set" and (when needed) "character".
+
+    Nothing is loaded here; the engine calls each input's `load` only when a stage that reads
+    it must run. `marionette run` and every `marionette batch` worker build them this way.
+
+    Args:
+        markers: the marker file.
+        marker_set: a built-in marker set name or a marker-set TOML (None: the default).
+        character: a character name or file (None: the registry's DEFAULT_CHARACTER, if any).
+        units, up: how to read the marker file (None: from the file / detected).
+        registry: the stage registry module (its load_trial, load_marker_set and
+            character_input hooks are used when it has them).
+
+    Raises:
+        FileFormatError: the marker file does not exist.
+        MarkerSetError: the marker set is neither built in nor a file.
+        PipelineError: a character was asked for and the registry cannot load characters.
+    """
+    markers = Path(markers)
     if not markers.is_file():
         raise FileFormatError(f"--markers {markers}: no such file")
     load_trial = getattr(registry, "load_trial", _default_load_trial)
-    inputs = [RunInput("trial", functools.partial(load_trial, markers, units=args.units,
-                                                  up=args.up),
-                       (markers,), {"units": args.units, "up": args.up})]
+    inputs = [RunInput("trial", functools.partial(load_trial, markers, units=units, up=up),
+                       (markers,), {"units": units, "up": up})]
 
-    spec = args.marker_set or DEFAULT_MARKER_SET
+    spec = marker_set or DEFAULT_MARKER_SET
     load_set = functools.partial(getattr(registry, "load_marker_set", load_marker_set), spec)
     if spec in builtin_marker_set_names():
         inputs.append(RunInput("marker_set", load_set, (_builtin_marker_set_file(spec),),
@@ -173,7 +235,7 @@ def _run_inputs(args: argparse.Namespace, registry: ModuleType) -> list[RunInput
             f"--marker-set {spec!r}: not a built-in marker set ("
             f"{format_choices(builtin_marker_set_names())}) and no such file")
 
-    character = args.character or getattr(registry, "DEFAULT_CHARACTER", None)
+    character = character or getattr(registry, "DEFAULT_CHARACTER", None)
     if character:
         make = getattr(registry, "character_input", None)
         if make is None:
@@ -181,6 +243,19 @@ def _run_inputs(args: argparse.Namespace, registry: ModuleType) -> list[RunInput
                                 "characters (pipeline.stages has no character_input)")
         inputs.append(make(str(character)))
     return inputs
+
+
+def _run_inputs(args: argparse.Namespace, registry: ModuleType) -> list[RunInput]:
+    return run_inputs(args.markers, marker_set=args.marker_set, character=args.character,
+                      units=args.units, up=args.up, registry=registry)
+
+
+def load_run_config(source: str | Path | Any, overrides: Sequence[str],
+                    stages: Sequence[StageDef]) -> Any:
+    """The run configuration (section -> config instance) for these stages: `--config`
+    (a TOML path, a parsed mapping, or None) with the `--set` overrides on top."""
+    sections = {s.config_section: s.config_type for s in stages}
+    return load_config(source, sections, overrides)
 
 
 def _apply_demo(args: argparse.Namespace) -> None:
@@ -201,8 +276,7 @@ def _prepare(args: argparse.Namespace) -> tuple[tuple[StageDef, ...], list[RunIn
     _apply_demo(args)
     registry = _registry()
     stages = _stages(registry)
-    sections = {s.config_section: s.config_type for s in stages}
-    config = load_config(args.config, sections, args.overrides)
+    config = load_run_config(args.config, args.overrides, stages)
     return stages, _run_inputs(args, registry), config
 
 
@@ -291,7 +365,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
             safe = "".join(c if c.isalnum() or c in "_-" else "_" for c in str(name))
             data = _png_bytes(image, f"{stage.name} debug picture {name!r}")
             path = folder / f"{safe}.png"
-            _write_atomic(path, data)
+            write_atomic(path, data)
             print(f"picture {path}")
     return 0
 
@@ -305,7 +379,8 @@ def _registry_stage(stage_name: str) -> StageDef | None:
     return next((s for s in _stages(registry) if s.name == stage_name), None)
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write `data` to `path` through a temporary file and a rename (no half-written file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -336,7 +411,23 @@ def _cmd_clean(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"run": _cmd_run, "status": _cmd_status, "show": _cmd_show,
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from pipeline import batch
+
+    registry = _registry()
+    stages = _stages(registry)
+    config = load_run_config(args.config, args.overrides, stages)
+    paths = batch.find_trials(args.markers)
+    tasks = batch.make_tasks(paths, args.out, registry=batch.registry_name(registry),
+                             stages=stages, config=config, cache_dir=args.cache,
+                             marker_set=args.marker_set, character=args.character,
+                             units=args.units, up=args.up, until=args.until, force=args.force)
+    result = batch.run_batch(tasks, args.out, workers=args.workers, scheduler=args.scheduler)
+    print(batch.format_result(result))
+    return batch.exit_status(result)
+
+
+COMMANDS = {"run": _cmd_run, "status": _cmd_status, "batch": _cmd_batch, "show": _cmd_show,
             "inspect": _cmd_inspect, "clean": _cmd_clean}
 
 
