@@ -162,9 +162,10 @@ def _numpy_default(value: Any) -> Any:
 def output_hash(meta: Mapping[str, Any]) -> str:
     """sha256 of an entry's content: artifact bytes and files (via their sha256) + meta.
 
-    Timings are left out, so recomputing a deterministic stage gives the same hash.
+    Timings and the report are left out (reports carry wall-clock figures such as frames/s),
+    so recomputing a deterministic stage gives the same hash.
     """
-    stable = {k: v for k, v in meta.items() if k != "timings"}
+    stable = {k: v for k, v in meta.items() if k not in ("timings", "report")}
     return hashlib.sha256(canonical_json(stable).encode("utf-8")).hexdigest()
 
 
