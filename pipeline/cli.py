@@ -57,6 +57,7 @@ from pipeline.engine import run as run_pipeline
 from pipeline.engine import status as pipeline_status
 from pipeline.lock import LOCK_NAME, read_lock
 from pipeline.progress import stage_progress
+from pipeline.summary import format_run_summary
 
 __all__ = ["build_parser", "load_registry", "load_run_config", "main", "run_inputs", "write_atomic"]
 
@@ -287,11 +288,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     result = run_pipeline(inputs, config, out_dir=args.out, stages=stages,
                           cache_dir=args.cache, until=args.until, force=args.force,
                           progress=stage_progress)
-    width = max((len(s.name) for s in result.stages), default=0)
-    for s in result.stages:
-        outcome = "cached" if s.cache_hit else "computed"
-        print(f"{s.name:<{width}}  {outcome:<8}  {s.seconds:8.2f} s  {s.key[:12]}")
-    print(f"wrote {result.lock_path}")
+    print(format_run_summary([(s.name, s.cache_hit, s.seconds) for s in result.stages],
+                             {s.name: s.report for s in result.stages}))
+    print(f"\nwrote {result.out_dir}/ (run.lock.json, report.json"
+          f"{', ...' if any(s.name.startswith('export') for s in result.stages) else ''})")
     return 0
 
 

@@ -219,3 +219,19 @@ def test_progress_line_on_a_terminal() -> None:
         raise ValueError("boom")
     assert "simulate" in stream.getvalue().splitlines()[-1]
     assert "failed" in stream.getvalue().splitlines()[-1]
+
+
+def test_run_ends_with_a_summary_table(capsys, numbers: Path) -> None:
+    from pipeline.summary import format_run_summary, headline_metrics
+
+    code, out, _ = run_cli(capsys, "run", "--markers", str(numbers), "--out", "out")
+    assert code == 0
+    assert any(line.startswith("total") for line in out.splitlines())
+    reports = {"simulate": {"marker_error_mm": {"mean": 2.04, "p95": 4.5, "max": 9.0},
+                            "method": "physics"},
+               "estimate": {"residuals": {"median_frame_rms_m": 0.0031}}}
+    rows = headline_metrics(reports)
+    assert ("estimate", "marker residual, median frame RMS", "3.1 mm") in rows
+    assert ("simulate", "marker error mean / p95", "2.0 / 4.5 mm") in rows
+    text = format_run_summary([("estimate", False, 1.5), ("simulate", True, 0.25)], reports)
+    assert "total" in text and "1.75 s" in text and "computed" in text and "cached" in text

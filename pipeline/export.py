@@ -1,0 +1,143 @@
+"""The export stages: the files a run leaves in OUT, written from the stage outputs.
+
+`export_actor` (after estimate): `actor_skeleton.json`, `actor.bvh`, `actor_motion.npz`.
+`export` (after simulate): `character.bvh`, `character.xml`, `motion.npz`, `preview.mp4`.
+They write into the engine's staging folder; the engine moves each file into OUT atomically.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mocap import Skeleton, forward_kinematics
+from mocap.errors import ConfigError
+from mocap.io.artifact import save_json, save_npz, skeleton_to_dict
+from mocap.io.bvh import LENGTH_UNITS_M, write_bvh
+from mocap.motion import Motion
+from pipeline.preview import PreviewScene, render_preview
+
+__all__ = [
+    "ActorExportConfig",
+    "ExportConfig",
+    "run_export",
+    "run_export_actor",
+]
+
+EXPORT_ACTOR_VERSION = 1
+EXPORT_VERSION = 1
+
+
+def _check_units(units: str, key: str) -> None:
+    if units not in LENGTH_UNITS_M:
+        raise ConfigError(f"{key} = {units!r}; valid: {sorted(LENGTH_UNITS_M)}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActorExportConfig:
+    """Settings of the actor's files.
+
+    Attributes:
+        bvh_units: length unit of `actor.bvh` ("cm" is what MotionBuilder and Blender expect).
+    """
+
+    bvh_units: str = "cm"
+
+    def __post_init__(self) -> None:
+        _check_units(self.bvh_units, "export_actor.bvh_units")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExportConfig:
+    """Settings of the character's files.
+
+    Attributes:
+        bvh_units: length unit of `character.bvh`.
+        preview: write `preview.mp4`.
+        preview_fps: frame rate of the preview video [Hz].
+    """
+
+    bvh_units: str = "cm"
+    preview: bool = True
+    preview_fps: float = 30.0
+
+    def __post_init__(self) -> None:
+        _check_units(self.bvh_units, "export.bvh_units")
+        if not 1.0 <= self.preview_fps <= 240.0:
+            raise ConfigError(f"export.preview_fps must be in [1, 240] Hz; got {self.preview_fps}")
+
+
+@dataclass(frozen=True)
+class ExportReport:
+    files: tuple[str, ...]
+    preview_frames: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"files": list(self.files), "preview_frames": self.preview_frames}
+
+
+def _bone_ends_m(skeleton: Skeleton, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
+    poses = forward_kinematics(skeleton, motion)
+    ends = np.stack([s.end_m for s in skeleton.segments])
+    return poses.positions_m, poses.positions_m + np.einsum("tjab,jb->tja", poses.rotations, ends)
+
+
+def run_export_actor(inputs: Mapping[str, Any], config: ActorExportConfig, out_dir: Path
+                     ) -> tuple[None, ExportReport]:
+    """Write the actor's skeleton, motion (BVH) and fitted joint/landmark trajectories."""
+    est = inputs["estimate"]
+    skeleton, motion = est.skeleton, est.motion
+    save_json(out_dir / "actor_skeleton.json", skeleton_to_dict(skeleton))
+    write_bvh(out_dir / "actor.bvh", skeleton, motion, units=config.bvh_units)
+    joints, _ = _bone_ends_m(skeleton, motion)
+    save_npz(out_dir / "actor_motion.npz", {
+        "segment_names": np.array(skeleton.segment_names),
+        "joint_positions_m": joints,
+        "marker_names": np.array(skeleton.landmark_names),
+        "landmarks_m": np.asarray(est.landmarks_m),
+        "rate_hz": np.array(motion.rate_hz),
+    })
+    return None, ExportReport(("actor_skeleton.json", "actor.bvh", "actor_motion.npz"))
+
+
+def run_export(inputs: Mapping[str, Any], config: ExportConfig, out_dir: Path
+               ) -> tuple[None, ExportReport]:
+    """Write the character's model, motion and a preview video."""
+    rt, sim = inputs["retarget"], inputs["simulate"]
+    character: Skeleton = rt.character
+    motion: Motion = sim.motion
+    (out_dir / "character.xml").write_text(sim.mjcf_xml, encoding="utf-8")
+    write_bvh(out_dir / "character.bvh", character, motion, units=config.bvh_units)
+    save_npz(out_dir / "motion.npz", {
+        "qpos": np.asarray(sim.qpos),
+        "segment_names": np.array(character.segment_names),
+        "joint_positions_m": np.asarray(sim.joint_positions_m),
+        "landmarks_m": np.asarray(sim.landmarks_m),
+        "targets_m": np.asarray(sim.targets_m),
+        "marker_names": np.array(sim.marker_names),
+        "rate_hz": np.array(motion.rate_hz),
+        "planted": np.asarray(sim.planted, dtype=bool),
+    })
+    files = ["character.xml", "character.bvh", "motion.npz"]
+    frames = 0
+    if config.preview:
+        joints, ends = _bone_ends_m(character, motion)
+        scene = PreviewScene(
+            joint_positions_m=joints,
+            parents=character.parent_indices(),
+            bone_ends_m=ends,
+            targets_m=np.asarray(sim.targets_m),
+            planted=np.asarray(sim.planted, dtype=bool),
+            foot_indices=(character.index("l_foot"), character.index("r_foot"))
+            if {"l_foot", "r_foot"} <= set(character.segment_names) else (0, 0),
+            floor_height_m=float(sim.floor_height_m),
+            rate_hz=motion.rate_hz,
+            title=character.name,
+        )
+        frames = render_preview(out_dir / "preview.mp4", scene, fps=config.preview_fps)
+        files.append("preview.mp4")
+    return None, ExportReport(tuple(files), frames)

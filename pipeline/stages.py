@@ -1,0 +1,106 @@
+"""The registry of the real stages: estimate -> retarget -> simulate, with their exports.
+
+The CLI and `marionette batch` import this module lazily and read `STAGES` (in dependency
+order), `character_input` and `DEFAULT_CHARACTER`.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import estimate
+import retarget
+import simulate
+from mocap import human_template
+from mocap.errors import RetargetError, format_choices
+from mocap.io.bvh import read_bvh
+from pipeline import export
+from pipeline.engine import RunInput, StageDef
+
+__all__ = ["DEFAULT_CHARACTER", "STAGES", "character_input", "load_character"]
+
+DEFAULT_CHARACTER = "actor"
+
+
+def _estimate_inputs(deps: Mapping[str, Any]) -> estimate.EstimateInputs:
+    return estimate.EstimateInputs(trial=deps["trial"], marker_set=deps["marker_set"],
+                                   template=human_template())
+
+
+def _retarget_inputs(deps: Mapping[str, Any]) -> retarget.RetargetInputs:
+    est = deps["estimate"]
+    return retarget.RetargetInputs(actor=est.skeleton, actor_motion=est.motion,
+                                   actor_landmarks_m=est.landmarks_m, trial=deps["trial"],
+                                   character=deps["character"])
+
+
+def _simulate_inputs(deps: Mapping[str, Any]) -> simulate.SimulateInputs:
+    rt = deps["retarget"]
+    weights = {m.name: m.weight for m in deps["marker_set"].markers
+               if m.name in rt.character.landmark_names}
+    return simulate.SimulateInputs(character=rt.character, targets=rt.targets,
+                                   marker_weights=weights, planted=rt.planted,
+                                   floor_height_m=rt.floor_height_m)
+
+
+def _pass_through(deps: Mapping[str, Any]) -> Mapping[str, Any]:
+    return deps
+
+
+STAGES: tuple[StageDef, ...] = (
+    StageDef(
+        name="estimate", version=estimate.STAGE_VERSION, config_section="estimate",
+        config_type=estimate.EstimateConfig, depends_on=("trial", "marker_set"),
+        build_inputs=_estimate_inputs, run=estimate.run, output_type=estimate.EstimateOutput,
+    ),
+    StageDef(
+        name="export_actor", version=export.EXPORT_ACTOR_VERSION, config_section="export_actor",
+        config_type=export.ActorExportConfig, depends_on=("estimate",),
+        build_inputs=_pass_through, run=export.run_export_actor, writes_files=True,
+    ),
+    StageDef(
+        name="retarget", version=retarget.STAGE_VERSION, config_section="retarget",
+        config_type=retarget.RetargetConfig, depends_on=("estimate", "trial", "character"),
+        build_inputs=_retarget_inputs, run=retarget.run, output_type=retarget.RetargetOutput,
+    ),
+    StageDef(
+        name="simulate", version=simulate.STAGE_VERSION, config_section="simulate",
+        config_type=simulate.SimulateConfig, depends_on=("retarget", "marker_set"),
+        build_inputs=_simulate_inputs, run=simulate.run, output_type=simulate.SimulateOutput,
+    ),
+    StageDef(
+        name="export", version=export.EXPORT_VERSION, config_section="export",
+        config_type=export.ExportConfig, depends_on=("retarget", "simulate"),
+        build_inputs=_pass_through, run=export.run_export, writes_files=True,
+    ),
+)
+
+
+def load_character(name_or_path: str) -> Any:
+    """A character spec or skeleton: a built-in name, a TOML spec, an MJCF or a BVH file."""
+    path = Path(name_or_path)
+    if path.suffix.lower() == ".bvh":
+        skeleton, _ = read_bvh(path)
+        return retarget.character_from_skeleton(skeleton)
+    return retarget.load_character(name_or_path)
+
+
+def character_input(name_or_path: str) -> RunInput:
+    """The run input "character": its file enters the cache keys (built-ins too)."""
+    builtins = retarget.builtin_character_names()
+    if name_or_path in builtins:
+        files: tuple[Path, ...] = (
+            Path(str(resources.files("retarget") / "characters" / f"{name_or_path}.toml")),)
+        params: dict[str, Any] = {"builtin": name_or_path}
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise RetargetError(
+                f"--character {name_or_path!r}: not a built-in character "
+                f"({format_choices(builtins)}) and no such file (.toml, .xml, .bvh)")
+        files, params = (path,), {}
+    return RunInput("character", functools.partial(load_character, name_or_path), files, params)
