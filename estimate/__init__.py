@@ -1,0 +1,23 @@
+"""The estimate stage: the actor's skeleton, joint centres and marker offsets from the marker
+cloud, and the actor's motion on it (pass one).
+
+`run(EstimateInputs(trial, marker_set, template), EstimateConfig())` returns an
+`EstimateOutput` (skeleton with landmarks, motion for every frame, fitted landmark positions)
+and an `EstimateReport`.
+"""
+
+from estimate.config import EstimateConfig
+from estimate.stage import EstimateInputs, EstimateOutput, EstimateReport, Status, run
+
+# Bumped by hand whenever the stage's results change.
+STAGE_VERSION = 1
+
+__all__ = [
+    "STAGE_VERSION",
+    "EstimateConfig",
+    "EstimateInputs",
+    "EstimateOutput",
+    "EstimateReport",
+    "Status",
+    "run",
+]

@@ -1,0 +1,469 @@
+"""Pass one: the actor's pose in every frame on a fixed skeleton.
+
+Each frame starts from a closed-form guess (`chain_init`): Kabsch fits of each segment's
+landmarks and child joints onto its markers, first independently per segment, then about each
+joint as placed by its parent; a segment with too few visible points keeps its rotation
+relative to the parent from the last frame where it had them (a warm start in time). Then
+Levenberg-Marquardt on the robust (Huber) marker cost polishes all frames at once: the
+residuals and Jacobians of a whole chunk of frames come from
+one call of the mapped CasADi function, and the per-frame normal equations are solved as one
+batch. A tiny prior toward the guess keeps degrees of freedom that no marker sees (a hand's
+twist about the line from wrist to finger marker, a fully occluded segment) where the guess put
+them.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimate._frames import (
+    hinge_angle_rad,
+    kabsch,
+    min_rotation,
+    rotation_power,
+    so3_exp,
+    so3_log,
+)
+from estimate._model import HINGE, MARKERLESS, Evaluator, PoseState, Topology
+
+# Weight of the prior toward the initial guess [m^2 per rad^2]: one radian away from the guess
+# costs as much as a 3 mm marker residual. Far below what any seen marker says (a marker 10 cm
+# from a joint weighs 1e-2 m^2 per rad^2 per coordinate).
+POSE_PRIOR_M2_PER_RAD2 = 1e-5
+# Frames are solved in chunks of this many (memory stays bounded; the mapped function is
+# built once per chunk size).
+CHUNK_FRAMES = 256
+_LM_LAMBDA0 = 1e-4
+_LM_LAMBDA_MAX = 1e8
+_EPS_DIAG = 1e-12
+# A frame has converged when a step lowers its cost by less than this fraction: its RMS marker
+# residual then changes by well under 0.1 mm.
+COST_REL_TOLERANCE = 1e-5
+
+
+class Status(enum.Enum):
+    """Outcome of a solve."""
+
+    CONVERGED = "converged"
+    MAX_ITERATIONS = "max_iterations"
+    NO_IMPROVEMENT = "no_improvement"
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Per-frame outcome of pass one.
+
+    Attributes:
+        state: the solved poses.
+        iterations: (T,) iterations each frame took.
+        converged: (T,) bool, the step fell below the tolerance or the cost stopped falling
+            (by less than `COST_REL_TOLERANCE` of itself in a step).
+        stalled: (T,) bool, no step lowered the cost any more before the tolerance was met.
+        cost: (T,) final robust cost per frame [m^2].
+    """
+
+    state: PoseState
+    iterations: np.ndarray
+    converged: np.ndarray
+    stalled: np.ndarray
+    cost: np.ndarray
+
+    @property
+    def status(self) -> Status:
+        if self.converged.all():
+            return Status.CONVERGED
+        if (self.converged | self.stalled).all():
+            return Status.NO_IMPROVEMENT
+        return Status.MAX_ITERATIONS
+
+
+# --- robust cost --------------------------------------------------------------------------------
+
+def robust_weights(r: np.ndarray, weights: np.ndarray, delta_m: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Huber cost per frame and IRLS row weights.
+
+    Args:
+        r: (T, 3M) residuals [m].
+        weights: (T, M) marker weights (0 = not seen).
+        delta_m: Huber threshold [m].
+
+    Returns:
+        cost (T,) = sum_m w_m rho(|r_m|) [m^2], row weights (T, 3M) = w_m min(1, delta/|r_m|).
+    """
+    n, rows = r.shape
+    e = np.linalg.norm(r.reshape(n, rows // 3, 3), axis=2)
+    quad = e <= delta_m
+    rho = np.where(quad, 0.5 * e**2, delta_m * (e - 0.5 * delta_m))
+    irls = np.where(quad, 1.0, delta_m / np.maximum(e, 1e-300))
+    return (weights * rho).sum(axis=1), np.repeat(weights * irls, 3, axis=1)
+
+
+def apply_step(top: Topology, state: PoseState, step: np.ndarray) -> PoseState:
+    """state (+) step: root += dp, R_b <- R_b exp(d_b), angles += da (see `_model`)."""
+    nb = top.n_blocks
+    d_rot = step[:, 3: 3 + 3 * nb].reshape(-1, nb, 3)
+    return PoseState(state.root_m + step[:, :3], state.rotations @ so3_exp(d_rot),
+                     state.angles_rad + step[:, 3 + 3 * nb:])
+
+
+def pose_prior(top: Topology, state: PoseState, ref: PoseState
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Prior residual e (T, n_pose) toward ref (zero for the root position), cost (T,).
+
+    Its Jacobian with respect to the pose increment is taken as the identity (exact at e = 0;
+    the prior is tiny, so the approximation only affects how fast unseen twists settle).
+    """
+    nb = top.n_blocks
+    e = np.zeros((state.n_frames, top.n_pose))
+    rel = np.einsum("tbji,tbjk->tbik", ref.rotations, state.rotations)
+    e[:, 3: 3 + 3 * nb] = so3_log(rel).reshape(-1, 3 * nb)
+    e[:, 3 + 3 * nb:] = state.angles_rad - ref.angles_rad
+    return e, 0.5 * POSE_PRIOR_M2_PER_RAD2 * np.sum(e**2, axis=1)
+
+
+# --- the closed-form start ----------------------------------------------------------------------
+
+def _fill(rel: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Rotations where not ok replaced by the last ok frame's (the first ok one before it)."""
+    n = rel.shape[0]
+    if ok.all():
+        return rel
+    if not ok.any():
+        return np.tile(np.eye(3), (n, 1, 1))
+    last = np.where(ok, np.arange(n), -1)
+    last = np.maximum.accumulate(last)
+    last[last < 0] = int(np.flatnonzero(ok)[0])
+    return rel[last]
+
+
+def chain_init(top: Topology, theta: np.ndarray, markers_m: np.ndarray,
+               weights: np.ndarray) -> PoseState:
+    """The closed-form guess of every frame's pose (see the module docstring).
+
+    Two passes over the tree. Bottom-up, each segment gets a world pose of its own where its
+    seen markers and the joints of its children (placed by the children's own poses) make at
+    least three points: Kabsch with translation, so an error in a parent does not travel down
+    (a forearm with three markers is placed by them alone; an upper arm by its two markers and
+    the elbow). Top-down, each joint is then placed by its parent, and the segment turns about
+    it onto the same points; a segment with too few points keeps its last rotation relative to
+    its parent (or turns the least that points it at its one marker).
+
+    Args:
+        top: the model.
+        theta: skeleton parameters.
+        markers_m: (T, M, 3) markers [m], NaN where missing.
+        weights: (T, M) marker weights (0 = not seen).
+    """
+    n = markers_m.shape[0]
+    nseg = top.n_segments
+    blocks, hinges = top.block_of(), top.hinge_of()
+    off = [theta[top.offset_slot(j): top.offset_slot(j) + 3] if j else np.zeros(3)
+           for j in range(nseg)]
+    lms = theta[top.n_bone:].reshape(-1, 3)
+    seg_markers = [[m for m in range(top.n_markers) if top.marker_segments[m] == j]
+                   for j in range(nseg)]
+    children = [[c for c in range(nseg) if top.parents[c] == j] for j in range(nseg)]
+    vis = np.where(np.isfinite(markers_m).all(axis=2), weights, 0.0)
+    obs = np.nan_to_num(markers_m)
+
+    # Bottom-up: independent world poses (rotation, joint position, ok) per segment.
+    own_r = np.tile(np.eye(3), (n, nseg, 1, 1))
+    own_p = np.zeros((n, nseg, 3))
+    own_ok = np.zeros((n, nseg), dtype=bool)
+    for j in reversed(range(nseg)):
+        idx = seg_markers[j]
+        # Children's joints help only segments with too few markers of their own: they carry
+        # their children's errors.
+        kids = [k for k in children[j] if top.kinds[k] not in MARKERLESS] \
+            if len(idx) < 3 else []
+        ref = [lms[idx]] + [np.tile(off[k], (1, 1)) for k in kids]
+        pts = [obs[:, idx]] + [own_p[:, k, None, :] for k in kids]
+        w = [vis[:, idx]] + [own_ok[:, k, None].astype(float) for k in kids]
+        if sum(r.shape[0] for r in ref) < 3:
+            continue
+        rot, t, ok = kabsch(np.concatenate(ref), np.concatenate(pts, axis=1),
+                            np.concatenate(w, axis=1))
+        own_r[:, j], own_p[:, j], own_ok[:, j] = rot, t, ok
+
+    state = PoseState(np.zeros((n, 3)), np.tile(np.eye(3), (n, top.n_blocks, 1, 1)),
+                      np.zeros((n, top.n_hinges)))
+    world_r = np.zeros((n, nseg, 3, 3))
+    world_p = np.zeros((n, nseg, 3))
+    ok = own_ok[:, 0]
+    rot, t = own_r[:, 0], own_p[:, 0]
+    if not ok.any():
+        # Too few points on the root: one rigid fit of the whole body in its rest pose.
+        rot, t, ok = kabsch(_rest_landmarks(top, theta), markers_m, vis)
+    rot = _fill(rot, ok)
+    t = _fill_vectors(t, ok)
+    state.root_m[:] = t
+    state.rotations[:, blocks[0]] = rot
+    world_r[:, 0], world_p[:, 0] = rot, t
+
+    # Top-down: joints placed by their parents, rotations about them.
+    done = {0}
+    for j in range(1, nseg):
+        if j in done:
+            continue
+        p = top.parents[j]
+        if top.kinds[j] in MARKERLESS:
+            chain = [j]
+            while top.kinds[chain[-1]] in MARKERLESS:
+                chain.append(children[chain[-1]][0])
+            owner = chain[-1]
+            ok = own_ok[:, owner]
+            rel = rotation_power(np.einsum("tji,tjk->tik", world_r[:, p], own_r[:, owner]),
+                                 1.0 / len(chain))
+            rel = _fill(rel, ok)
+            for c in chain[:-1]:
+                pc = top.parents[c]
+                world_p[:, c] = world_p[:, pc] + world_r[:, pc] @ off[c]
+                world_r[:, c] = world_r[:, pc] @ rel
+                state.rotations[:, blocks[c]] = rel
+            done.update(chain[:-1])
+            j = owner
+            p = top.parents[j]
+        world_p[:, j] = world_p[:, p] + world_r[:, p] @ off[j]
+        idx = seg_markers[j]
+        kids = [k for k in children[j] if top.kinds[k] not in MARKERLESS] \
+            if len(idx) < 3 else []
+        ref = np.concatenate([lms[idx]] + [off[k][None, :] for k in kids]).reshape(-1, 3)
+        pts = np.concatenate([obs[:, idx]] + [own_p[:, k, None, :] for k in kids], axis=1)
+        w = np.concatenate([vis[:, idx]] + [own_ok[:, k, None].astype(float) for k in kids],
+                           axis=1)
+        rel = np.tile(np.eye(3), (n, 1, 1))
+        ok = np.zeros(n, dtype=bool)
+        if ref.shape[0] >= 2:
+            rot, _, ok = kabsch(ref, pts - world_p[:, j, None, :], w, with_translation=False)
+            rel = np.einsum("tji,tjk->tik", world_r[:, p], rot)
+        # Where the joint-pinned fit fails, the segment's own pose may still hold.
+        alt = ~ok & own_ok[:, j]
+        rel[alt] = np.einsum("tji,tjk->tik", world_r[alt, p], own_r[alt, j])
+        ok |= alt
+        rel = _fill(rel, ok)
+        # One seen point: the smallest turn from the guess that points at it.
+        one = ~ok & ((w > 0).sum(axis=1) >= 1)
+        if one.any():
+            first = np.argmax(w > 0, axis=1)[one]
+            guess = world_r[one, p] @ rel[one]
+            target = pts[one, first] - world_p[one, j]
+            pred = np.einsum("tij,tj->ti", guess, ref[first])
+            good = (np.linalg.norm(pred, axis=1) > 1e-6) & (
+                np.linalg.norm(target, axis=1) > 1e-6)
+            fix = min_rotation(pred[good], target[good]) @ guess[good]
+            sel = np.flatnonzero(one)[good]
+            rel[sel] = np.einsum("tji,tjk->tik", world_r[sel, p], fix)
+        if top.kinds[j] == HINGE:
+            h = hinges[j]
+            axis = theta[top.axis_slot(h): top.axis_slot(h) + 3]
+            axis = axis / np.linalg.norm(axis)
+            angle = hinge_angle_rad(rel, axis)
+            state.angles_rad[:, h] = angle
+            rel = so3_exp(angle[:, None] * axis)
+        else:
+            state.rotations[:, blocks[j]] = rel
+        world_r[:, j] = world_r[:, p] @ rel
+        done.add(j)
+    return state
+
+
+def _fill_vectors(v: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    n = v.shape[0]
+    if ok.all() or not ok.any():
+        return v
+    last = np.maximum.accumulate(np.where(ok, np.arange(n), -1))
+    last[last < 0] = int(np.flatnonzero(ok)[0])
+    return v[last]
+
+
+def _rest_landmarks(top: Topology, theta: np.ndarray) -> np.ndarray:
+    joints = np.zeros((top.n_segments, 3))
+    for j in range(1, top.n_segments):
+        joints[j] = joints[top.parents[j]] + theta[top.offset_slot(j): top.offset_slot(j) + 3]
+    lms = theta[top.n_bone:].reshape(-1, 3)
+    return joints[list(top.marker_segments)] + lms
+
+
+# --- Levenberg-Marquardt over many frames ---------------------------------------------------------
+
+class _Evaluators:
+    """pose_jac evaluators for a ladder of frame counts (256, 128, ..., 1), made on demand:
+    the frames still iterating are packed into the smallest one that holds them."""
+
+    def __init__(self, top: Topology, largest: int) -> None:
+        self.top = top
+        self.sizes = [largest]
+        while self.sizes[-1] > 1:
+            self.sizes.append(max(1, self.sizes[-1] // 2))
+        self._made: dict[int, Evaluator] = {}
+
+    def __call__(self, state: PoseState, theta: np.ndarray, markers_m: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        n = state.n_frames
+        size = min(s for s in self.sizes if s >= n)
+        if size not in self._made:
+            self._made[size] = Evaluator(self.top, "pose_jac", size)
+        if size != n:
+            pad = np.concatenate([np.arange(n), np.zeros(size - n, dtype=int)])
+            state, markers_m = state.take(pad), markers_m[pad]
+        r, jac = self._made[size](state, theta, markers_m)
+        return r[:n], jac[:n]
+
+
+def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
+                 init: PoseState, delta_m: float, max_iterations: int, tol: float,
+                 evaluate: _Evaluators) -> tuple[PoseState, np.ndarray, np.ndarray, np.ndarray,
+                                                 np.ndarray]:
+    n = init.n_frames
+    state = init.copy()
+    r, jac = evaluate(state, theta, markers_m)
+    cost, roww = robust_weights(r, weights, delta_m)
+    e, prior_cost = pose_prior(top, state, init)
+    cost = cost + prior_cost
+    lam = np.full(n, _LM_LAMBDA0)
+    nu = np.full(n, 2.0)
+    active = np.ones(n, dtype=bool)
+    converged = np.zeros(n, dtype=bool)
+    stalled = np.zeros(n, dtype=bool)
+    iterations = np.zeros(n, dtype=int)
+    eye = np.eye(top.n_pose)
+    for _ in range(max_iterations):
+        act = np.flatnonzero(active)
+        j_a = jac[act]
+        jw = j_a * roww[act, :, None]
+        h = np.matmul(np.swapaxes(jw, 1, 2), j_a)
+        g = np.einsum("tri,tr->ti", jw, r[act]) + POSE_PRIOR_M2_PER_RAD2 * e[act]
+        h += POSE_PRIOR_M2_PER_RAD2 * eye
+        diag = np.diagonal(h, axis1=1, axis2=2)
+        damped = h + (lam[act, None] * diag + _EPS_DIAG)[:, :, None] * eye
+        step = -np.linalg.solve(damped, g[:, :, None])[:, :, 0]
+        # Decrease the quadratic model predicts: -(g.d + d.H.d / 2).
+        predicted = -(np.einsum("ti,ti->t", g, step)
+                      + 0.5 * np.einsum("ti,tij,tj->t", step, h, step))
+        ref = init.take(act)
+        trial = apply_step(top, state.take(act), step)
+        r_t, jac_t = evaluate(trial, theta, markers_m[act])
+        cost_t, roww_t = robust_weights(r_t, weights[act], delta_m)
+        e_t, prior_t = pose_prior(top, trial, ref)
+        cost_t = cost_t + prior_t
+        iterations[act] += 1
+        ok = cost_t <= cost[act]
+        small = (np.abs(step).max(axis=1) < tol) | (
+            ok & (cost[act] - cost_t <= COST_REL_TOLERANCE * cost[act]))
+        acc = act[ok]
+        state.put(acc, trial.take(np.flatnonzero(ok)))
+        r[acc], jac[acc], roww[acc], e[acc] = r_t[ok], jac_t[ok], roww_t[ok], e_t[ok]
+        # Nielsen's damping update from the gain ratio (actual over predicted decrease).
+        gain = (cost[act] - cost_t) / np.maximum(predicted, 1e-300)
+        cost[acc] = cost_t[ok]
+        shrink = np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.clip(gain, 0.0, 1.0) - 1.0) ** 3)
+        lam[act] = np.where(ok, np.maximum(lam[act] * shrink, 1e-12), lam[act] * nu[act])
+        nu[act] = np.where(ok, 2.0, nu[act] * 2.0)
+        converged[act[small]] = True
+        stalled[act[~small & (lam[act] > _LM_LAMBDA_MAX)]] = True
+        active &= ~(converged | stalled)
+        if not active.any():
+            break
+    return state, iterations, converged, stalled, cost
+
+
+def solve_poses(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
+                init: PoseState, *, huber_delta_m: float, max_iterations: int,
+                step_tolerance: float, chunk_frames: int = CHUNK_FRAMES) -> IKResult:
+    """Robust per-frame Levenberg-Marquardt from `init` on a fixed skeleton `theta`.
+
+    Args:
+        markers_m: (T, M, 3) markers [m] (NaN where missing).
+        weights: (T, M) marker weights, 0 where missing.
+        init: starting poses (also the anchor of the tiny pose prior).
+    """
+    n = init.n_frames
+    size = min(chunk_frames, n)
+    evaluate = _Evaluators(top, size)
+    out = init.copy()
+    iters = np.zeros(n, dtype=int)
+    conv = np.zeros(n, dtype=bool)
+    stall = np.zeros(n, dtype=bool)
+    cost = np.zeros(n)
+    for start in range(0, n, size):
+        frames = np.arange(start, min(start + size, n))
+        st, it, cv, sl, cs = _solve_chunk(top, theta, markers_m[frames], weights[frames],
+                                          init.take(frames), huber_delta_m, max_iterations,
+                                          step_tolerance, evaluate)
+        out.put(frames, st)
+        iters[frames], conv[frames], stall[frames], cost[frames] = it, cv, sl, cs
+    return IKResult(out, iters, conv, stall, cost)
+
+
+def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
+                *, huber_delta_m: float, max_iterations: int, step_tolerance: float,
+                stride_frames: int = 16) -> tuple[IKResult, PoseState]:
+    """Pass one over a whole trial: coarse frames first, then the frames between them.
+
+    Frames 0, s, 2s, ... (s = `stride_frames`) start from `chain_init`. Then, halving the
+    stride, each frame halfway between two solved ones starts from whichever is cheaper: its
+    own `chain_init` guess, or the solved frame before it (joint rotations; root pose from its
+    own markers). Frames a few hundredths of a second apart differ little, so the warm start
+    needs few iterations and keeps neighbouring frames in the same solution branch, and each
+    level is still solved as one batch.
+
+    Returns:
+        (the result for every frame, the closed-form guesses).
+    """
+    n = markers_m.shape[0]
+    guess = chain_init(top, theta, markers_m, weights)
+    evaluate = _Evaluators(top, min(CHUNK_FRAMES, n))
+    out = guess.copy()
+    iters = np.zeros(n, dtype=int)
+    conv = np.zeros(n, dtype=bool)
+    stall = np.zeros(n, dtype=bool)
+    cost = np.zeros(n)
+    stride = 1
+    while stride * 2 <= max(stride_frames, 1) and stride * 2 < n:
+        stride *= 2
+    levels = [np.arange(0, n, stride)]
+    s = stride
+    while s > 1:
+        levels.append(np.arange(s // 2, n, s))
+        s //= 2
+    for level, frames in enumerate(levels):
+        if frames.size == 0:
+            continue
+        init = guess.take(frames)
+        if level > 0:
+            prev = frames - (stride >> level)
+            warm = out.take(prev)
+            warm.root_m = init.root_m.copy()
+            b0 = top.block_of()[0]
+            warm.rotations[:, b0] = init.rotations[:, b0]
+            c_guess = _robust_cost(top, theta, markers_m[frames], weights[frames], init,
+                                   huber_delta_m, evaluate)
+            c_warm = _robust_cost(top, theta, markers_m[frames], weights[frames], warm,
+                                  huber_delta_m, evaluate)
+            better = c_warm < c_guess
+            init.put(np.flatnonzero(better), warm.take(np.flatnonzero(better)))
+        for start in range(0, frames.size, CHUNK_FRAMES):
+            chunk = frames[start:start + CHUNK_FRAMES]
+            sub = init.take(np.arange(start, start + chunk.size))
+            st, it, cv, sl, cs = _solve_chunk(top, theta, markers_m[chunk], weights[chunk], sub,
+                                              huber_delta_m, max_iterations, step_tolerance,
+                                              evaluate)
+            out.put(chunk, st)
+            iters[chunk], conv[chunk], stall[chunk], cost[chunk] = it, cv, sl, cs
+    return IKResult(out, iters, conv, stall, cost), guess
+
+
+def _robust_cost(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
+                 state: PoseState, delta_m: float, evaluate: _Evaluators) -> np.ndarray:
+    """Robust marker cost per frame of `state` [m^2]."""
+    costs = np.empty(state.n_frames)
+    size = evaluate.sizes[0]
+    for start in range(0, state.n_frames, size):
+        idx = np.arange(start, min(start + size, state.n_frames))
+        r, _ = evaluate(state.take(idx), theta, markers_m[idx])
+        costs[idx] = robust_weights(r, weights[idx], delta_m)[0]
+    return costs

@@ -1,0 +1,110 @@
+"""The estimate stage's settings: one frozen, keyword-only, JSON-able dataclass."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mocap.errors import ConfigError
+
+__all__ = ["MARKERLESS_JOINTS", "EstimateConfig"]
+
+MARKERLESS_JOINTS = ("free", "shared")
+
+
+def _check(ok: bool, message: str) -> None:
+    if not ok:
+        raise ConfigError(f"EstimateConfig: {message}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimateConfig:
+    """Settings of `estimate.run`.
+
+    Attributes:
+        max_gap_s: occlusions up to this long [s] are filled by a cubic spline; longer ones stay
+            NaN and carry zero weight.
+        cutoff_hz: cut-off of the zero-phase low-pass filter [Hz]; None for no filter.
+        spike_speed_m_per_s: a marker moving faster than this between two samples [m/s] is a
+            spike; the samples up to `max_gap_s` after such a jump are rejected (then filled).
+        huber_delta_m: marker residual length where the Huber loss turns from quadratic to
+            linear [m]; a mislabeled or sliding marker pulls with a bounded force beyond it.
+        n_fit_frames: how many frames the skeleton fit uses [frames] (chosen to span the range
+            of motion); fewer when the trial has fewer usable frames.
+        min_fit_frames: the fewest usable frames the skeleton fit accepts [frames].
+        symmetry_weight: weight of the left/right bone-length equality, per fitted frame,
+            relative to one marker coordinate (residual in metres; 0 switches it off).
+        prior_weight: weight of the prior pulling the skeleton parameters (offsets [m]) toward
+            the initial guess, per fitted frame, relative to one marker coordinate. It fixes the
+            gauge freedoms (e.g. how a segment frame is turned) and weakly-seen directions
+            (e.g. a knee centre along its flexion axis).
+        hinge_joints: segments whose joint (to their parent) is fitted as a hinge, axis by SARA.
+        markerless_joints: how a segment without markers between two with markers (lumbar,
+            neck) turns: "free", a ball joint of its own (the fit decides how a bend splits
+            between it and its child; a tiny prior keeps the even split where nothing
+            decides), or "shared", exactly as its child turns (the bend split evenly).
+        fit_max_iterations: Levenberg-Marquardt iterations of the skeleton fit (at most).
+        fit_rel_tolerance: the skeleton fit stops when one step lowers the cost by less than
+            this fraction of it (dimensionless).
+        ik_max_iterations: Gauss-Newton iterations per frame of pass one (at most).
+        ik_step_tolerance: pass one stops on a frame when no pose increment exceeds this
+            (rotations [rad] and root position [m] alike).
+        seed: seed of the only random choice (the first frame of the fit-frame selection).
+    """
+
+    max_gap_s: float = 0.25
+    cutoff_hz: float | None = None
+    spike_speed_m_per_s: float = 20.0
+    huber_delta_m: float = 0.01
+    n_fit_frames: int = 200
+    min_fit_frames: int = 50
+    symmetry_weight: float = 1.0
+    prior_weight: float = 0.1
+    hinge_joints: tuple[str, ...] = ()
+    markerless_joints: str = "free"
+    fit_max_iterations: int = 60
+    fit_rel_tolerance: float = 1e-7
+    ik_max_iterations: int = 20
+    ik_step_tolerance: float = 1e-6
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        def finite_positive(name: str) -> None:
+            value = getattr(self, name)
+            _check(isinstance(value, int | float) and math.isfinite(value) and value > 0,
+                   f"{name} must be a finite number > 0; got {value!r}")
+
+        def non_negative(name: str) -> None:
+            value = getattr(self, name)
+            _check(isinstance(value, int | float) and math.isfinite(value) and value >= 0,
+                   f"{name} must be a finite number >= 0; got {value!r}")
+
+        def positive_int(name: str) -> None:
+            value = getattr(self, name)
+            _check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                   f"{name} must be an integer >= 1; got {value!r}")
+
+        for name in ("spike_speed_m_per_s", "huber_delta_m", "fit_rel_tolerance",
+                     "ik_step_tolerance"):
+            finite_positive(name)
+        for name in ("max_gap_s", "symmetry_weight", "prior_weight"):
+            non_negative(name)
+        for name in ("n_fit_frames", "min_fit_frames", "fit_max_iterations",
+                     "ik_max_iterations"):
+            positive_int(name)
+        if self.cutoff_hz is not None:
+            finite_positive("cutoff_hz")
+        _check(self.min_fit_frames <= self.n_fit_frames,
+               f"min_fit_frames ({self.min_fit_frames}) must be <= n_fit_frames "
+               f"({self.n_fit_frames})")
+        _check(isinstance(self.seed, int) and not isinstance(self.seed, bool),
+               f"seed must be an integer; got {self.seed!r}")
+        hinges = self.hinge_joints
+        _check(isinstance(hinges, tuple | list) and all(isinstance(h, str) and h for h in hinges),
+               f"hinge_joints must be a tuple of segment names; got {hinges!r}")
+        object.__setattr__(self, "hinge_joints", tuple(hinges))
+        _check(self.markerless_joints in MARKERLESS_JOINTS,
+               f"markerless_joints must be one of {list(MARKERLESS_JOINTS)}; got "
+               f"{self.markerless_joints!r}")
+        _check(len(set(self.hinge_joints)) == len(self.hinge_joints),
+               f"hinge_joints has duplicates: {list(self.hinge_joints)}")

@@ -1,0 +1,559 @@
+"""The estimate stage: the actor's skeleton, joint centres and marker offsets, and its motion.
+
+`run(inputs, config)` is pure: no file I/O, no globals (beyond a memo of compiled CasADi
+functions, see `_model`), randomness only from `config.seed`.
+
+Steps (each timed in the report):
+
+1. pre-processing (`_gaps`): spikes out, short gaps filled by a spline, optional low-pass;
+2. initial guess (`_joint_centres`): segment frames, SCoRE / sphere / SARA joint centres and
+   axes, template fallbacks where the motion does not fix them;
+3. frame selection and skeleton fit (`_fit`): bone and landmark offsets refined with the
+   poses of frames spanning the range of motion, robust loss, Schur-complement LM;
+4. pass one (`_ik`): every frame's pose on the fitted skeleton.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from estimate import _fit, _gaps, _ik, _joint_centres
+from estimate._model import (
+    HINGE,
+    RELAY,
+    TIED,
+    Topology,
+    build_topology,
+    state_to_motion,
+)
+from estimate.config import EstimateConfig
+from mocap.errors import EstimateError, format_choices
+from mocap.io.artifact import (
+    motion_from_arrays,
+    motion_to_arrays,
+    skeleton_from_dict,
+    skeleton_to_dict,
+)
+from mocap.markers import MarkerSet, MarkerTrial
+from mocap.motion import Motion, forward_kinematics, landmark_positions
+from mocap.skeleton import JointType, Landmark, Skeleton
+
+__all__ = ["EstimateInputs", "EstimateOutput", "EstimateReport", "Status", "run"]
+
+log = logging.getLogger(__name__)
+
+Status = _ik.Status
+# A frame counts as usable for the fit when at least this fraction of the model's markers
+# is seen in it.
+_USABLE_FRAME_FRACTION = 0.5
+_ARTIFACT_SCHEMA = 1
+
+
+# --- inputs and outputs ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EstimateInputs:
+    """What the stage works on.
+
+    Attributes:
+        trial: the labelled marker trajectories (metres, NaN = occluded).
+        marker_set: which segment each marker is on (its names must all be in the trial).
+        template: a skeleton whose segment names, tree and rough proportions the actor's
+            skeleton starts from (e.g. `mocap.human_template()`).
+    """
+
+    trial: MarkerTrial
+    marker_set: MarkerSet
+    template: Skeleton
+
+
+@dataclass(frozen=True, eq=False)
+class EstimateOutput:
+    """The actor: its skeleton (with landmarks) and its motion, every frame of the trial.
+
+    Attributes:
+        skeleton: the actor's skeleton; the template's segments and tree, landmarks for every
+            marker of the marker set.
+        motion: the actor's motion on it (pass one), every frame.
+        landmarks_m: (T, M, 3) fitted landmark positions [m], in `marker_names` order.
+        marker_names: the marker set's names.
+    """
+
+    skeleton: Skeleton
+    motion: Motion
+    landmarks_m: np.ndarray
+    marker_names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        arr = np.array(self.landmarks_m, dtype=float)
+        arr.setflags(write=False)
+        object.__setattr__(self, "landmarks_m", arr)
+        object.__setattr__(self, "marker_names", tuple(self.marker_names))
+
+    def joint_positions_m(self) -> np.ndarray:
+        """(T, J, 3) world position of every segment's joint [m]."""
+        return forward_kinematics(self.skeleton, self.motion).positions_m
+
+    def to_artifact(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Arrays for an npz (no object dtype) and a JSON-able document.
+
+        Arrays: the motion (`rate_hz`, `segment_names`, `root_position_m`, `joint_rotations`),
+        `joint_positions_m` (T, J, 3), `marker_names`, `landmarks_m` (T, M, 3). Document:
+        `{"schema", "skeleton": skeleton_to_dict(...)}`.
+        """
+        arrays = motion_to_arrays(self.motion)
+        arrays["joint_positions_m"] = self.joint_positions_m()
+        arrays["marker_names"] = (np.array(list(self.marker_names), dtype=str)
+                                  if self.marker_names else np.zeros(0, dtype="<U1"))
+        arrays["landmarks_m"] = np.asarray(self.landmarks_m)
+        doc = {"schema": _ARTIFACT_SCHEMA, "skeleton": skeleton_to_dict(self.skeleton)}
+        return arrays, doc
+
+    @classmethod
+    def from_artifact(cls, arrays: dict[str, np.ndarray], doc: dict[str, Any]) -> EstimateOutput:
+        """Inverse of `to_artifact` (joint positions are recomputed, not read)."""
+        if doc.get("schema") != _ARTIFACT_SCHEMA:
+            raise EstimateError(f"estimate artifact schema {doc.get('schema')!r}; this version "
+                                f"reads {_ARTIFACT_SCHEMA}")
+        return cls(skeleton=skeleton_from_dict(doc["skeleton"], "estimate artifact"),
+                   motion=motion_from_arrays(arrays),
+                   landmarks_m=arrays["landmarks_m"],
+                   marker_names=tuple(str(n) for n in arrays["marker_names"]))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, EstimateOutput):
+            return NotImplemented
+        a, b = self.motion, other.motion
+        return (self.skeleton == other.skeleton and self.marker_names == other.marker_names
+                and np.array_equal(self.landmarks_m, other.landmarks_m)
+                and a.rate_hz == b.rate_hz and a.segment_names == b.segment_names
+                and np.array_equal(a.root_position_m, b.root_position_m)
+                and np.array_equal(a.joint_rotations, b.joint_rotations))
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class EstimateReport:
+    """What the stage did and how well it fits (all lengths in metres, times in seconds).
+
+    Attributes:
+        status: overall outcome (the worse of the fit's and pass one's `Status` value).
+        fit: the skeleton fit's solver outcome: status, iterations, costs [m^2], frames.
+        pass_one: pass one's outcome: status, iterations per frame (mean, max), frame counts.
+        residuals: marker residuals of the final motion against the cleaned, observed (not
+            filled) samples: per marker (rms_m, max_m, samples) and per frame (rms_m, max_m
+            lists, NaN-free: frames without any sample get 0 and are counted), with the median
+            and 95th percentile of the per-frame RMS.
+        bone_lengths_m: each segment's bone length (joint to far end) [m].
+        joint_centres: per segment, how its joint centre was found (method, technique, detail,
+            fell_back).
+        fell_back: one sentence per thing that came from the template instead of the data.
+        preprocessing: spikes rejected, samples filled, samples still missing, per marker.
+        timings_s: time per step [s].
+        scale: the actor's overall size relative to the template (marker distances).
+        hinge_axes: per hinge segment, how its axis was found.
+    """
+
+    status: str
+    fit: dict[str, Any]
+    pass_one: dict[str, Any]
+    residuals: dict[str, Any]
+    bone_lengths_m: dict[str, float]
+    joint_centres: dict[str, dict[str, Any]]
+    fell_back: tuple[str, ...]
+    preprocessing: dict[str, Any]
+    timings_s: dict[str, float]
+    scale: float
+    hinge_axes: dict[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able dict (floats, ints, strings, bools, lists, dicts)."""
+        return _jsonable({
+            "status": self.status,
+            "fit": self.fit,
+            "pass_one": self.pass_one,
+            "residuals": self.residuals,
+            "bone_lengths_m": self.bone_lengths_m,
+            "joint_centres": self.joint_centres,
+            "fell_back": list(self.fell_back),
+            "preprocessing": self.preprocessing,
+            "timings_s": self.timings_s,
+            "scale": self.scale,
+            "hinge_axes": self.hinge_axes,
+        })
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return [_jsonable(v) for v in value.tolist()]
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        return float(value)
+    return value
+
+
+# --- checks ---------------------------------------------------------------------------------------
+
+def _check_inputs(inputs: EstimateInputs, config: EstimateConfig
+                  ) -> tuple[MarkerSet, MarkerTrial]:
+    if not isinstance(inputs, EstimateInputs):
+        raise EstimateError(f"estimate.run needs EstimateInputs; got {type(inputs).__name__}")
+    if not isinstance(config, EstimateConfig):
+        raise EstimateError(f"estimate.run needs an EstimateConfig; got {type(config).__name__}")
+    template = inputs.template
+    marker_set, trial = inputs.marker_set.fit_to_trial(inputs.trial)
+    unknown = sorted({m.segment for m in marker_set.markers} - set(template.segment_names))
+    if unknown:
+        raise EstimateError(
+            f"marker set {marker_set.name!r} puts markers on segments {unknown} that template "
+            f"{template.name!r} does not have; its segments: "
+            f"{format_choices(template.segment_names)}")
+    for h in config.hinge_joints:
+        if h not in template.segment_names:
+            raise EstimateError(
+                f"hinge_joints names {h!r}, not a segment of template {template.name!r}; "
+                f"segments: {format_choices(template.segment_names)}")
+        if template.segment(h).parent is None:
+            raise EstimateError(f"hinge_joints names the root {h!r}; the root moves freely")
+    if config.cutoff_hz is not None and not config.cutoff_hz < 0.5 * trial.rate_hz:
+        raise EstimateError(
+            f"cutoff_hz = {config.cutoff_hz} Hz must be below half the trial's rate "
+            f"({0.5 * trial.rate_hz} Hz)")
+    if trial.n_frames < config.min_fit_frames:
+        raise EstimateError(
+            f"{trial.source or 'the trial'} has {trial.n_frames} frames; the skeleton fit needs "
+            f"at least min_fit_frames = {config.min_fit_frames}")
+    return marker_set, trial
+
+
+def _template_offset(template: Skeleton, marker: str, segment: str, spec_offset: Any
+                     ) -> tuple[np.ndarray, str | None]:
+    """Initial landmark offset of a marker and a note when it is not the template's."""
+    for lm in template.landmarks:
+        if lm.marker == marker and lm.segment == segment:
+            return np.array(lm.offset_m), None
+    if spec_offset is not None:
+        return np.array(spec_offset, dtype=float), None
+    end = template.segment(segment).end_m
+    return 0.5 * end, (f"marker {marker!r}: template {template.name!r} has no landmark for it "
+                       f"on {segment!r}; started from the middle of the bone")
+
+
+# --- the actor's skeleton -------------------------------------------------------------------------
+
+def _main_child(template: Skeleton, name: str) -> str | None:
+    """The child whose joint is the template segment's far end (None for a leaf)."""
+    seg = template.segment(name)
+    kids = template.children(name)
+    if not kids:
+        return None
+    gaps = [float(np.linalg.norm(template.segment(k).offset_m - seg.end_m)) for k in kids]
+    best = int(np.argmin(gaps))
+    return kids[best] if gaps[best] < 1e-6 + 0.05 * float(np.linalg.norm(seg.end_m)) else None
+
+
+def _assemble(template: Skeleton, top: Topology, theta: np.ndarray, scale: float,
+              marker_set: MarkerSet, template_landmarks: dict[str, np.ndarray],
+              name: str) -> tuple[Skeleton, dict[str, float], list[str]]:
+    """The actor's skeleton from theta; template proportions for what the model lacks.
+
+    Returns the skeleton, each segment's scale against the template, and fallback notes.
+    """
+    notes: list[str] = []
+    active = {n: j for j, n in enumerate(top.segment_names)}
+    hinges = top.hinge_of()
+    offsets: dict[str, np.ndarray] = {}
+    for seg in template.segments:
+        j = active.get(seg.name)
+        if j is not None and j > 0:
+            offsets[seg.name] = theta[top.offset_slot(j): top.offset_slot(j) + 3].copy()
+    factors: dict[str, float] = {}
+    for seg in template.segments:  # parents first
+        child = _main_child(template, seg.name)
+        if child is not None and child in offsets and seg.name in active:
+            t_len = float(np.linalg.norm(template.segment(child).offset_m))
+            factors[seg.name] = float(np.linalg.norm(offsets[child])) / t_len if t_len > 0 \
+                else scale
+        elif seg.name in active or seg.parent is None:
+            factors[seg.name] = scale
+        else:
+            factors[seg.name] = factors[seg.parent]  # type: ignore[index]
+        if seg.parent is not None and seg.name not in offsets:
+            offsets[seg.name] = seg.offset_m * factors[seg.parent]
+            notes.append(f"segment {seg.name!r} carries no seen marker: its joint and length "
+                         "are the template's, scaled like its parent")
+    segments = []
+    for seg in template.segments:
+        f = factors[seg.name]
+        child = _main_child(template, seg.name)
+        end = offsets[child].copy() if child is not None else seg.end_m * f
+        j = active.get(seg.name)
+        joint, axis = seg.joint, seg.axis
+        if j is not None and hinges[j] >= 0:
+            h = hinges[j]
+            a = theta[top.axis_slot(h): top.axis_slot(h) + 3]
+            joint, axis = JointType.HINGE, a / np.linalg.norm(a)
+        elif seg.joint is JointType.HINGE and j is not None:
+            joint = JointType.BALL
+        segments.append(replace(
+            seg,
+            offset_m=np.zeros(3) if seg.parent is None else offsets[seg.name],
+            end_m=end,
+            joint=joint,
+            axis=axis,
+            radius_m=seg.radius_m * f,
+            capsule_m=None if seg.capsule_m is None else seg.capsule_m * f,
+            mass_kg=None if seg.mass_kg is None else seg.mass_kg * scale**3,
+        ))
+    model_markers = {m: i for i, m in enumerate(top.marker_names)}
+    landmarks = []
+    for spec in marker_set.markers:
+        i = model_markers.get(spec.name)
+        if i is not None:
+            off = theta[top.landmark_slot(i): top.landmark_slot(i) + 3]
+        else:
+            off = template_landmarks[spec.name] * factors[spec.segment]
+            notes.append(f"marker {spec.name!r} is never seen: its offset is the template's, "
+                         "scaled")
+        landmarks.append(Landmark(spec.name, spec.segment, off))
+    skeleton = Skeleton(name, tuple(segments), tuple(landmarks))
+    # Stand the rest pose on z = 0 (the lowest capsule point), for whoever simulates it.
+    joints = skeleton.rest_positions_m()
+    bottom = min(float((joints[k] + s.capsule_ends_m)[:, 2].min() - s.radius_m)
+                 for k, s in enumerate(skeleton.segments))
+    root = replace(skeleton.segments[0], offset_m=np.array([0.0, 0.0, -bottom]))
+    skeleton = skeleton.with_segments((root, *skeleton.segments[1:]))
+    return skeleton, factors, notes
+
+
+# --- report helpers -------------------------------------------------------------------------------
+
+def _residuals(landmarks_m: np.ndarray, observed_m: np.ndarray, names: tuple[str, ...]
+               ) -> dict[str, Any]:
+    err = np.linalg.norm(landmarks_m - observed_m, axis=2)  # NaN where not observed
+    seen = np.isfinite(err)
+    e0 = np.where(seen, err, 0.0)
+    n_frame = seen.sum(axis=1)
+    frame_rms = np.sqrt((e0**2).sum(axis=1) / np.maximum(n_frame, 1))
+    frame_max = e0.max(axis=1)
+    n_marker = seen.sum(axis=0)
+    marker_rms = np.sqrt((e0**2).sum(axis=0) / np.maximum(n_marker, 1))
+    has = n_frame > 0
+    return {
+        "per_marker": {n: {"rms_m": float(marker_rms[i]), "max_m": float(e0[:, i].max()),
+                           "samples": int(n_marker[i])} for i, n in enumerate(names)},
+        "per_frame_rms_m": frame_rms.tolist(),
+        "per_frame_max_m": frame_max.tolist(),
+        "frames_without_samples": int((~has).sum()),
+        "median_frame_rms_m": float(np.median(frame_rms[has])) if has.any() else 0.0,
+        "p95_frame_rms_m": float(np.percentile(frame_rms[has], 95)) if has.any() else 0.0,
+        "rms_m": float(np.sqrt((e0**2).sum() / max(int(seen.sum()), 1))),
+        "max_m": float(e0.max()) if e0.size else 0.0,
+    }
+
+
+def _worse(a: Status, b: Status) -> Status:
+    order = [Status.CONVERGED, Status.NO_IMPROVEMENT, Status.MAX_ITERATIONS]
+    return a if order.index(a) >= order.index(b) else b
+
+
+# --- the stage ------------------------------------------------------------------------------------
+
+def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput, EstimateReport]:
+    """Estimate the actor's skeleton and motion from a marker trial.
+
+    Args:
+        inputs: the trial, its marker set and the template skeleton.
+        config: the stage's settings.
+
+    Returns:
+        (output, report).
+
+    Raises:
+        MarkerSetError: marker set names missing from the trial (listing them and what the
+            trial has).
+        EstimateError: the input cannot be estimated (unknown segments, the root segment never
+            seen, too few frames, a bad hinge or filter setting).
+    """
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    marker_set, trial = _check_inputs(inputs, config)
+    template = inputs.template
+    names = marker_set.names
+
+    # 1. Pre-processing.
+    t0 = time.perf_counter()
+    cleaned = _gaps.clean(trial.positions_m, trial.rate_hz, max_gap_s=config.max_gap_s,
+                          spike_speed_m_per_s=config.spike_speed_m_per_s,
+                          cutoff_hz=config.cutoff_hz)
+    observed = np.where((cleaned.filled | cleaned.missing)[..., None], np.nan,
+                        cleaned.positions_m)
+    timings["preprocess"] = time.perf_counter() - t0
+    seen_any = ~cleaned.missing.all(axis=0)
+    never = [n for n, s in zip(names, seen_any, strict=True) if not s]
+    model_names = tuple(n for n, s in zip(names, seen_any, strict=True) if s)
+    model_specs = [marker_set[n] for n in model_names]
+    root_name = template.segment_names[0]
+    if not any(s.segment == root_name for s in model_specs):
+        raise EstimateError(
+            f"no marker on the root segment {root_name!r} is ever seen in "
+            f"{trial.source or 'the trial'}; the estimate needs the root's markers (marker set "
+            f"{marker_set.name!r} puts "
+            f"{[m.name for m in marker_set.markers if m.segment == root_name]} there)")
+    for h in config.hinge_joints:
+        below = {s.segment for s in model_specs}
+        if h not in below and not any(_descends(template, s, h) for s in below):
+            raise EstimateError(f"hinge_joints names {h!r}, which carries no seen marker on or "
+                                "below it; a hinge axis needs markers")
+    top = build_topology(template, model_names, [s.segment for s in model_specs],
+                         config.hinge_joints,
+                         RELAY if config.markerless_joints == "free" else TIED)
+    for h in config.hinge_joints:
+        if top.kinds[top.segment_names.index(h)] != HINGE:
+            raise EstimateError(f"hinge_joints names {h!r}, which cannot be a hinge here")
+    col = [names.index(n) for n in model_names]
+    markers = cleaned.positions_m[:, col]
+    spec_w = np.array([s.weight for s in model_specs])
+    weights = np.where(np.isfinite(markers).all(axis=2), spec_w, 0.0)
+    usable = ((weights > 0).mean(axis=1) >= _USABLE_FRAME_FRACTION).sum()
+    if usable < config.min_fit_frames:
+        raise EstimateError(
+            f"{trial.source or 'the trial'} has {int(usable)} frames with at least "
+            f"{_USABLE_FRAME_FRACTION:.0%} of its markers seen; the skeleton fit needs "
+            f"min_fit_frames = {config.min_fit_frames}")
+    tpl_landmarks: dict[str, np.ndarray] = {}
+    notes: list[str] = []
+    for spec in marker_set.markers:
+        off, note = _template_offset(template, spec.name, spec.segment, spec.offset_m)
+        tpl_landmarks[spec.name] = off
+        if note:
+            notes.append(note)
+
+    # 2. Initial guess.
+    t0 = time.perf_counter()
+    guess = _joint_centres.initial_guess(top, template,
+                                         np.array([tpl_landmarks[n] for n in model_names]),
+                                         markers)
+    start = _ik.chain_init(top, guess.theta, markers, weights)
+    timings["initial_guess"] = time.perf_counter() - t0
+
+    # 3. Skeleton fit on frames spanning the range of motion.
+    t0 = time.perf_counter()
+    frames = _fit.select_frames(top, start, weights, config.n_fit_frames, config.seed)
+    timings["frame_selection"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    warm = _ik.solve_poses(top, guess.theta, markers[frames], weights[frames],
+                           start.take(frames), huber_delta_m=config.huber_delta_m,
+                           max_iterations=config.ik_max_iterations,
+                           step_tolerance=config.ik_step_tolerance)
+    fit = _fit.fit_skeleton(top, markers[frames], weights[frames], guess.theta, warm.state,
+                            frames, huber_delta_m=config.huber_delta_m,
+                            prior_weight=config.prior_weight,
+                            symmetry_weight=config.symmetry_weight,
+                            max_iterations=config.fit_max_iterations,
+                            rel_tolerance=config.fit_rel_tolerance)
+    timings["fit"] = time.perf_counter() - t0
+    log.info("skeleton fit on %d frames: %s after %d iterations, cost %.4g -> %.4g m^2",
+             frames.size, fit.status.value, fit.iterations, fit.cost_initial, fit.cost_final)
+
+    # 4. Pass one on every frame.
+    t0 = time.perf_counter()
+    ik, _ = _ik.solve_trial(top, fit.theta, markers, weights,
+                            huber_delta_m=config.huber_delta_m,
+                            max_iterations=config.ik_max_iterations,
+                            step_tolerance=config.ik_step_tolerance)
+    timings["pass_one"] = time.perf_counter() - t0
+
+    # Outputs.
+    skeleton, _, assemble_notes = _assemble(template, top, fit.theta, guess.scale, marker_set,
+                                            tpl_landmarks, f"{template.name}_actor")
+    motion = state_to_motion(top, skeleton, ik.state, fit.theta, trial.rate_hz)
+    landmarks = landmark_positions(skeleton, motion)  # skeleton.landmarks == marker set order
+    output = EstimateOutput(skeleton, motion, landmarks, names)
+    timings["total"] = time.perf_counter() - t_start
+
+    joint_report = {}
+    fell_back = list(notes)
+    for seg_name, method in guess.joints.items():
+        joint_report[seg_name] = {"method": method.method, "technique": method.technique,
+                                  "detail": method.detail, "fell_back": method.fell_back,
+                                  "weak_directions": method.weak_directions,
+                                  "samples_used": method.samples_used}
+        if method.fell_back and seg_name != root_name:
+            fell_back.append(f"joint {seg_name!r}: {method.detail}")
+    for seg in template.segments:
+        if seg.name not in guess.joints:
+            joint_report[seg.name] = {"method": _joint_centres.TEMPLATE, "technique": "none",
+                                      "detail": "no seen marker on or below this segment",
+                                      "fell_back": True, "weak_directions": 3,
+                                      "samples_used": 0}
+    fell_back.extend(assemble_notes)
+    fell_back.extend(f"hinge {k!r}: {v}" for k, v in guess.hinge_axes.items()
+                     if "template" in v)
+    tied = [top.segment_names[j] for j in range(top.n_segments) if top.kinds[j] == TIED]
+    if tied:
+        fell_back.append(f"segments {tied} carry no markers: each turns exactly as its child "
+                         "does (the bend is shared evenly)")
+    relay = [top.segment_names[j] for j in range(top.n_segments) if top.kinds[j] == RELAY]
+    if relay:
+        fell_back.append(f"segments {relay} carry no markers: their rotations start from an "
+                         "even split of the bend with their child; only a tiny prior holds the "
+                         "part of it (the twist split) that no marker sees")
+    status = _worse(fit.status, ik.status)
+    report = EstimateReport(
+        status=status.value,
+        fit={"status": fit.status.value, "iterations": fit.iterations,
+             "cost_initial_m2": fit.cost_initial, "cost_final_m2": fit.cost_final,
+             "n_frames": int(frames.size), "frames": frames.tolist(),
+             "warm_start_iterations_mean": float(warm.iterations.mean())},
+        pass_one={"status": ik.status.value,
+                  "iterations_mean": float(ik.iterations.mean()),
+                  "iterations_max": int(ik.iterations.max()),
+                  "frames_converged": int(ik.converged.sum()),
+                  "frames_stalled": int(ik.stalled.sum()),
+                  "frames_at_max_iterations": int((~ik.converged & ~ik.stalled).sum()),
+                  "frames_per_s": float(trial.n_frames / max(timings["pass_one"], 1e-9))},
+        residuals=_residuals(landmarks, observed, names),
+        bone_lengths_m=skeleton.bone_lengths_m(),
+        joint_centres=joint_report,
+        fell_back=tuple(fell_back),
+        preprocessing={
+            "spikes_rejected": {n: int(v) for n, v in zip(names, cleaned.spikes.sum(axis=0),
+                                                          strict=True)},
+            "samples_filled": {n: int(v) for n, v in zip(names, cleaned.filled.sum(axis=0),
+                                                         strict=True)},
+            "samples_missing": {n: int(v) for n, v in zip(names, cleaned.missing.sum(axis=0),
+                                                          strict=True)},
+            "spikes_rejected_total": int(cleaned.spikes.sum()),
+            "samples_filled_total": int(cleaned.filled.sum()),
+            "markers_never_seen": never,
+            "low_pass_cutoff_hz": config.cutoff_hz,
+        },
+        timings_s=timings,
+        scale=guess.scale,
+        hinge_axes=dict(guess.hinge_axes),
+    )
+    return output, report
+
+
+def _descends(skeleton: Skeleton, segment: str, ancestor: str) -> bool:
+    name: str | None = segment
+    while name is not None:
+        if name == ancestor:
+            return True
+        name = skeleton.segment(name).parent
+    return False
+
