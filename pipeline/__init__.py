@@ -14,7 +14,7 @@ import os as _os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     _os.environ.setdefault(_var, "1")
 
-from pipeline.cache import cache_key  # noqa: E402, library_versions, resolve_cache_dir
+from pipeline.cache import cache_key, library_versions, resolve_cache_dir  # noqa: E402
 from pipeline.config import config_to_dict, load_config  # noqa: E402
 from pipeline.engine import (  # noqa: E402
     RunInput,
