@@ -18,7 +18,7 @@ import simulate
 from mocap import human_template
 from mocap.errors import RetargetError, format_choices
 from mocap.io.bvh import read_bvh
-from pipeline import export
+from pipeline import debug_images, export
 from pipeline.engine import RunInput, StageDef
 
 __all__ = ["DEFAULT_CHARACTER", "STAGES", "character_input", "load_character"]
@@ -56,6 +56,7 @@ STAGES: tuple[StageDef, ...] = (
         name="estimate", version=estimate.STAGE_VERSION, config_section="estimate",
         config_type=estimate.EstimateConfig, depends_on=("trial", "marker_set"),
         build_inputs=_estimate_inputs, run=estimate.run, output_type=estimate.EstimateOutput,
+        debug_images=debug_images.estimate_images,
     ),
     StageDef(
         name="export_actor", version=export.EXPORT_ACTOR_VERSION, config_section="export_actor",
@@ -66,11 +67,13 @@ STAGES: tuple[StageDef, ...] = (
         name="retarget", version=retarget.STAGE_VERSION, config_section="retarget",
         config_type=retarget.RetargetConfig, depends_on=("estimate", "trial", "character"),
         build_inputs=_retarget_inputs, run=retarget.run, output_type=retarget.RetargetOutput,
+        debug_images=debug_images.retarget_images,
     ),
     StageDef(
         name="simulate", version=simulate.STAGE_VERSION, config_section="simulate",
         config_type=simulate.SimulateConfig, depends_on=("retarget", "marker_set"),
         build_inputs=_simulate_inputs, run=simulate.run, output_type=simulate.SimulateOutput,
+        debug_images=debug_images.simulate_images,
     ),
     StageDef(
         name="export", version=export.EXPORT_VERSION, config_section="export",
