@@ -5,6 +5,7 @@ Unknowns: theta (bone offsets, hinge axes, landmark offsets; see `_model`) and t
 
     sum_t sum_m w_m rho(|r_tm|)                       robust (Huber) marker term
   + N/2 * prior_weight * |theta - theta_0|^2          gauge freedoms, weakly seen directions
+  + N/2 * WEAK_AXIS_WEIGHT * |U_j^T (o_j - o_j0)|^2    joint directions the motion did not fix
   + N/2 * symmetry_weight * sum_pairs (|o_l| - |o_r|)^2   left/right bone lengths
   + sum_t pose prior (tiny, as in pass one)
 
@@ -22,21 +23,19 @@ import numpy as np
 from scipy.linalg.blas import dsyrk
 
 from estimate._frames import so3_log
-from estimate._ik import (
-    POSE_PRIOR_M2_PER_RAD2,
-    Status,
-    apply_step,
-    pose_prior,
-    robust_weights,
-)
+from estimate._ik import Status, apply_step, pose_prior, prior_hessian, robust_weights
 from estimate._model import Evaluator, PoseState, Topology
 
 _LM_LAMBDA0 = 1e-3
-_LM_UP, _LM_DOWN = 10.0, 3.0
+_LM_DOWN = 3.0
 _LM_LAMBDA_MAX = 1e10
 _EPS_DIAG = 1e-12
 # Frames with at least this fraction of the model's markers seen are preferred for the fit.
 _GOOD_FRAME_VISIBLE_FRACTION = 0.9
+# Weight of the prior on a joint centre along the directions the motion did not pin down (see
+# `_joint_centres.SEEN_STD_M`), per fitted frame, relative to one marker coordinate: there the
+# template decides, as in the initial guess, however the soft tissue happens to pull.
+WEAK_AXIS_WEIGHT = 1.0
 
 
 @dataclass(frozen=True)
@@ -112,7 +111,8 @@ class _Problem:
 
     def __init__(self, top: Topology, markers_m: np.ndarray, weights: np.ndarray,
                  theta0: np.ndarray, pose_ref: PoseState, *, huber_delta_m: float,
-                 prior_weight: float, symmetry_weight: float) -> None:
+                 prior_weight: float, symmetry_weight: float,
+                 weak_axes: dict[int, np.ndarray] | None = None) -> None:
         self.top = top
         self.markers = markers_m
         self.weights = weights
@@ -124,6 +124,13 @@ class _Problem:
         self.sym_w = symmetry_weight * n
         self.pairs = symmetric_pairs(top)
         self.evaluator = Evaluator(top, "full_jac", n)
+        # Prior precision on theta: isotropic, plus the unseen directions of joint centres.
+        self.prior_h = np.full(top.n_theta, self.prior_w)
+        self.prior_h = np.diag(self.prior_h)
+        for j, axes in (weak_axes or {}).items():
+            if j > 0 and axes.size:
+                sl = slice(top.offset_slot(j), top.offset_slot(j) + 3)
+                self.prior_h[sl, sl] += WEAK_AXIS_WEIGHT * n * axes.T @ axes
 
     def _sym(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Symmetry residuals (K,) and their Jacobian (K, n_theta)."""
@@ -146,7 +153,7 @@ class _Problem:
         dtheta = theta - self.theta0
         sym_r, sym_j = self._sym(theta)
         cost = (float(data_cost.sum() + pcost.sum())
-                + 0.5 * self.prior_w * float(dtheta @ dtheta)
+                + 0.5 * float(dtheta @ self.prior_h @ dtheta)
                 + 0.5 * self.sym_w * float(sym_r @ sym_r))
         return {"r": r, "jp": jp, "jb": jb, "jl": jl, "roww": roww, "e": e, "cost": cost,
                 "dtheta": dtheta, "sym_r": sym_r, "sym_j": sym_j}
@@ -172,14 +179,14 @@ class _Problem:
         # Per-frame pose blocks.
         jpw_t = np.swapaxes(jpw, 1, 2)
         a = np.matmul(jpw_t, jp)
-        a += POSE_PRIOR_M2_PER_RAD2 * np.eye(npose)
+        a += prior_hessian(top)
         b = np.empty((n, npose, ns))
         b[:, :, :nbone] = np.matmul(jpw_t, jb)
         # Landmark columns: each marker's 3 rows times its own 3x3 landmark block.
         bl = np.matmul(jpw_t.reshape(n, npose, nm, 3).transpose(0, 2, 1, 3),
                        jl.reshape(n, nm, 3, 3))  # (N, M, P, 3)
         b[:, :, nbone:] = bl.transpose(0, 2, 1, 3).reshape(n, npose, 3 * nm)
-        gp = np.matmul(jpw_t, r[:, :, None])[:, :, 0] + POSE_PRIOR_M2_PER_RAD2 * ev["e"]
+        gp = np.matmul(jpw_t, r[:, :, None])[:, :, 0] + ev["e"]
         # Shared block.
         c = np.zeros((ns, ns))
         c[:nbone, :nbone] = jbw.reshape(-1, nbone).T @ jb.reshape(-1, nbone)
@@ -194,8 +201,8 @@ class _Problem:
         r_m = r.reshape(n, nm, 3).transpose(1, 0, 2).reshape(nm, 3 * n, 1)
         gs = np.concatenate([jbw.reshape(-1, nbone).T @ r.reshape(-1),
                              np.matmul(np.swapaxes(jlw_m, 1, 2), r_m).reshape(-1)])
-        c += self.prior_w * np.eye(ns)
-        gs += self.prior_w * ev["dtheta"]
+        c += self.prior_h
+        gs += self.prior_h @ ev["dtheta"]
         sym_j, sym_r = ev["sym_j"], ev["sym_r"]
         assert isinstance(sym_j, np.ndarray) and isinstance(sym_r, np.ndarray)
         c += self.sym_w * sym_j.T @ sym_j
@@ -220,7 +227,8 @@ class _Problem:
 def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
                  theta0: np.ndarray, init: PoseState, frames: np.ndarray, *,
                  huber_delta_m: float, prior_weight: float, symmetry_weight: float,
-                 max_iterations: int, rel_tolerance: float) -> FitResult:
+                 max_iterations: int, rel_tolerance: float,
+                 weak_axes: dict[int, np.ndarray] | None = None) -> FitResult:
     """Levenberg-Marquardt over theta and the poses of `frames` (see the module docstring).
 
     Args:
@@ -229,9 +237,12 @@ def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
         theta0: the initial guess (also the prior's centre).
         init: starting poses of the fit frames (also the pose prior's anchor).
         frames: (N,) the fit frames' indices in the trial (kept in the result).
+        weak_axes: per model segment, directions of its joint centre the motion did not pin
+            down (unit rows in the parent frame); the template holds them.
     """
     prob = _Problem(top, markers_m, weights, theta0, init, huber_delta_m=huber_delta_m,
-                    prior_weight=prior_weight, symmetry_weight=symmetry_weight)
+                    prior_weight=prior_weight, symmetry_weight=symmetry_weight,
+                    weak_axes=weak_axes)
     theta = theta0.copy()
     state = init.copy()
     ev = prob.evaluate(theta, state)
@@ -239,6 +250,7 @@ def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
     cost0 = cost
     costs = []
     lam = _LM_LAMBDA0
+    nu = 2.0
     status = Status.MAX_ITERATIONS
     iterations = 0
     for _ in range(max_iterations):
@@ -251,13 +263,17 @@ def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
         if cost_t <= cost:
             decrease = cost - cost_t
             theta, state, ev, cost = theta_t, state_t, ev_t, cost_t
+            # Nielsen's update needs the predicted decrease; the cheaper ratio test below
+            # shrinks the damping fast while steps keep paying off.
             lam = max(lam / _LM_DOWN, 1e-12)
+            nu = 2.0
             costs.append(cost)
             if decrease <= rel_tolerance * cost:
                 status = Status.CONVERGED
                 break
         else:
-            lam *= _LM_UP
+            lam *= nu
+            nu *= 2.0
             costs.append(cost)
             if lam > _LM_LAMBDA_MAX:
                 status = Status.NO_IMPROVEMENT

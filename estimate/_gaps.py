@@ -41,13 +41,13 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def reject_spikes(positions_m: np.ndarray, rate_hz: float, spike_speed_m_per_s: float,
                   max_spike_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """Remove samples that a marker could not have reached from its last accepted sample.
+    """Remove short excursions that a marker could not have made.
 
-    A sample is a spike when its distance from the last accepted sample of the same marker
-    exceeds `spike_speed_m_per_s` times the time between them. When more than
-    `max_spike_frames` samples in a row would be rejected, the marker has moved for good (e.g.
-    a relabeling): those samples are kept and tracking restarts from them, so only short
-    excursions are removed (the robust loss of the fits deals with persistent mislabels).
+    A step between two consecutive samples of a marker is a jump when the marker would have
+    moved faster than `spike_speed_m_per_s`. A run of samples entered by a jump and left by a
+    jump, at most `max_spike_frames` long, whose neighbours before and after are consistent with
+    each other (reachable at that speed), is a spike. A jump without a jump back in time is a
+    lasting move (e.g. a relabeling): kept, the robust loss of the fits deals with it.
 
     Returns:
         (positions with spikes set to NaN, (T, M) bool spike mask).
@@ -58,31 +58,28 @@ def reject_spikes(positions_m: np.ndarray, rate_hz: float, spike_speed_m_per_s: 
     dt = 1.0 / rate_hz
     for m in range(n_markers):
         valid = np.flatnonzero(np.isfinite(pos[:, m]).all(axis=1))
-        if valid.size < 2:
+        if valid.size < 3:
             continue
         x = pos[valid, m]
         speeds = np.linalg.norm(np.diff(x, axis=0), axis=1) / (np.diff(valid) * dt)
-        jumps = np.flatnonzero(speeds > spike_speed_m_per_s)
-        if jumps.size == 0:
-            continue
-        # Sequential tracking from the first jump on (rare: only markers that jump at all).
-        ref = int(jumps[0])
-        pending: list[int] = []
-        for k in range(ref + 1, valid.size):
-            step = float(np.linalg.norm(x[k] - x[ref]))
-            if step <= spike_speed_m_per_s * dt * (valid[k] - valid[ref]):
-                for p in pending:
-                    spikes[valid[p], m] = True
-                pending = []
-                ref = k
+        jumps = np.flatnonzero(speeds > spike_speed_m_per_s)  # step k: sample k -> k + 1
+        i = 0
+        while i < jumps.size:
+            k = int(jumps[i])
+            exit_step = None
+            for j in jumps[i + 1:]:
+                j = int(j)
+                if valid[j] - valid[k] > max_spike_frames:
+                    break
+                reach = spike_speed_m_per_s * dt * (valid[j + 1] - valid[k])
+                if np.linalg.norm(x[j + 1] - x[k]) <= reach:
+                    exit_step = j
+                    break
+            if exit_step is None:
+                i += 1
                 continue
-            pending.append(k)
-            if valid[k] - valid[ref] > max_spike_frames:
-                # A lasting move, not a spike: keep the pending run, continue from its end.
-                pending = []
-                ref = k
-        for p in pending:
-            spikes[valid[p], m] = True
+            spikes[valid[k + 1: exit_step + 1], m] = True
+            i = int(np.searchsorted(jumps, exit_step, side="right"))
     pos[spikes] = np.nan
     return pos, spikes
 

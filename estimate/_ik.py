@@ -27,21 +27,26 @@ from estimate._frames import (
     so3_exp,
     so3_log,
 )
-from estimate._model import HINGE, MARKERLESS, Evaluator, PoseState, Topology
+from estimate._model import HINGE, MARKERLESS, RELAY, Evaluator, PoseState, Topology
 
 # Weight of the prior toward the initial guess [m^2 per rad^2]: one radian away from the guess
 # costs as much as a 3 mm marker residual. Far below what any seen marker says (a marker 10 cm
 # from a joint weighs 1e-2 m^2 per rad^2 per coordinate).
 POSE_PRIOR_M2_PER_RAD2 = 1e-5
+# Weight pulling a segment without markers (lumbar, neck) toward its child's rotation
+# [m^2 per rad^2]: the twist split between the two, which no marker sees, stays even; a bend the
+# markers need (the thorax shifting on the pelvis) costs next to nothing (a thorax marker 0.2 m
+# from its joint weighs 4e-2 m^2 per rad^2).
+SPLIT_PRIOR_M2_PER_RAD2 = 1e-4
 # Frames are solved in chunks of this many (memory stays bounded; the mapped function is
 # built once per chunk size).
-CHUNK_FRAMES = 256
+CHUNK_FRAMES = 128
 _LM_LAMBDA0 = 1e-4
 _LM_LAMBDA_MAX = 1e8
 _EPS_DIAG = 1e-12
 # A frame has converged when a step lowers its cost by less than this fraction: its RMS marker
 # residual then changes by well under 0.1 mm.
-COST_REL_TOLERANCE = 1e-5
+COST_REL_TOLERANCE = 1e-3
 
 
 class Status(enum.Enum):
@@ -110,19 +115,52 @@ def apply_step(top: Topology, state: PoseState, step: np.ndarray) -> PoseState:
                      state.angles_rad + step[:, 3 + 3 * nb:])
 
 
+def _relay_pairs(top: Topology) -> list[tuple[int, int]]:
+    """(block of a RELAY segment, block of its only active child)."""
+    blocks = top.block_of()
+    pairs = []
+    for j, kind in enumerate(top.kinds):
+        if kind == RELAY:
+            child = next(c for c in range(top.n_segments) if top.parents[c] == j)
+            pairs.append((blocks[j], blocks[child]))
+    return pairs
+
+
 def pose_prior(top: Topology, state: PoseState, ref: PoseState
                ) -> tuple[np.ndarray, np.ndarray]:
-    """Prior residual e (T, n_pose) toward ref (zero for the root position), cost (T,).
+    """Gradient (T, n_pose) and cost (T,) [m^2] of the tiny per-frame pose priors.
 
-    Its Jacobian with respect to the pose increment is taken as the identity (exact at e = 0;
-    the prior is tiny, so the approximation only affects how fast unseen twists settle).
+    Two terms: every rotation block and hinge angle toward `ref` (`POSE_PRIOR_M2_PER_RAD2`),
+    and every RELAY segment toward its child's rotation (`SPLIT_PRIOR_M2_PER_RAD2`: a bend
+    shared evenly unless the markers say otherwise). The residuals' Jacobians with respect to
+    the pose increments are taken at zero residual (+-identity), which `prior_hessian` holds.
     """
     nb = top.n_blocks
     e = np.zeros((state.n_frames, top.n_pose))
     rel = np.einsum("tbji,tbjk->tbik", ref.rotations, state.rotations)
     e[:, 3: 3 + 3 * nb] = so3_log(rel).reshape(-1, 3 * nb)
     e[:, 3 + 3 * nb:] = state.angles_rad - ref.angles_rad
-    return e, 0.5 * POSE_PRIOR_M2_PER_RAD2 * np.sum(e**2, axis=1)
+    grad = POSE_PRIOR_M2_PER_RAD2 * e
+    cost = 0.5 * POSE_PRIOR_M2_PER_RAD2 * np.sum(e**2, axis=1)
+    for bj, bk in _relay_pairs(top):
+        es = so3_log(np.einsum("tji,tjk->tik", state.rotations[:, bj], state.rotations[:, bk]))
+        grad[:, 3 + 3 * bj: 6 + 3 * bj] -= SPLIT_PRIOR_M2_PER_RAD2 * es
+        grad[:, 3 + 3 * bk: 6 + 3 * bk] += SPLIT_PRIOR_M2_PER_RAD2 * es
+        cost += 0.5 * SPLIT_PRIOR_M2_PER_RAD2 * np.sum(es**2, axis=1)
+    return grad, cost
+
+
+def prior_hessian(top: Topology) -> np.ndarray:
+    """(n_pose, n_pose) Gauss-Newton Hessian of `pose_prior` (the same for every frame)."""
+    h = POSE_PRIOR_M2_PER_RAD2 * np.eye(top.n_pose)
+    eye = np.eye(3)
+    for bj, bk in _relay_pairs(top):
+        sj, sk = slice(3 + 3 * bj, 6 + 3 * bj), slice(3 + 3 * bk, 6 + 3 * bk)
+        h[sj, sj] += SPLIT_PRIOR_M2_PER_RAD2 * eye
+        h[sk, sk] += SPLIT_PRIOR_M2_PER_RAD2 * eye
+        h[sj, sk] -= SPLIT_PRIOR_M2_PER_RAD2 * eye
+        h[sk, sj] -= SPLIT_PRIOR_M2_PER_RAD2 * eye
+    return h
 
 
 # --- the closed-form start ----------------------------------------------------------------------
@@ -231,14 +269,15 @@ def chain_init(top: Topology, theta: np.ndarray, markers_m: np.ndarray,
         idx = seg_markers[j]
         kids = [k for k in children[j] if top.kinds[k] not in MARKERLESS] \
             if len(idx) < 3 else []
-        ref = np.concatenate([lms[idx]] + [off[k][None, :] for k in kids]).reshape(-1, 3)
-        pts = np.concatenate([obs[:, idx]] + [own_p[:, k, None, :] for k in kids], axis=1)
-        w = np.concatenate([vis[:, idx]] + [own_ok[:, k, None].astype(float) for k in kids],
+        ref_b = np.concatenate([lms[idx]] + [off[k][None, :] for k in kids]).reshape(-1, 3)
+        pts_b = np.concatenate([obs[:, idx]] + [own_p[:, k, None, :] for k in kids], axis=1)
+        w_b = np.concatenate([vis[:, idx]] + [own_ok[:, k, None].astype(float) for k in kids],
                            axis=1)
         rel = np.tile(np.eye(3), (n, 1, 1))
         ok = np.zeros(n, dtype=bool)
-        if ref.shape[0] >= 2:
-            rot, _, ok = kabsch(ref, pts - world_p[:, j, None, :], w, with_translation=False)
+        if ref_b.shape[0] >= 2:
+            rot, _, ok = kabsch(ref_b, pts_b - world_p[:, j, None, :], w_b,
+                                with_translation=False)
             rel = np.einsum("tji,tjk->tik", world_r[:, p], rot)
         # Where the joint-pinned fit fails, the segment's own pose may still hold.
         alt = ~ok & own_ok[:, j]
@@ -246,12 +285,12 @@ def chain_init(top: Topology, theta: np.ndarray, markers_m: np.ndarray,
         ok |= alt
         rel = _fill(rel, ok)
         # One seen point: the smallest turn from the guess that points at it.
-        one = ~ok & ((w > 0).sum(axis=1) >= 1)
+        one = ~ok & ((w_b > 0).sum(axis=1) >= 1)
         if one.any():
-            first = np.argmax(w > 0, axis=1)[one]
+            first = np.argmax(w_b > 0, axis=1)[one]
             guess = world_r[one, p] @ rel[one]
-            target = pts[one, first] - world_p[one, j]
-            pred = np.einsum("tij,tj->ti", guess, ref[first])
+            target = pts_b[one, first] - world_p[one, j]
+            pred = np.einsum("tij,tj->ti", guess, ref_b[first])
             good = (np.linalg.norm(pred, axis=1) > 1e-6) & (
                 np.linalg.norm(target, axis=1) > 1e-6)
             fix = min_rotation(pred[good], target[good]) @ guess[good]
@@ -291,84 +330,103 @@ def _rest_landmarks(top: Topology, theta: np.ndarray) -> np.ndarray:
 # --- Levenberg-Marquardt over many frames ---------------------------------------------------------
 
 class _Evaluators:
-    """pose_jac evaluators for a ladder of frame counts (256, 128, ..., 1), made on demand:
-    the frames still iterating are packed into the smallest one that holds them."""
+    """Evaluators of one function for a ladder of frame counts (256, 192, 128, 96, ..., 1),
+    made on demand: the frames still iterating are packed into the smallest one that holds
+    them (padding wastes at most a third)."""
 
-    def __init__(self, top: Topology, largest: int) -> None:
+    def __init__(self, top: Topology, largest: int, which: str = "pose_jac") -> None:
         self.top = top
-        self.sizes = [largest]
-        while self.sizes[-1] > 1:
-            self.sizes.append(max(1, self.sizes[-1] // 2))
+        self.which = which
+        sizes = {largest}
+        s = largest
+        while s > 1:
+            sizes.update({s, max(1, (3 * s) // 4)})
+            s //= 2
+        sizes.add(1)
+        self.sizes = sorted(sizes, reverse=True)
         self._made: dict[int, Evaluator] = {}
 
     def __call__(self, state: PoseState, theta: np.ndarray, markers_m: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
+                 ) -> list[np.ndarray]:
         n = state.n_frames
         size = min(s for s in self.sizes if s >= n)
         if size not in self._made:
-            self._made[size] = Evaluator(self.top, "pose_jac", size)
+            self._made[size] = Evaluator(self.top, self.which, size)
         if size != n:
             pad = np.concatenate([np.arange(n), np.zeros(size - n, dtype=int)])
             state, markers_m = state.take(pad), markers_m[pad]
-        r, jac = self._made[size](state, theta, markers_m)
-        return r[:n], jac[:n]
+        return [out[:n] for out in self._made[size](state, theta, markers_m)]
 
 
 def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
                  init: PoseState, delta_m: float, max_iterations: int, tol: float,
                  evaluate: _Evaluators) -> tuple[PoseState, np.ndarray, np.ndarray, np.ndarray,
                                                  np.ndarray]:
+    """Levenberg-Marquardt on the frames of one chunk; finished frames leave the batch."""
     n = init.n_frames
     state = init.copy()
-    r, jac = evaluate(state, theta, markers_m)
-    cost, roww = robust_weights(r, weights, delta_m)
-    e, prior_cost = pose_prior(top, state, init)
+    iterations = np.zeros(n, dtype=int)
+    converged = np.zeros(n, dtype=bool)
+    stalled = np.zeros(n, dtype=bool)
+    cost_out = np.zeros(n)
+    h_prior = prior_hessian(top)
+    diag_idx = np.arange(top.n_pose)
+    # Working arrays of the frames still iterating (compact).
+    idx = np.arange(n)
+    cur, ref, mk, wt = init.copy(), init, markers_m, weights
+    r, jac = evaluate(cur, theta, mk)
+    cost, roww = robust_weights(r, wt, delta_m)
+    e, prior_cost = pose_prior(top, cur, ref)
     cost = cost + prior_cost
     lam = np.full(n, _LM_LAMBDA0)
     nu = np.full(n, 2.0)
-    active = np.ones(n, dtype=bool)
-    converged = np.zeros(n, dtype=bool)
-    stalled = np.zeros(n, dtype=bool)
-    iterations = np.zeros(n, dtype=int)
-    eye = np.eye(top.n_pose)
     for _ in range(max_iterations):
-        act = np.flatnonzero(active)
-        j_a = jac[act]
-        jw = j_a * roww[act, :, None]
-        h = np.matmul(np.swapaxes(jw, 1, 2), j_a)
-        g = np.einsum("tri,tr->ti", jw, r[act]) + POSE_PRIOR_M2_PER_RAD2 * e[act]
-        h += POSE_PRIOR_M2_PER_RAD2 * eye
-        diag = np.diagonal(h, axis1=1, axis2=2)
-        damped = h + (lam[act, None] * diag + _EPS_DIAG)[:, :, None] * eye
+        jwt = np.swapaxes(jac * roww[:, :, None], 1, 2)
+        h = np.matmul(jwt, jac) + h_prior
+        g = np.matmul(jwt, r[:, :, None])[:, :, 0] + e
+        damped = h.copy()
+        damped[:, diag_idx, diag_idx] += lam[:, None] * h[:, diag_idx, diag_idx] + _EPS_DIAG
         step = -np.linalg.solve(damped, g[:, :, None])[:, :, 0]
         # Decrease the quadratic model predicts: -(g.d + d.H.d / 2).
-        predicted = -(np.einsum("ti,ti->t", g, step)
-                      + 0.5 * np.einsum("ti,tij,tj->t", step, h, step))
-        ref = init.take(act)
-        trial = apply_step(top, state.take(act), step)
-        r_t, jac_t = evaluate(trial, theta, markers_m[act])
-        cost_t, roww_t = robust_weights(r_t, weights[act], delta_m)
+        predicted = -np.sum(step * (g + 0.5 * np.matmul(h, step[:, :, None])[:, :, 0]), axis=1)
+        trial = apply_step(top, cur, step)
+        r_t, jac_t = evaluate(trial, theta, mk)
+        cost_t, roww_t = robust_weights(r_t, wt, delta_m)
         e_t, prior_t = pose_prior(top, trial, ref)
         cost_t = cost_t + prior_t
-        iterations[act] += 1
-        ok = cost_t <= cost[act]
-        small = (np.abs(step).max(axis=1) < tol) | (
-            ok & (cost[act] - cost_t <= COST_REL_TOLERANCE * cost[act]))
-        acc = act[ok]
-        state.put(acc, trial.take(np.flatnonzero(ok)))
-        r[acc], jac[acc], roww[acc], e[acc] = r_t[ok], jac_t[ok], roww_t[ok], e_t[ok]
+        iterations[idx] += 1
+        ok = cost_t <= cost
+        small = (np.abs(step).max(axis=1) < tol) | (ok & (cost - cost_t <= COST_REL_TOLERANCE
+                                                          * cost))
+        if ok.all():
+            cur, r, jac, roww, e = trial, r_t, jac_t, roww_t, e_t
+        else:
+            sel = np.flatnonzero(ok)
+            cur.put(sel, trial.take(sel))
+            r[sel], jac[sel], roww[sel], e[sel] = r_t[sel], jac_t[sel], roww_t[sel], e_t[sel]
         # Nielsen's damping update from the gain ratio (actual over predicted decrease).
-        gain = (cost[act] - cost_t) / np.maximum(predicted, 1e-300)
-        cost[acc] = cost_t[ok]
+        gain = (cost - cost_t) / np.maximum(predicted, 1e-300)
+        cost = np.where(ok, cost_t, cost)
         shrink = np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.clip(gain, 0.0, 1.0) - 1.0) ** 3)
-        lam[act] = np.where(ok, np.maximum(lam[act] * shrink, 1e-12), lam[act] * nu[act])
-        nu[act] = np.where(ok, 2.0, nu[act] * 2.0)
-        converged[act[small]] = True
-        stalled[act[~small & (lam[act] > _LM_LAMBDA_MAX)]] = True
-        active &= ~(converged | stalled)
-        if not active.any():
-            break
-    return state, iterations, converged, stalled, cost
+        lam = np.where(ok, np.maximum(lam * shrink, 1e-12), lam * nu)
+        nu = np.where(ok, 2.0, nu * 2.0)
+        stuck = ~small & (lam > _LM_LAMBDA_MAX)
+        converged[idx[small]] = True
+        stalled[idx[stuck]] = True
+        done = small | stuck
+        if done.any():
+            fin = np.flatnonzero(done)
+            state.put(idx[fin], cur.take(fin))
+            cost_out[idx[fin]] = cost[fin]
+            keep = np.flatnonzero(~done)
+            if keep.size == 0:
+                return state, iterations, converged, stalled, cost_out
+            idx, cur, ref = idx[keep], cur.take(keep), ref.take(keep)
+            mk, wt, r, jac, roww, e = mk[keep], wt[keep], r[keep], jac[keep], roww[keep], e[keep]
+            cost, lam, nu = cost[keep], lam[keep], nu[keep]
+    state.put(idx, cur)
+    cost_out[idx] = cost
+    return state, iterations, converged, stalled, cost_out
 
 
 def solve_poses(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
@@ -417,6 +475,7 @@ def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
     n = markers_m.shape[0]
     guess = chain_init(top, theta, markers_m, weights)
     evaluate = _Evaluators(top, min(CHUNK_FRAMES, n))
+    residual = _Evaluators(top, min(CHUNK_FRAMES, n), "residual")
     out = guess.copy()
     iters = np.zeros(n, dtype=int)
     conv = np.zeros(n, dtype=bool)
@@ -440,10 +499,10 @@ def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
             warm.root_m = init.root_m.copy()
             b0 = top.block_of()[0]
             warm.rotations[:, b0] = init.rotations[:, b0]
-            c_guess = _robust_cost(top, theta, markers_m[frames], weights[frames], init,
-                                   huber_delta_m, evaluate)
-            c_warm = _robust_cost(top, theta, markers_m[frames], weights[frames], warm,
-                                  huber_delta_m, evaluate)
+            c_guess = _robust_cost(theta, markers_m[frames], weights[frames], init,
+                                   huber_delta_m, residual)
+            c_warm = _robust_cost(theta, markers_m[frames], weights[frames], warm,
+                                  huber_delta_m, residual)
             better = c_warm < c_guess
             init.put(np.flatnonzero(better), warm.take(np.flatnonzero(better)))
         for start in range(0, frames.size, CHUNK_FRAMES):
@@ -457,13 +516,13 @@ def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
     return IKResult(out, iters, conv, stall, cost), guess
 
 
-def _robust_cost(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
-                 state: PoseState, delta_m: float, evaluate: _Evaluators) -> np.ndarray:
+def _robust_cost(theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
+                 state: PoseState, delta_m: float, residual: _Evaluators) -> np.ndarray:
     """Robust marker cost per frame of `state` [m^2]."""
     costs = np.empty(state.n_frames)
-    size = evaluate.sizes[0]
+    size = residual.sizes[0]
     for start in range(0, state.n_frames, size):
         idx = np.arange(start, min(start + size, state.n_frames))
-        r, _ = evaluate(state.take(idx), theta, markers_m[idx])
+        (r,) = residual(state.take(idx), theta, markers_m[idx])
         costs[idx] = robust_weights(r, weights[idx], delta_m)[0]
     return costs

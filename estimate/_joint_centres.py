@@ -11,11 +11,17 @@ down the tree in the frame of the nearest ancestor that has a frame:
   in the ancestor's frame: linear least squares);
 - SARA for the axis of a segment fitted as a hinge (an axis fixed in both frames).
 
-Where the range of motion does not fix a centre in some direction (a knee that only flexes
-fixes nothing along its axis; a clavicle barely moves), that direction comes from the template
-scaled to the actor; with two or three such directions the joint falls back to the template.
-Segments without markers between two with markers (lumbar, neck) get the functional centre of
-the pair, split evenly at template proportions (see `_model` for why they turn together).
+Where the range of motion does not pin a centre down in some direction to `SEEN_STD_M` (a knee
+that mostly flexes says little about its place along the flexion axis; a clavicle barely
+moves; a wrist seen by one finger marker), that direction comes from the template, scaled to
+the actor and anchored on the ancestor's nearest markers; with two or three such directions
+the joint falls back to the template entirely. Those directions are returned, and the skeleton
+fit keeps holding them at the template (`_fit.WEAK_AXIS_WEIGHT`). A hinge's centre along its
+own axis is only a convention: the template places it. Segments without markers between two
+with markers (lumbar, neck) get the functional centre of the pair, split evenly at template
+proportions. The fits are robust (Cauchy-reweighted) against mislabeled samples, and the frames
+of segments with mirror-symmetric template layouts (pelvis, thorax, head) are turned so that
+their XZ plane is the actor's mid-sagittal plane.
 """
 
 from __future__ import annotations
@@ -28,21 +34,21 @@ from estimate._frames import hinge_angle_rad, kabsch, so3_exp
 from estimate._model import HINGE, MARKERLESS, Topology
 from mocap.skeleton import Skeleton
 
-# A sphere fit sees a direction of the centre when the markers' positions spread at least
-# this much along it [m] (standard deviation). Along the line from the centre to a marker the
-# spread is only the arc's sagitta, so a small range of motion (a clavicle, a wrist seen by
-# one finger marker) leaves that direction to noise and soft tissue, which are ~5 mm.
-MIN_SPREAD_M = 0.01
-# SCoRE sees a direction when the motion turns about the others by at least this much
-# (standard deviation of the relative rotation [rad], ~5 deg).
-MIN_ROTATION_STD_RAD = 0.08
-# SCoRE's ridge toward the template, as a fraction of the information at that threshold: weak
-# directions stay at the template, well-seen ones move by a negligible fraction.
+# A direction of a joint centre counts as seen by the motion when the data pin the centre
+# along it to this standard deviation [m] or better; in the other directions the template
+# (scaled to the actor, anchored on nearby markers) decides, here and in the skeleton fit.
+SEEN_STD_M = 0.01
+# The marker error the fits expect [m] (soft tissue, a few millimetres, dominates the noise)...
+ASSUMED_MARKER_ERROR_M = 0.005
+# ...and how long it stays correlated [s]: one independent error sample per this much time.
+ERROR_CORRELATION_S = 1.0
+# SCoRE's ridge toward the template, as a fraction of the information at the threshold above:
+# weak directions stay at the template, well-seen ones move by a negligible fraction.
 _RIDGE_FRACTION = 0.1
-# Frames whose residual exceeds this many times the median (and 1 cm) are dropped in the
-# second pass of each least-squares fit (mislabeled markers, swaps).
-_OUTLIER_FACTOR = 3.0
-_OUTLIER_FLOOR_M = 0.01
+# The functional fits are reweighted (Cauchy) this many times, with this scale [m]: a sample
+# 1 cm off weighs half, a swapped marker 10 cm off weighs 1 %.
+_ROBUST_ITERATIONS = 6
+_ROBUST_SCALE_M = 0.01
 # Scale of the Cauchy weights of the robust cluster fit [m]: a marker this far from its place
 # in the rigid layout weighs half.
 _CLUSTER_SCALE_M = 0.01
@@ -66,6 +72,8 @@ class JointMethod:
         weak_directions: directions of the centre the motion did not pin down better than
             the template prior (0-3).
         samples_used: marker samples (sphere) or capture frames (SCoRE) the fit used.
+        weak_axes: the unseen directions themselves (unit vectors in the frame of the nearest
+            ancestor with markers, at rest parallel to the parent's).
     """
 
     method: str
@@ -73,6 +81,7 @@ class JointMethod:
     detail: str
     weak_directions: int = 3
     samples_used: int = 0
+    weak_axes: tuple[tuple[float, ...], ...] = ()
 
     @property
     def fell_back(self) -> bool:
@@ -82,12 +91,14 @@ class JointMethod:
 @dataclass(frozen=True)
 class InitialGuess:
     """theta (see `_model`), the overall scale of the actor against the template, how each
-    joint was found, and hinge axis notes."""
+    joint was found, hinge axis notes, and per model segment the directions of its joint
+    centre that the motion did not pin down (unit rows in the parent frame at rest)."""
 
     theta: np.ndarray
     scale: float
     joints: dict[str, JointMethod]
     hinge_axes: dict[str, str]
+    weak_axes: dict[int, np.ndarray]
 
 
 @dataclass
@@ -99,102 +110,123 @@ class _Frame:
 
 # --- least-squares building blocks --------------------------------------------------------------
 
-def sphere_centre(points_m: np.ndarray, valid: np.ndarray, prior_m: np.ndarray
-                  ) -> tuple[np.ndarray, int, int]:
+def sphere_centre(points_m: np.ndarray, valid: np.ndarray, prior_m: np.ndarray,
+                  frames_per_sample: float = 1.0, fixed_axes: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, int]:
     """Centre of the spheres that each of K markers moves on, in a parent frame.
 
     Each sample gives 2 x.c + d_k = |x|^2 (d_k per marker), linear in the centre c. In the
-    eigenbasis of the normal equations the directions decouple: the ones the markers spread
-    along by `MIN_SPREAD_M` or more come from the data, the others from the template prior.
+    eigenbasis of the normal equations the directions decouple: along each, the centre's
+    standard deviation is 2 r e sqrt(f / lambda) (r the markers' distance from the centre, e
+    `ASSUMED_MARKER_ERROR_M`, f `frames_per_sample`, lambda the eigenvalue). Directions pinned
+    to `SEEN_STD_M` come from the data, the others from the template prior.
 
     Args:
         points_m: (T, K, 3) marker positions in the parent frame [m].
         valid: (T, K) bool, usable samples.
         prior_m: (3,) the template's centre [m].
+        frames_per_sample: frames per independent error sample.
+        fixed_axes: (k, 3) orthonormal directions to take from the prior whatever the data say
+            (a hinge's axis, along which its centre is only a convention); the others then all
+            come from the data.
 
     Returns:
-        centre (3,) [m], number of directions left to the prior (0-3), samples used.
+        centre (3,) [m], the unseen directions (k, 3) (unit rows, k = 0..3), samples used.
     """
     prior_m = np.asarray(prior_m, dtype=float)
-    keep = valid.copy()
     centre = prior_m.copy()
-    n_weak = 3
-    for pass_ in range(2):
+    weak = np.eye(3)
+    n_used = 0
+    # Iteratively reweighted from the template's centre: a sample whose distance from the
+    # centre is off the marker's typical distance by more than `_ROBUST_SCALE_M` weighs less
+    # (mislabeled or swapped samples, which a first unweighted fit would follow).
+    w = valid.astype(float)
+    for _ in range(_ROBUST_ITERATIONS):
         info = np.zeros((3, 3))
         rhs = np.zeros(3)
+        radius2 = 0.0
         n_used = 0
         for k in range(points_m.shape[1]):
-            x = points_m[keep[:, k], k]
-            if x.shape[0] < 4:
+            sel = valid[:, k]
+            x, wk = points_m[sel, k], w[sel, k]
+            if x.shape[0] < 4 or wk.sum() <= 0:
                 continue
-            xc = x - x.mean(axis=0)
+            mean = (wk[:, None] * x).sum(axis=0) / wk.sum()
+            xc = x - mean
             q = np.einsum("ti,ti->t", x, x)
-            info += 4.0 * xc.T @ xc
-            rhs += 2.0 * xc.T @ (q - q.mean())
-            n_used += x.shape[0]
+            qc = q - (wk * q).sum() / wk.sum()
+            info += 4.0 * (wk[:, None] * xc).T @ xc
+            rhs += 2.0 * (wk[:, None] * xc).T @ qc
+            radius2 += float((wk * np.sum((x - centre) ** 2, axis=1)).sum())
+            n_used += int(sel.sum())
         if n_used == 0:
-            return prior_m.copy(), 3, 0
-        lam, vec = np.linalg.eigh(info)
-        seen = np.sqrt(np.clip(lam, 0.0, None) / (4.0 * n_used)) >= MIN_SPREAD_M
-        n_weak = int(np.sum(~seen))
-        coef = vec.T @ prior_m
-        coef[seen] = (vec[:, seen].T @ rhs) / lam[seen]
-        centre = vec @ coef
-        if pass_ == 1:
-            break
-        # Second pass without the samples whose distance from the centre is off.
+            return prior_m.copy(), np.eye(3), 0
+        if fixed_axes is not None:
+            # Solve in the plane across the fixed directions: c = prior + B y.
+            basis = np.linalg.svd(np.eye(3) - fixed_axes.T @ fixed_axes)[0][:, :3 - len(
+                fixed_axes)]
+            y = np.linalg.solve(basis.T @ info @ basis, basis.T @ (rhs - info @ prior_m))
+            centre = prior_m + basis @ y
+            weak = np.asarray(fixed_axes, dtype=float).reshape(-1, 3)
+        else:
+            lam, vec = np.linalg.eigh(info)
+            radius2 /= max(float(w[valid].sum()), 1e-12)
+            var = 4.0 * radius2 * ASSUMED_MARKER_ERROR_M**2 * frames_per_sample / np.maximum(
+                lam, 1e-300)
+            seen = var < SEEN_STD_M**2
+            coef = vec.T @ prior_m
+            coef[seen] = (vec[:, seen].T @ rhs) / lam[seen]
+            centre = vec @ coef
+            weak = vec[:, ~seen].T
         dist = np.linalg.norm(points_m - centre, axis=2)
-        new_keep = valid.copy()
         for k in range(points_m.shape[1]):
-            d = dist[valid[:, k], k]
-            if d.size:
-                dev = np.abs(d - np.median(d))
-                lim = max(_OUTLIER_FACTOR * 1.4826 * np.median(dev), _OUTLIER_FLOOR_M)
-                new_keep[valid[:, k], k] = dev <= lim
-        keep = new_keep
-    return centre, n_weak, int(keep.sum())
+            sel = valid[:, k]
+            if sel.any():
+                dev = dist[sel, k] - np.median(dist[sel, k])
+                w[sel, k] = 1.0 / (1.0 + (dev / _ROBUST_SCALE_M) ** 2)
+    return centre, weak, n_used
 
 
 def score_centre(rot_a: np.ndarray, org_a: np.ndarray, rot_b: np.ndarray, org_b: np.ndarray,
-                 valid: np.ndarray, prior_a_m: np.ndarray, prior_b_m: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, int, int]:
+                 valid: np.ndarray, prior_a_m: np.ndarray, prior_b_m: np.ndarray,
+                 frames_per_sample: float = 1.0
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """SCoRE: the point fixed in frame a and in frame b.
 
     Solves R_a c_a + o_a = R_b c_b + o_b in the least-squares sense over valid frames, with a
-    ridge toward the template (see `_RIDGE_FRACTION`).
+    ridge toward the template. Once c_b is eliminated the information on c_a is
+    n (I - M M^T), M = mean R_a^T R_b; a direction whose standard deviation
+    e sqrt(f / eigenvalue) (e `ASSUMED_MARKER_ERROR_M`, f `frames_per_sample`) exceeds
+    `SEEN_STD_M` is unseen, and the ridge keeps it near the template.
 
     Returns:
-        c_a (3,), c_b (3,) [m], number of directions about which the motion turns less than
-        `MIN_ROTATION_STD_RAD` (those stay near the template), frames used.
+        c_a (3,), c_b (3,) [m], the unseen directions of c_a (k, 3), frames used.
     """
-    keep = valid.copy()
     prior = np.concatenate([prior_a_m, prior_b_m])
     x = prior.copy()
-    n_weak = 3
-    for pass_ in range(2):
-        n = int(keep.sum())
-        if n < 4:
-            return prior_a_m.copy(), prior_b_m.copy(), 3, n
-        ra, rb = rot_a[keep], rot_b[keep]
-        a = np.concatenate([ra, -rb], axis=2)  # (n, 3, 6)
-        b = org_b[keep] - org_a[keep]
-        ata = np.einsum("tki,tkj->ij", a, a)
-        atb = np.einsum("tki,tk->i", a, b)
-        # Information on c_a once c_b is eliminated: n (I - M M^T), M = mean R_a^T R_b; its
-        # eigenvalues / n are the squared angular spreads of the relative rotation.
-        m = np.einsum("tki,tkj->ij", ra, rb) / n
-        spread = np.sqrt(np.clip(np.linalg.eigvalsh(np.eye(3) - m @ m.T), 0.0, None))
-        n_weak = int(np.sum(spread < MIN_ROTATION_STD_RAD))
-        mu = _RIDGE_FRACTION * MIN_ROTATION_STD_RAD**2 * n
-        x = np.linalg.solve(ata + mu * np.eye(6), atb + mu * prior)
-        if pass_ == 1:
-            break
+    weak = np.eye(3)
+    # The information at which a direction just counts as seen, per frame.
+    threshold = ASSUMED_MARKER_ERROR_M**2 * frames_per_sample / SEEN_STD_M**2
+    n = int(valid.sum())
+    if n < 4:
+        return prior_a_m.copy(), prior_b_m.copy(), np.eye(3), n
+    ra, rb = rot_a[valid], rot_b[valid]
+    a = np.concatenate([ra, -rb], axis=2)  # (n, 3, 6)
+    b = org_b[valid] - org_a[valid]
+    m = np.einsum("tki,tkj->ij", ra, rb) / n
+    lam, vec = np.linalg.eigh(n * (np.eye(3) - m @ m.T))
+    weak = vec[:, lam < threshold].T
+    mu = _RIDGE_FRACTION * threshold
+    w = np.ones(n)
+    # Iteratively reweighted from the template: frames whose two frames disagree about the
+    # centre by more than `_ROBUST_SCALE_M` weigh less.
+    for _ in range(_ROBUST_ITERATIONS):
+        ata = np.einsum("t,tki,tkj->ij", w, a, a)
+        atb = np.einsum("t,tki,tk->i", w, a, b)
+        x = np.linalg.solve(ata + mu * w.mean() * np.eye(6), atb + mu * w.mean() * prior)
         res = np.linalg.norm(np.einsum("tki,i->tk", a, x) - b, axis=1)
-        lim = max(_OUTLIER_FACTOR * np.median(res), _OUTLIER_FLOOR_M)
-        new_keep = valid.copy()
-        new_keep[np.flatnonzero(keep)[res > lim]] = False
-        keep = new_keep
-    return x[:3], x[3:], n_weak, int(keep.sum())
+        w = 1.0 / (1.0 + ((res - np.median(res)) / _ROBUST_SCALE_M) ** 2)
+    return x[:3], x[3:], weak, n
 
 
 def sara_axis(rot_a: np.ndarray, rot_b: np.ndarray, valid: np.ndarray
@@ -219,6 +251,7 @@ def sara_axis(rot_a: np.ndarray, rot_b: np.ndarray, valid: np.ndarray
 # --- frames ---------------------------------------------------------------------------------------
 
 _MIRROR = np.array([1.0, -1.0, 1.0])
+_LATERAL = np.array([[0.0, 1.0, 0.0]])  # the sideways axis of template-aligned frames
 
 
 def symmetry_of(ref_m: np.ndarray) -> tuple[list[int], list[tuple[int, int]]]:
@@ -356,7 +389,7 @@ def overall_scale(top: Topology, template_landmarks_m: np.ndarray, markers_m: np
 
 
 def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.ndarray,
-                  markers_m: np.ndarray) -> InitialGuess:
+                  markers_m: np.ndarray, rate_hz: float) -> InitialGuess:
     """theta for `top` from the cleaned markers (model-marker order, NaN = missing).
 
     Args:
@@ -364,7 +397,9 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
         template: the template skeleton (unscaled); its offsets and hinge axes are the fallbacks.
         template_landmarks_m: (M, 3) the template's landmark offsets of the model markers [m].
         markers_m: (T, M, 3) cleaned marker positions [m].
+        rate_hz: frame rate [Hz] (how many frames make one independent error sample).
     """
+    frames_per_sample = max(1.0, ERROR_CORRELATION_S * rate_hz)
     k = overall_scale(top, template_landmarks_m, markers_m)
     tpl_off = np.array([template.segment(n).offset_m * k for n in top.segment_names])
     tpl_lm = template_landmarks_m * k
@@ -381,6 +416,7 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
     offsets = tpl_off.copy()
     landmarks = tpl_lm.copy()
     methods: dict[str, JointMethod] = {}
+    weak_axes: dict[int, np.ndarray] = {}  # unseen directions of each joint (k, 3)
     joint_world_of: dict[int, np.ndarray] = {}  # better per-frame joint positions, by segment
     joint_ok_of: dict[int, np.ndarray] = {}
     hinge_axes = np.array([template.segment(top.segment_names[j]).axis
@@ -406,7 +442,8 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
     methods[top.segment_names[0]] = JointMethod(
         TEMPLATE if 0 not in frames else FUNCTIONAL, "root",
         "root origin at the midpoint of its two functional leg joints" if 0 in frames else
-        "root has fewer than three markers: its frame follows the template")
+        "root has fewer than three markers: its frame follows the template",
+        0 if 0 in frames else 3)
 
     done: set[int] = {0}
     for j in range(1, top.n_segments):
@@ -431,17 +468,20 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
                                     landmarks[seg_markers[a]] + joint_in[a][1], prior_first)
         prior_eff = prior_first + span / 2.0
         centre_a = prior_eff
-        method = JointMethod(TEMPLATE, "none", "no framed ancestor: template proportions")
+        method = JointMethod(TEMPLATE, "none", "no framed ancestor: template proportions",
+                             weak_axes=tuple(tuple(r) for r in np.eye(3).tolist()))
         owner_frame: _Frame | None = None
         owner_local_joint: np.ndarray | None = None
+        sphere_inputs = None
         if a >= 0 and idx:
             fa = frames[a]
             if len(idx) >= 3:
                 fo, ref = _cluster_frame(tpl_lm[idx], markers_m[:, idx])
                 valid = fa.ok & fo.ok
                 prior_b = -span / 2.0  # the owner's cluster origin sits at its joint
-                c_a, c_b, n_weak, used = score_centre(fa.rot, fa.origin, fo.rot, fo.origin,
-                                                      valid, prior_eff, prior_b)
+                c_a, c_b, weak, used = score_centre(fa.rot, fa.origin, fo.rot, fo.origin,
+                                                    valid, prior_eff, prior_b,
+                                                    frames_per_sample)
                 centre_a = c_a
                 owner_local_joint = c_b + span / 2.0
                 owner_frame = _Frame(fo.rot, _from_frame(fo, owner_local_joint), fo.ok)
@@ -461,23 +501,37 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
                         fit_frame = _Frame(fa.rot, np.where(pm_ok[:, None], pm, 0.0), pm_ok)
                 local = _to_frame(fit_frame, markers_m[:, idx])
                 valid = np.isfinite(local).all(axis=2) & fit_frame.ok[:, None]
-                centre_f, n_weak, used = sphere_centre(local, valid, prior_eff - carrier)
+                centre_f, weak, used = sphere_centre(local, valid, prior_eff - carrier,
+                                                     frames_per_sample)
+                sphere_inputs = (local, valid, prior_eff - carrier, carrier, fit_frame)
                 centre_a = centre_f + carrier
                 if fit_frame is not fa:
                     joint_world_of[owner] = _from_frame(fit_frame, centre_f)
                     joint_ok_of[owner] = fit_frame.ok
                 technique = "sphere"
+            n_weak = weak.shape[0]
             kind = (FUNCTIONAL, FUNCTIONAL_AXIS_FROM_TEMPLATE, TEMPLATE, TEMPLATE)[n_weak]
             if kind == TEMPLATE:
                 centre_a = prior_eff
+                weak = np.eye(3)
+            if len(chain) == 1:
+                weak_axes[j] = weak
             detail = {FUNCTIONAL: f"{technique} fit over {used} samples",
                       FUNCTIONAL_AXIS_FROM_TEMPLATE:
                           f"{technique} fit over {used} samples; the motion pins the centre "
-                          "in two directions only, the third is the template's",
+                          "in two directions only (to 1 cm), the third is the template's",
                       TEMPLATE: f"too little range of motion for a {technique} fit "
                                 f"({n_weak} of 3 directions unseen): template proportions "
                                 "scaled to the actor"}[kind]
-            method = JointMethod(kind, technique, detail, n_weak, used)
+            method = JointMethod(kind, technique, detail, n_weak, used,
+                                 tuple(tuple(float(v) for v in row) for row in weak))
+        if len(chain) > 1:
+            # The joints of a chain without markers (the spine, the neck) lie on the
+            # mid-sagittal plane: their sideways place is the template's, here and in the fit.
+            centre_a = centre_a.copy()
+            centre_a[1] = prior_eff[1]
+            for c in chain:
+                weak_axes[c] = _LATERAL
         first = centre_a - span / 2.0
         offsets[j] = first - parent_pos
         joint_in[j] = (a, first)
@@ -513,8 +567,28 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
                     if ok.any():
                         landmarks[m] = local[ok, i].mean(axis=0) - joint_in[owner][1]
         if owner_frame is not None and top.kinds[owner] == HINGE and a >= 0:
+            pinned = owner_frame
             owner_frame, axis, note = _hinge_frame(frames[a], owner_frame,
                                                    hinge_axes[hinge_index[owner]])
+            if sphere_inputs is not None and len(chain) == 1 and len(idx) >= 2:
+                # A hinge's centre along its axis is only a convention: fit it across the
+                # SARA axis alone, take the template's place along it, and redo the frames.
+                local, valid, prior_f, carrier, fit_frame = sphere_inputs
+                centre_f, weak, used = sphere_centre(local, valid, prior_f, frames_per_sample,
+                                                     fixed_axes=axis[None, :])
+                first = centre_f + carrier
+                offsets[j] = first - parent_pos
+                joint_in[j] = (a, first)
+                weak_axes[j] = weak
+                methods[name] = JointMethod(
+                    FUNCTIONAL_AXIS_FROM_TEMPLATE, "sphere",
+                    f"sphere fit across the hinge axis over {used} samples; along the axis "
+                    "(a convention for a hinge) the template's place", 1, used,
+                    (tuple(float(v) for v in axis),))
+                world = _from_frame(fit_frame, centre_f)
+                pinned, ref = _pinned_frame(landmarks[idx], markers_m[:, idx], world,
+                                            fit_frame.ok)
+                owner_frame, axis, note = _hinge_frame(frames[a], pinned, axis)
             hinge_axes[hinge_index[owner]] = axis
             hinge_notes[top.segment_names[owner]] = note
             local = np.einsum("tji,tmj->tmi", owner_frame.rot,
@@ -540,7 +614,8 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
         landmarks[seg_markers[0]] -= shift
     elif 0 in frames:
         methods[top.segment_names[0]] = JointMethod(
-            FUNCTIONAL, "root", "root origin where the template puts it relative to its markers")
+            FUNCTIONAL, "root", "root origin where the template puts it relative to its markers",
+            0)
 
     theta = np.zeros(top.n_theta)
     for j in range(1, top.n_segments):
@@ -549,7 +624,7 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
         theta[top.axis_slot(h): top.axis_slot(h) + 3] = hinge_axes[h]
     for m in range(top.n_markers):
         theta[top.landmark_slot(m): top.landmark_slot(m) + 3] = landmarks[m]
-    return InitialGuess(theta, k, methods, hinge_notes)
+    return InitialGuess(theta, k, methods, hinge_notes, weak_axes)
 
 
 def _hinge_frame(parent: _Frame, child: _Frame, template_axis: np.ndarray

@@ -1,15 +1,15 @@
 """The kinematic model of the fits and its CasADi residual and Jacobian functions.
 
 Only *active* segments enter the model: those with markers on them or below them. Each active
-segment moves in one of four ways:
+segment moves in one of five ways:
 
 - ``free``: the root, a world position and a rotation block;
 - ``ball``: a rotation block of its own (3 degrees of freedom);
 - ``hinge``: one angle about an axis that is a skeleton parameter (fitted, normalised inside);
-- ``tied``: a segment without markers of its own and a single active child (lumbar between
-  pelvis and thorax, neck between thorax and head). The markers cannot tell how a bend splits
-  between it and the child, so both turn by the *same* rotation block (the bend is shared
-  evenly).
+- ``relay`` or ``tied``: a segment without markers of its own and a single active child (lumbar
+  between pelvis and thorax, neck between thorax and head). A relay has its own rotation
+  block (the solvers' split prior keeps the part of the bend no marker sees, the twist split,
+  even); a tied segment turns by its child's *same* rotation block (the bend shared evenly).
 
 Rotations use a local parametrisation: a frame's pose holds the current rotation matrix of
 every block, and the Jacobians are taken with respect to a rotation-vector increment `d` applied
@@ -53,7 +53,7 @@ class Topology:
     Attributes:
         segment_names: active segments, root first, parents before children.
         parents: index of each active segment's parent in `segment_names` (-1 for the root).
-        kinds: FREE, BALL, HINGE or TIED per active segment.
+        kinds: FREE, BALL, HINGE, RELAY or TIED per active segment.
         marker_names: markers in the model (those with any visible sample).
         marker_segments: index of each marker's segment in `segment_names`.
     """
@@ -302,9 +302,9 @@ class Evaluator:
         self._ins = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
         self._outs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
         for i, a in enumerate(self._ins):
-            self._buf.set_arg(i, memoryview(a))
+            self._buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
         for i, a in enumerate(self._outs):
-            self._buf.set_res(i, memoryview(a))
+            self._buf.set_res(i, memoryview(a))  # type: ignore[call-arg, arg-type]
         # Frame t's nonzeros are the t-th contiguous run of the mapped output (column-major,
         # frames side by side); scatter them into a dense (rows, cols) matrix per frame.
         self._scatter = []
@@ -367,8 +367,9 @@ def build_topology(skeleton: Skeleton, marker_names: Sequence[str],
     """The model of `skeleton` for markers on the given segments.
 
     Active segments are those with markers on or below them. An active segment without markers
-    whose only active child is not a hinge is TIED; one without markers and several active
-    children keeps a BALL block of its own. Callers check `hinge_joints` beforehand.
+    whose only active child is not a hinge is `markerless` (RELAY or TIED); one without markers
+    and several active children keeps a BALL block of its own. Callers check `hinge_joints`
+    beforehand.
     """
     names = skeleton.segment_names
     parents_all = skeleton.parent_indices()

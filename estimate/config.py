@@ -25,8 +25,9 @@ class EstimateConfig:
         max_gap_s: occlusions up to this long [s] are filled by a cubic spline; longer ones stay
             NaN and carry zero weight.
         cutoff_hz: cut-off of the zero-phase low-pass filter [Hz]; None for no filter.
-        spike_speed_m_per_s: a marker moving faster than this between two samples [m/s] is a
-            spike; the samples up to `max_gap_s` after such a jump are rejected (then filled).
+        spike_speed_m_per_s: a marker moving faster than this between two samples [m/s] jumps;
+            a run of samples (up to `max_gap_s` long) jumped into and out of is a spike,
+            rejected and then filled like a gap.
         huber_delta_m: marker residual length where the Huber loss turns from quadratic to
             linear [m]; a mislabeled or sliding marker pulls with a bounded force beyond it.
         n_fit_frames: how many frames the skeleton fit uses [frames] (chosen to span the range
@@ -47,8 +48,9 @@ class EstimateConfig:
         fit_rel_tolerance: the skeleton fit stops when one step lowers the cost by less than
             this fraction of it (dimensionless).
         ik_max_iterations: Gauss-Newton iterations per frame of pass one (at most).
-        ik_step_tolerance: pass one stops on a frame when no pose increment exceeds this
-            (rotations [rad] and root position [m] alike).
+        ik_step_tolerance_rad: pass one stops on a frame when no rotation increment exceeds
+            this [rad] (root position increments count alike, in metres), or when a step
+            lowers the frame's cost by less than 0.1 %.
         seed: seed of the only random choice (the first frame of the fit-frame selection).
     """
 
@@ -59,13 +61,13 @@ class EstimateConfig:
     n_fit_frames: int = 200
     min_fit_frames: int = 50
     symmetry_weight: float = 1.0
-    prior_weight: float = 0.1
+    prior_weight: float = 0.001
     hinge_joints: tuple[str, ...] = ()
     markerless_joints: str = "free"
     fit_max_iterations: int = 60
-    fit_rel_tolerance: float = 1e-7
+    fit_rel_tolerance: float = 1e-5
     ik_max_iterations: int = 20
-    ik_step_tolerance: float = 1e-6
+    ik_step_tolerance_rad: float = 1e-6
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -85,7 +87,7 @@ class EstimateConfig:
                    f"{name} must be an integer >= 1; got {value!r}")
 
         for name in ("spike_speed_m_per_s", "huber_delta_m", "fit_rel_tolerance",
-                     "ik_step_tolerance"):
+                     "ik_step_tolerance_rad"):
             finite_positive(name)
         for name in ("max_gap_s", "symmetry_weight", "prior_weight"):
             non_negative(name)

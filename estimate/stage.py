@@ -144,7 +144,8 @@ class EstimateReport:
 
     Attributes:
         status: overall outcome (the worse of the fit's and pass one's `Status` value).
-        fit: the skeleton fit's solver outcome: status, iterations, costs [m^2], frames.
+        fit: the skeleton fit's solver outcome: status, iterations, costs [m^2] (initial,
+            final, after every iteration), the fit frames.
         pass_one: pass one's outcome: status, iterations per frame (mean, max), frame counts.
         residuals: marker residuals of the final motion against the cleaned, observed (not
             filled) samples: per marker (rms_m, max_m, samples) and per frame (rms_m, max_m
@@ -290,7 +291,7 @@ def _assemble(template: Skeleton, top: Topology, theta: np.ndarray, scale: float
         elif seg.name in active or seg.parent is None:
             factors[seg.name] = scale
         else:
-            factors[seg.name] = factors[seg.parent]  # type: ignore[index]
+            factors[seg.name] = factors[seg.parent]
         if seg.parent is not None and seg.name not in offsets:
             offsets[seg.name] = seg.offset_m * factors[seg.parent]
             notes.append(f"segment {seg.name!r} carries no seen marker: its joint and length "
@@ -402,7 +403,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     observed = np.where((cleaned.filled | cleaned.missing)[..., None], np.nan,
                         cleaned.positions_m)
     timings["preprocess"] = time.perf_counter() - t0
-    seen_any = ~cleaned.missing.all(axis=0)
+    seen_any = [not bool(cleaned.missing[:, m].all()) for m in range(len(names))]
     never = [n for n, s in zip(names, seen_any, strict=True) if not s]
     model_names = tuple(n for n, s in zip(names, seen_any, strict=True) if s)
     model_specs = [marker_set[n] for n in model_names]
@@ -446,7 +447,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     t0 = time.perf_counter()
     guess = _joint_centres.initial_guess(top, template,
                                          np.array([tpl_landmarks[n] for n in model_names]),
-                                         markers)
+                                         markers, trial.rate_hz)
     start = _ik.chain_init(top, guess.theta, markers, weights)
     timings["initial_guess"] = time.perf_counter() - t0
 
@@ -458,11 +459,12 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     warm = _ik.solve_poses(top, guess.theta, markers[frames], weights[frames],
                            start.take(frames), huber_delta_m=config.huber_delta_m,
                            max_iterations=config.ik_max_iterations,
-                           step_tolerance=config.ik_step_tolerance)
+                           step_tolerance=config.ik_step_tolerance_rad)
     fit = _fit.fit_skeleton(top, markers[frames], weights[frames], guess.theta, warm.state,
                             frames, huber_delta_m=config.huber_delta_m,
                             prior_weight=config.prior_weight,
                             symmetry_weight=config.symmetry_weight,
+                            weak_axes=guess.weak_axes,
                             max_iterations=config.fit_max_iterations,
                             rel_tolerance=config.fit_rel_tolerance)
     timings["fit"] = time.perf_counter() - t0
@@ -474,7 +476,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     ik, _ = _ik.solve_trial(top, fit.theta, markers, weights,
                             huber_delta_m=config.huber_delta_m,
                             max_iterations=config.ik_max_iterations,
-                            step_tolerance=config.ik_step_tolerance)
+                            step_tolerance=config.ik_step_tolerance_rad)
     timings["pass_one"] = time.perf_counter() - t0
 
     # Outputs.
@@ -491,6 +493,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         joint_report[seg_name] = {"method": method.method, "technique": method.technique,
                                   "detail": method.detail, "fell_back": method.fell_back,
                                   "weak_directions": method.weak_directions,
+                                  "weak_axes": [list(a) for a in method.weak_axes],
                                   "samples_used": method.samples_used}
         if method.fell_back and seg_name != root_name:
             fell_back.append(f"joint {seg_name!r}: {method.detail}")
@@ -499,7 +502,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
             joint_report[seg.name] = {"method": _joint_centres.TEMPLATE, "technique": "none",
                                       "detail": "no seen marker on or below this segment",
                                       "fell_back": True, "weak_directions": 3,
-                                      "samples_used": 0}
+                                      "weak_axes": np.eye(3).tolist(), "samples_used": 0}
     fell_back.extend(assemble_notes)
     fell_back.extend(f"hinge {k!r}: {v}" for k, v in guess.hinge_axes.items()
                      if "template" in v)
@@ -518,6 +521,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         fit={"status": fit.status.value, "iterations": fit.iterations,
              "cost_initial_m2": fit.cost_initial, "cost_final_m2": fit.cost_final,
              "n_frames": int(frames.size), "frames": frames.tolist(),
+             "cost_trace_m2": list(fit.costs),
              "warm_start_iterations_mean": float(warm.iterations.mean())},
         pass_one={"status": ik.status.value,
                   "iterations_mean": float(ik.iterations.mean()),

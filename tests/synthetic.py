@@ -40,17 +40,17 @@ __all__ = [
 _JOINT_RANGES_DEG: dict[str, tuple[tuple[float, float], ...]] = {
     "thorax": ((0, 8), (8, 10), (0, 10)),  # lumbar turns the same: the spine bends twice this
     "head": ((0, 10), (5, 15), (0, 20)),  # neck turns the same
-    "l_clavicle": ((0, 8), (0, 4), (0, 10)),
+    "l_clavicle": ((0, 15), (0, 8), (0, 15)),  # elevation, axial turn, protraction
     "l_upperarm": ((-45, 35), (0, 30), (-10, 40)),  # lowered from the T-pose, swinging
     "l_forearm": ((0, 6), (0, 30), (-50, 45)),  # elbow flexion about z, pronation about y
-    "l_hand": ((0, 20), (0, 10), (0, 30)),
+    "l_hand": ((0, 35), (0, 10), (0, 30)),  # flexion about x, deviation about z
     "l_thigh": ((3, 12), (-20, 35), (0, 15)),  # hip flexion is negative about y
-    "l_shank": ((0, 4), (45, 45), (0, 8)),  # knee flexion 0-90 deg about y
+    "l_shank": ((0, 6), (45, 45), (0, 12)),  # knee flexion 0-90 deg about y
     "l_foot": ((0, 10), (0, 20), (0, 8)),
 }
 _TIED = {"lumbar": "thorax", "neck": "head"}
 _FREQUENCIES_HZ = (0.25, 1.1)  # range of the sinusoids that make up each joint angle
-_SOFT_TISSUE_FREQUENCIES_HZ = (0.2, 1.0)
+_SOFT_TISSUE_FREQUENCIES_HZ = (0.05, 0.25)
 _GAP_RUNS_SHORT = (1, 20)  # frames
 _GAP_RUNS_LONG = (31, 120)  # frames
 _LANDMARK_SHIFT_M = 0.02  # every landmark moves by up to this from the template's
