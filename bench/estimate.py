@@ -69,7 +69,7 @@ def main() -> None:
     t0 = _cpu()
     warm = _ik.solve_poses(top, guess.theta, markers[frames], weights[frames],
                            start.take(frames), huber_delta_m=config.huber_delta_m,
-                           max_iterations=config.ik_max_iterations,
+                           max_iterations=min(config.ik_max_iterations, 5),
                            step_tolerance=config.ik_step_tolerance_rad)
     fit = _fit.fit_skeleton(top, markers[frames], weights[frames], guess.theta, warm.state,
                             frames, huber_delta_m=config.huber_delta_m,

@@ -21,13 +21,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg.blas import dsyrk
+from scipy.linalg.lapack import dtrtri
 
 from estimate._frames import so3_log
 from estimate._ik import Status, apply_step, pose_prior, prior_hessian, robust_weights
 from estimate._model import Evaluator, PoseState, Topology
 
 _LM_LAMBDA0 = 1e-3
-_LM_DOWN = 3.0
 _LM_LAMBDA_MAX = 1e10
 _EPS_DIAG = 1e-12
 # Frames with at least this fraction of the model's markers seen are preferred for the fit.
@@ -158,8 +158,10 @@ class _Problem:
         return {"r": r, "jp": jp, "jb": jb, "jl": jl, "roww": roww, "e": e, "cost": cost,
                 "dtheta": dtheta, "sym_r": sym_r, "sym_j": sym_j}
 
-    def step(self, ev: dict[str, object], lam: float) -> tuple[np.ndarray, np.ndarray]:
-        """The damped Gauss-Newton step (d_theta, d_pose (N, n_pose)) by the Schur complement."""
+    def step(self, ev: dict[str, object], lam: float
+             ) -> tuple[np.ndarray, np.ndarray, float]:
+        """The damped Gauss-Newton step (d_theta, d_pose (N, n_pose)) by the Schur complement,
+        and the decrease of the cost that the (undamped) quadratic model predicts for it."""
         top = self.top
         r = ev["r"]
         jp, jb, jl, roww = ev["jp"], ev["jb"], ev["jl"], ev["roww"]
@@ -212,7 +214,9 @@ class _Problem:
         eye_p = np.eye(npose)
         a_d = a + (lam * np.diagonal(a, axis1=1, axis2=2) + _EPS_DIAG)[:, :, None] * eye_p
         c_d = c + np.diag(lam * np.diag(c) + _EPS_DIAG)
-        l_inv = np.linalg.inv(np.linalg.cholesky(a_d))
+        chol = np.linalg.cholesky(a_d)
+        # Triangular inverses (LAPACK trtri): a third of the work of a general inverse.
+        l_inv = np.stack([dtrtri(chol[t], lower=1)[0] for t in range(n)])
         y = np.matmul(l_inv, np.concatenate([b, gp[:, :, None]], axis=2))
         yb, yg = y[:, :, :ns].reshape(-1, ns), y[:, :, ns].reshape(-1)
         schur = c_d - _gram(yb)
@@ -221,7 +225,12 @@ class _Problem:
         # d_pose_t = -A_t^-1 (g_t + B_t d_theta) = -L^-T (L^-1 g_t + L^-1 B_t d_theta).
         z = y[:, :, ns] + y[:, :, :ns] @ d_theta
         d_pose = -np.matmul(np.swapaxes(l_inv, 1, 2), z[:, :, None])[:, :, 0]
-        return d_theta, d_pose
+        # Predicted decrease -(g.x + x.H.x / 2) with the undamped blocks A_t, B_t, C.
+        a_dp = np.matmul(a, d_pose[:, :, None])[:, :, 0]
+        b_ds = b @ d_theta
+        quad = (float(np.sum(d_pose * (a_dp + 2.0 * b_ds))) + float(d_theta @ c @ d_theta))
+        predicted = -(float(np.sum(gp * d_pose)) + float(gs @ d_theta) + 0.5 * quad)
+        return d_theta, d_pose, predicted
 
 
 def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
@@ -255,18 +264,18 @@ def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
     iterations = 0
     for _ in range(max_iterations):
         iterations += 1
-        d_theta, d_pose = prob.step(ev, lam)
+        d_theta, d_pose, predicted = prob.step(ev, lam)
         theta_t = theta + d_theta
         state_t = apply_step(top, state, d_pose)
         ev_t = prob.evaluate(theta_t, state_t)
         cost_t = float(ev_t["cost"])  # type: ignore[arg-type]
         if cost_t <= cost:
             decrease = cost - cost_t
-            theta, state, ev, cost = theta_t, state_t, ev_t, cost_t
-            # Nielsen's update needs the predicted decrease; the cheaper ratio test below
-            # shrinks the damping fast while steps keep paying off.
-            lam = max(lam / _LM_DOWN, 1e-12)
+            # Nielsen's damping update from the gain ratio (actual over predicted decrease).
+            gain = decrease / max(predicted, 1e-300)
+            lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * min(gain, 1.0) - 1.0) ** 3), 1e-12)
             nu = 2.0
+            theta, state, ev, cost = theta_t, state_t, ev_t, cost_t
             costs.append(cost)
             if decrease <= rel_tolerance * cost:
                 status = Status.CONVERGED

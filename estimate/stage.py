@@ -52,6 +52,8 @@ Status = _ik.Status
 # is seen in it.
 _USABLE_FRAME_FRACTION = 0.5
 _ARTIFACT_SCHEMA = 1
+# Iterations of the per-frame solve that starts the skeleton fit's poses.
+_WARM_ITERATIONS = 5
 
 
 # --- inputs and outputs ---------------------------------------------------------------------------
@@ -456,9 +458,10 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     frames = _fit.select_frames(top, start, weights, config.n_fit_frames, config.seed)
     timings["frame_selection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    # The fit refines these poses with the skeleton: a few iterations from the guess suffice.
     warm = _ik.solve_poses(top, guess.theta, markers[frames], weights[frames],
                            start.take(frames), huber_delta_m=config.huber_delta_m,
-                           max_iterations=config.ik_max_iterations,
+                           max_iterations=min(config.ik_max_iterations, _WARM_ITERATIONS),
                            step_tolerance=config.ik_step_tolerance_rad)
     fit = _fit.fit_skeleton(top, markers[frames], weights[frames], guess.theta, warm.state,
                             frames, huber_delta_m=config.huber_delta_m,

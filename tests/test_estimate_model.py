@@ -217,7 +217,7 @@ def test_schur_step_equals_the_dense_normal_equations(rng: np.random.Generator) 
                          weak_axes=weak)
     ev = prob.evaluate(theta, state)
     lam = 1e-2
-    d_theta, d_pose = prob.step(ev, lam)
+    d_theta, d_pose, predicted = prob.step(ev, lam)
     # Dense assembly: x = [pose of frame 0, ..., pose of frame N-1, theta].
     p, s = top.n_pose, top.n_theta
     n_x = N_FRAMES * p + s
@@ -242,6 +242,9 @@ def test_schur_step_equals_the_dense_normal_equations(rng: np.random.Generator) 
     x = -np.linalg.solve(h, g)
     np.testing.assert_allclose(d_theta, x[th], rtol=1e-6, atol=1e-10)
     np.testing.assert_allclose(d_pose.ravel(), x[:N_FRAMES * p], rtol=1e-6, atol=1e-10)
+    # The predicted decrease is the undamped quadratic model's: -(g.x + x.H.x / 2).
+    h_undamped = h - np.diag(lam * np.diag(h) / (1 + lam) + 1e-12)
+    assert predicted == pytest.approx(-(g @ x + 0.5 * x @ h_undamped @ x), rel=1e-6)
     # The symmetry residuals' Jacobian against central differences.
     sym_r, sym_j = prob._sym(theta)
     fd = np.zeros_like(sym_j)
@@ -256,8 +259,9 @@ def test_schur_step_equals_the_dense_normal_equations(rng: np.random.Generator) 
 
 def test_pass_one_recovers_a_planted_motion_exactly() -> None:
     """Noise-free markers of the truth skeleton: pass one puts every joint back where it was."""
-    from estimate._ik import solve_trial
     from synthetic import make_synthetic_trial
+
+    from estimate._ik import solve_trial
 
     case = make_synthetic_trial(5, n_frames=240, noise_m=0.0, soft_tissue_m=0.0,
                                 gap_fraction=0.0)
