@@ -107,8 +107,9 @@ def main() -> None:
     print(f"skeleton fit on {frames.size} frames: {t_fit:.2f} s "
           f"(warm start {warm.iterations.mean():.1f} iterations/frame, LM {fit.iterations} "
           f"iterations, {fit.status.value}); target <= 5 s")
-    print(f"pass one: {fps_ours:,.0f} frames/s ({ik.iterations.mean():.1f} iterations/frame, "
-          f"{ik.status.value}); target >= 3,000 frames/s")
+    print(f"pass one: {fps_ours:,.0f} frames/s ({ik.iterations.mean():.2f} iterations/frame, "
+          f"{ik.status.value}); target >= 3,000 frames/s; per-frame RMS on all frames: median "
+          f"{np.median(ours_rms) * 1000:.2f} mm, p95 {np.percentile(ours_rms, 95) * 1000:.2f} mm")
     print(f"scipy.optimize.least_squares per frame: {fps_scipy:,.0f} frames/s "
           f"({nfev / sl.size:.1f} residual evaluations/frame) on {sl.size} frames")
     print(f"ratio ours / scipy: {fps_ours / fps_scipy:.1f}x")

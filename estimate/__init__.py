@@ -10,7 +10,7 @@ from estimate.config import EstimateConfig
 from estimate.stage import EstimateInputs, EstimateOutput, EstimateReport, Status, run
 
 # Bumped by hand whenever the stage's results change.
-STAGE_VERSION = 1
+STAGE_VERSION = 2
 
 __all__ = [
     "STAGE_VERSION",

@@ -4,12 +4,14 @@ Each frame starts from a closed-form guess (`chain_init`): Kabsch fits of each s
 landmarks and child joints onto its markers, first independently per segment, then about each
 joint as placed by its parent; a segment with too few visible points keeps its rotation
 relative to the parent from the last frame where it had them (a warm start in time). Then
-Levenberg-Marquardt on the robust (Huber) marker cost polishes all frames at once: the
-residuals and Jacobians of a whole chunk of frames come from
-one call of the mapped CasADi function, and the per-frame normal equations are solved as one
-batch. A tiny prior toward the guess keeps degrees of freedom that no marker sees (a hand's
-twist about the line from wrist to finger marker, a fully occluded segment) where the guess put
-them.
+Levenberg-Marquardt on the robust (Huber) marker cost polishes whole chunks of frames at once:
+the residuals and Jacobians of a chunk come from the hand-written numpy model
+(`_model.NumpyPoseJacobian`, the same maths as the CasADi `pose_jac`, checked against it and
+against finite differences), and the per-frame normal equations are solved as one batch.
+`solve_trial` visits the frames coarse to fine and warm-starts most of them from the pose
+halfway between two solved neighbours, so most frames take one or two iterations. A tiny prior
+toward the guess keeps degrees of freedom that no marker sees (a hand's twist about the line
+from wrist to finger marker, a fully occluded segment) where the guess put them.
 """
 
 from __future__ import annotations
@@ -27,7 +29,14 @@ from estimate._frames import (
     so3_exp,
     so3_log,
 )
-from estimate._model import HINGE, MARKERLESS, RELAY, Evaluator, PoseState, Topology
+from estimate._model import (
+    HINGE,
+    MARKERLESS,
+    RELAY,
+    NumpyPoseJacobian,
+    PoseState,
+    Topology,
+)
 
 # Weight of the prior toward the initial guess [m^2 per rad^2]: one radian away from the guess
 # costs as much as a 3 mm marker residual. Far below what any seen marker says (a marker 10 cm
@@ -38,14 +47,16 @@ POSE_PRIOR_M2_PER_RAD2 = 1e-5
 # markers need (the thorax shifting on the pelvis) costs next to nothing (a thorax marker 0.2 m
 # from its joint weighs 4e-2 m^2 per rad^2).
 SPLIT_PRIOR_M2_PER_RAD2 = 1e-4
-# Frames are solved in chunks of this many (memory stays bounded; the mapped function is
-# built once per chunk size).
+# Frames are solved in chunks of this many (memory stays bounded: a chunk's Jacobians take
+# CHUNK_FRAMES * 3M * n_pose doubles, 7.5 MB on the CMU set).
 CHUNK_FRAMES = 128
 _LM_LAMBDA0 = 1e-4
 _LM_LAMBDA_MAX = 1e8
 _EPS_DIAG = 1e-12
-# A frame has converged when a step lowers its cost by less than this fraction: its RMS marker
-# residual then changes by well under 0.1 mm.
+# A frame has converged when a step lowers its cost by less than this fraction, or when the
+# quadratic model predicted the step's decrease to within this fraction of the cost (the next
+# Gauss-Newton step would then gain about as little): its RMS marker residual then changes by
+# well under 0.1 mm.
 COST_REL_TOLERANCE = 1e-3
 
 
@@ -138,16 +149,34 @@ def pose_prior(top: Topology, state: PoseState, ref: PoseState
     nb = top.n_blocks
     e = np.zeros((state.n_frames, top.n_pose))
     rel = np.einsum("tbji,tbjk->tbik", ref.rotations, state.rotations)
-    e[:, 3: 3 + 3 * nb] = so3_log(rel).reshape(-1, 3 * nb)
+    e[:, 3: 3 + 3 * nb] = _log(rel).reshape(-1, 3 * nb)
     e[:, 3 + 3 * nb:] = state.angles_rad - ref.angles_rad
     grad = POSE_PRIOR_M2_PER_RAD2 * e
     cost = 0.5 * POSE_PRIOR_M2_PER_RAD2 * np.sum(e**2, axis=1)
     for bj, bk in _relay_pairs(top):
-        es = so3_log(np.einsum("tji,tjk->tik", state.rotations[:, bj], state.rotations[:, bk]))
+        es = _log(np.einsum("tji,tjk->tik", state.rotations[:, bj], state.rotations[:, bk]))
         grad[:, 3 + 3 * bj: 6 + 3 * bj] -= SPLIT_PRIOR_M2_PER_RAD2 * es
         grad[:, 3 + 3 * bk: 6 + 3 * bk] += SPLIT_PRIOR_M2_PER_RAD2 * es
         cost += 0.5 * SPLIT_PRIOR_M2_PER_RAD2 * np.sum(es**2, axis=1)
     return grad, cost
+
+
+def _log(r: np.ndarray) -> np.ndarray:
+    """`so3_log` by the direct formula where the angle is below 2 pi / 3 (cheaper than the
+    quaternion route and as exact there: the angle comes from atan2 of its sine and cosine);
+    `so3_log` itself for the rest."""
+    w = 0.5 * np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0],
+                        r[..., 1, 0] - r[..., 0, 1]], axis=-1)
+    sin = np.linalg.norm(w, axis=-1)
+    cos = 0.5 * (r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1.0)
+    angle = np.arctan2(sin, cos)
+    # angle / sin -> 1 + angle^2 / 6 as the angle -> 0.
+    scale = np.where(sin > 1e-8, angle / np.maximum(sin, 1e-300), 1.0 + angle**2 / 6.0)
+    out = w * scale[..., None]
+    far = cos < -0.5
+    if far.any():
+        out[far] = so3_log(r[far])
+    return out
 
 
 def prior_hessian(top: Topology) -> np.ndarray:
@@ -329,40 +358,19 @@ def _rest_landmarks(top: Topology, theta: np.ndarray) -> np.ndarray:
 
 # --- Levenberg-Marquardt over many frames ---------------------------------------------------------
 
-class _Evaluators:
-    """Evaluators of one function for a ladder of frame counts (256, 192, 128, 96, ..., 1),
-    made on demand: the frames still iterating are packed into the smallest one that holds
-    them (padding wastes at most a third)."""
-
-    def __init__(self, top: Topology, largest: int, which: str = "pose_jac") -> None:
-        self.top = top
-        self.which = which
-        sizes = {largest}
-        s = largest
-        while s > 1:
-            sizes.update({s, max(1, (3 * s) // 4)})
-            s //= 2
-        sizes.add(1)
-        self.sizes = sorted(sizes, reverse=True)
-        self._made: dict[int, Evaluator] = {}
-
-    def __call__(self, state: PoseState, theta: np.ndarray, markers_m: np.ndarray
-                 ) -> list[np.ndarray]:
-        n = state.n_frames
-        size = min(s for s in self.sizes if s >= n)
-        if size not in self._made:
-            self._made[size] = Evaluator(self.top, self.which, size)
-        if size != n:
-            pad = np.concatenate([np.arange(n), np.zeros(size - n, dtype=int)])
-            state, markers_m = state.take(pad), markers_m[pad]
-        return [out[:n] for out in self._made[size](state, theta, markers_m)]
-
-
 def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
                  init: PoseState, delta_m: float, max_iterations: int, tol: float,
-                 evaluate: _Evaluators) -> tuple[PoseState, np.ndarray, np.ndarray, np.ndarray,
-                                                 np.ndarray]:
-    """Levenberg-Marquardt on the frames of one chunk; finished frames leave the batch."""
+                 model: NumpyPoseJacobian, follow: np.ndarray | None = None,
+                 model_check: bool = True
+                 ) -> tuple[PoseState, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on the frames of one chunk; finished frames leave the batch.
+
+    A trial step costs only the residuals; the Jacobian is evaluated only where the step is
+    taken and the frame goes on iterating (not on a rejected step, nor on a frame's last).
+    On frames where `follow` (n,) is true the prior's anchor is the point being evaluated:
+    the prior then only damps the steps (no marker-seen direction is pulled anywhere, a
+    direction no marker sees stays where the start put it), and the split prior still holds.
+    """
     n = init.n_frames
     state = init.copy()
     iterations = np.zeros(n, dtype=int)
@@ -373,8 +381,9 @@ def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weight
     diag_idx = np.arange(top.n_pose)
     # Working arrays of the frames still iterating (compact).
     idx = np.arange(n)
-    cur, ref, mk, wt = init.copy(), init, markers_m, weights
-    r, jac = evaluate(cur, theta, mk)
+    cur, ref, mk, wt = init.copy(), init.copy(), markers_m, weights
+    fol = np.zeros(n, dtype=bool) if follow is None else np.asarray(follow, dtype=bool)
+    r, jac = model(cur, theta, mk)
     cost, roww = robust_weights(r, wt, delta_m)
     e, prior_cost = pose_prior(top, cur, ref)
     cost = cost + prior_cost
@@ -390,30 +399,35 @@ def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weight
         # Decrease the quadratic model predicts: -(g.d + d.H.d / 2).
         predicted = -np.sum(step * (g + 0.5 * np.matmul(h, step[:, :, None])[:, :, 0]), axis=1)
         trial = apply_step(top, cur, step)
-        r_t, jac_t = evaluate(trial, theta, mk)
+        r_t = model.residual(trial, theta, mk)
         cost_t, roww_t = robust_weights(r_t, wt, delta_m)
+        if fol.any():
+            sel_f = np.flatnonzero(fol)
+            ref.put(sel_f, trial.take(sel_f))
         e_t, prior_t = pose_prior(top, trial, ref)
         cost_t = cost_t + prior_t
         iterations[idx] += 1
         ok = cost_t <= cost
-        small = (np.abs(step).max(axis=1) < tol) | (ok & (cost - cost_t <= COST_REL_TOLERANCE
-                                                          * cost))
-        if ok.all():
-            cur, r, jac, roww, e = trial, r_t, jac_t, roww_t, e_t
-        else:
-            sel = np.flatnonzero(ok)
-            cur.put(sel, trial.take(sel))
-            r[sel], jac[sel], roww[sel], e[sel] = r_t[sel], jac_t[sel], roww_t[sel], e_t[sel]
+        # Converged: a tiny step, or a taken step that lowered the cost by less than the
+        # tolerance, or (with `model_check`) one whose decrease the quadratic model predicted
+        # to within it (the model is then exact enough that the next step would gain less).
+        small = (np.abs(step).max(axis=1) < tol) | (ok & (
+            (cost - cost_t <= COST_REL_TOLERANCE * cost)
+            | (model_check & (np.abs(cost - cost_t - predicted)
+                              <= COST_REL_TOLERANCE * cost_t))))
         # Nielsen's damping update from the gain ratio (actual over predicted decrease).
         gain = (cost - cost_t) / np.maximum(predicted, 1e-300)
-        cost = np.where(ok, cost_t, cost)
         shrink = np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.clip(gain, 0.0, 1.0) - 1.0) ** 3)
         lam = np.where(ok, np.maximum(lam * shrink, 1e-12), lam * nu)
         nu = np.where(ok, 2.0, nu * 2.0)
         stuck = ~small & (lam > _LM_LAMBDA_MAX)
+        done = small | stuck
+        sel = np.flatnonzero(ok)
+        cur.put(sel, trial.take(sel))
+        r[sel], roww[sel], e[sel] = r_t[sel], roww_t[sel], e_t[sel]
+        cost = np.where(ok, cost_t, cost)
         converged[idx[small]] = True
         stalled[idx[stuck]] = True
-        done = small | stuck
         if done.any():
             fin = np.flatnonzero(done)
             state.put(idx[fin], cur.take(fin))
@@ -423,7 +437,13 @@ def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weight
                 return state, iterations, converged, stalled, cost_out
             idx, cur, ref = idx[keep], cur.take(keep), ref.take(keep)
             mk, wt, r, jac, roww, e = mk[keep], wt[keep], r[keep], jac[keep], roww[keep], e[keep]
-            cost, lam, nu = cost[keep], lam[keep], nu[keep]
+            cost, lam, nu, ok, fol = cost[keep], lam[keep], nu[keep], ok[keep], fol[keep]
+        # The Jacobian at the new point of every frame that took its step and goes on.
+        moved = np.flatnonzero(ok)
+        if moved.size == idx.size:
+            jac = model(cur, theta, mk)[1]
+        elif moved.size:
+            jac[moved] = model(cur.take(moved), theta, mk[moved])[1]
     state.put(idx, cur)
     cost_out[idx] = cost
     return state, iterations, converged, stalled, cost_out
@@ -434,6 +454,10 @@ def solve_poses(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
                 step_tolerance: float, chunk_frames: int = CHUNK_FRAMES) -> IKResult:
     """Robust per-frame Levenberg-Marquardt from `init` on a fixed skeleton `theta`.
 
+    Frames here may start far from their solution (the skeleton fit's warm start), so a frame
+    stops only on a tiny step or a decrease below `COST_REL_TOLERANCE`, not on the quadratic
+    model's agreement alone (which `solve_trial`'s warm-started frames also use).
+
     Args:
         markers_m: (T, M, 3) markers [m] (NaN where missing).
         weights: (T, M) marker weights, 0 where missing.
@@ -441,7 +465,7 @@ def solve_poses(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
     """
     n = init.n_frames
     size = min(chunk_frames, n)
-    evaluate = _Evaluators(top, size)
+    evaluate = _numpy_jacobian(top)
     out = init.copy()
     iters = np.zeros(n, dtype=int)
     conv = np.zeros(n, dtype=bool)
@@ -451,7 +475,7 @@ def solve_poses(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
         frames = np.arange(start, min(start + size, n))
         st, it, cv, sl, cs = _solve_chunk(top, theta, markers_m[frames], weights[frames],
                                           init.take(frames), huber_delta_m, max_iterations,
-                                          step_tolerance, evaluate)
+                                          step_tolerance, evaluate, model_check=False)
         out.put(frames, st)
         iters[frames], conv[frames], stall[frames], cost[frames] = it, cv, sl, cs
     return IKResult(out, iters, conv, stall, cost)
@@ -459,31 +483,37 @@ def solve_poses(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
 
 def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
                 *, huber_delta_m: float, max_iterations: int, step_tolerance: float,
-                stride_frames: int = 16) -> tuple[IKResult, PoseState]:
+                stride_frames: int = 16, guess_stride_frames: int = 4
+                ) -> tuple[IKResult, PoseState]:
     """Pass one over a whole trial: coarse frames first, then the frames between them.
 
     Frames 0, s, 2s, ... (s = `stride_frames`) start from `chain_init`. Then, halving the
-    stride, each frame halfway between two solved ones starts from whichever is cheaper: its
-    own `chain_init` guess, or the solved frame before it (joint rotations; root pose from its
-    own markers). Frames a few hundredths of a second apart differ little, so the warm start
-    needs few iterations and keeps neighbouring frames in the same solution branch, and each
-    level is still solved as one batch.
+    stride, each frame halfway between two solved ones starts from the pose halfway between
+    them (`_midpoint`) or, on frames that are multiples of `guess_stride_frames`, from
+    whichever is cheaper: that or its own `chain_init` guess (the closed-form guess helps where
+    the solved frames are far apart; a few frames apart the midpoint nearly always wins, so
+    the other frames skip the guess). Frames a few hundredths of a second apart differ
+    little, so the warm start needs one or two iterations and keeps neighbouring frames in the
+    same solution branch, and each level is still solved as one batch.
 
     Returns:
-        (the result for every frame, the closed-form guesses).
+        (the result for every frame, the starting pose of every frame).
     """
     n = markers_m.shape[0]
-    guess = chain_init(top, theta, markers_m, weights)
-    evaluate = _Evaluators(top, min(CHUNK_FRAMES, n))
-    residual = _Evaluators(top, min(CHUNK_FRAMES, n), "residual")
-    out = guess.copy()
+    stride = 1
+    while stride * 2 <= max(stride_frames, 1) and stride * 2 < n:
+        stride *= 2
+    g = max(1, min(guess_stride_frames, stride))
+    guessed = np.arange(0, n, g)
+    guess = chain_init(top, theta, markers_m[guessed], weights[guessed])
+    evaluate = _numpy_jacobian(top)
+    out = PoseState(np.zeros((n, 3)), np.tile(np.eye(3), (n, top.n_blocks, 1, 1)),
+                    np.zeros((n, top.n_hinges)))
+    starts = out.copy()
     iters = np.zeros(n, dtype=int)
     conv = np.zeros(n, dtype=bool)
     stall = np.zeros(n, dtype=bool)
     cost = np.zeros(n)
-    stride = 1
-    while stride * 2 <= max(stride_frames, 1) and stride * 2 < n:
-        stride *= 2
     levels = [np.arange(0, n, stride)]
     s = stride
     while s > 1:
@@ -492,37 +522,59 @@ def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
     for level, frames in enumerate(levels):
         if frames.size == 0:
             continue
-        init = guess.take(frames)
-        if level > 0:
-            prev = frames - (stride >> level)
-            warm = out.take(prev)
-            warm.root_m = init.root_m.copy()
-            b0 = top.block_of()[0]
-            warm.rotations[:, b0] = init.rotations[:, b0]
-            c_guess = _robust_cost(theta, markers_m[frames], weights[frames], init,
-                                   huber_delta_m, residual)
-            c_warm = _robust_cost(theta, markers_m[frames], weights[frames], warm,
-                                  huber_delta_m, residual)
-            better = c_warm < c_guess
-            init.put(np.flatnonzero(better), warm.take(np.flatnonzero(better)))
+        if level == 0:
+            init = guess.take(frames // g)
+            follow = np.zeros(frames.size, dtype=bool)
+        else:
+            half = stride >> level
+            prev = frames - half
+            nxt = prev.copy()
+            has_next = frames + half < n
+            nxt[has_next] = frames[has_next] + half
+            init = _midpoint(out.take(prev), out.take(nxt))
+            follow = np.ones(frames.size, dtype=bool)
+            if half >= g:
+                cand = guess.take(frames // g)
+                c_guess = _robust_cost(theta, markers_m[frames], weights[frames], cand,
+                                       huber_delta_m, evaluate)
+                c_warm = _robust_cost(theta, markers_m[frames], weights[frames], init,
+                                      huber_delta_m, evaluate)
+                worse = np.flatnonzero(c_guess <= c_warm)
+                init.put(worse, cand.take(worse))
+                follow[worse] = False
+        starts.put(frames, init)
         for start in range(0, frames.size, CHUNK_FRAMES):
             chunk = frames[start:start + CHUNK_FRAMES]
             sub = init.take(np.arange(start, start + chunk.size))
             st, it, cv, sl, cs = _solve_chunk(top, theta, markers_m[chunk], weights[chunk], sub,
                                               huber_delta_m, max_iterations, step_tolerance,
-                                              evaluate)
+                                              evaluate, follow[start:start + chunk.size])
             out.put(chunk, st)
             iters[chunk], conv[chunk], stall[chunk], cost[chunk] = it, cv, sl, cs
-    return IKResult(out, iters, conv, stall, cost), guess
+    return IKResult(out, iters, conv, stall, cost), starts
 
 
 def _robust_cost(theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
-                 state: PoseState, delta_m: float, residual: _Evaluators) -> np.ndarray:
+                 state: PoseState, delta_m: float, model: NumpyPoseJacobian) -> np.ndarray:
     """Robust marker cost per frame of `state` [m^2]."""
-    costs = np.empty(state.n_frames)
-    size = residual.sizes[0]
-    for start in range(0, state.n_frames, size):
-        idx = np.arange(start, min(start + size, state.n_frames))
-        (r,) = residual(state.take(idx), theta, markers_m[idx])
-        costs[idx] = robust_weights(r, weights[idx], delta_m)[0]
-    return costs
+    return robust_weights(model.residual(state, theta, markers_m), weights, delta_m)[0]
+
+
+def _midpoint(a: PoseState, b: PoseState) -> PoseState:
+    """The pose halfway between two (rotations along the shorter arc, positions and angles
+    averaged): the guess of the frame halfway between two solved ones."""
+    rel = np.einsum("tbji,tbjk->tbik", a.rotations, b.rotations)
+    return PoseState(0.5 * (a.root_m + b.root_m),
+                     a.rotations @ so3_exp(0.5 * so3_log(rel)),
+                     0.5 * (a.angles_rad + b.angles_rad))
+
+
+_NUMPY_MEMO: dict[tuple, NumpyPoseJacobian] = {}
+
+
+def _numpy_jacobian(top: Topology) -> NumpyPoseJacobian:
+    """The numpy residual-and-Jacobian of a topology (a pure cache of index tables)."""
+    key = top.key()
+    if key not in _NUMPY_MEMO:
+        _NUMPY_MEMO[key] = NumpyPoseJacobian(top)
+    return _NUMPY_MEMO[key]

@@ -457,3 +457,136 @@ def motion_to_state(top: Topology, skeleton: Skeleton, motion: Motion) -> PoseSt
         elif top.kinds[j] != TIED:
             rot[:, blocks[j]] = r
     return PoseState(np.array(motion.root_position_m, dtype=float), rot, ang)
+
+
+# --- the pose Jacobian in numpy (pass one's fast path) -----------------------------------------
+
+class NumpyPoseJacobian:
+    """Residuals and pose Jacobians of many frames in numpy, the same maths as `pose_jac`.
+
+    The forward kinematics runs segment by segment over all frames at once. The Jacobian is
+    written down, not differentiated: with the increment `d` applied on the right of a world
+    rotation `W_j`, a point `x` carried by segment j (or any segment below it) moves by
+    `W_j (d x v) = -[x - p_j]x W_j d`, so a rotation block's three columns for a marker are the
+    cross products of `W_j`'s axes with `(x - p_j)` (`p_j` the joint's world position); a hinge
+    angle's column is `(W_j a) x (x - p_j)` with `a` the unit axis; the root position's columns
+    are the identity. A tied segment shares its child's block: both terms add. It avoids the
+    per-call cost of the CasADi map (about 40 us per frame on the CMU set).
+
+    Call with `(state, theta, markers_m)` like an `Evaluator` of "pose_jac" (any frame count);
+    returns `[r (T, 3M), jp (T, 3M, n_pose)]`.
+    """
+
+    def __init__(self, top: Topology) -> None:
+        top.validate()
+        self.top = top
+        nseg, nm, nb = top.n_segments, top.n_markers, top.n_blocks
+        self._blocks, self._hinges = top.block_of(), top.hinge_of()
+        ancestors = []
+        for j in range(nseg):
+            chain, k = [], j
+            while k >= 0:
+                chain.append(k)
+                k = top.parents[k]
+            ancestors.append(chain)
+        # (marker, segment) pairs for every segment on the marker's path to the root; rotation
+        # pairs go into layers in which each (marker, block) cell appears at most once.
+        rot_pairs: list[list[tuple[int, int]]] = []
+        seen: dict[tuple[int, int], int] = {}
+        hinge_m, hinge_s = [], []
+        for m in range(nm):
+            for j in ancestors[top.marker_segments[m]]:
+                if self._hinges[j] >= 0:
+                    hinge_m.append(m)
+                    hinge_s.append(j)
+                    continue
+                cell = (m, self._blocks[j])
+                layer = seen.get(cell, 0)
+                seen[cell] = layer + 1
+                while len(rot_pairs) <= layer:
+                    rot_pairs.append([])
+                rot_pairs[layer].append((m, j))
+        n_pose = top.n_pose
+        i3 = np.arange(3)
+        self._layers = []
+        for pairs in rot_pairs:
+            pm = np.array([p[0] for p in pairs], dtype=np.intp)
+            ps = np.array([p[1] for p in pairs], dtype=np.intp)
+            pb = np.array([self._blocks[j] for j in ps], dtype=np.intp)
+            flat = ((3 * pm[:, None, None] + i3[None, :, None]) * n_pose
+                    + 3 + 3 * pb[:, None, None] + i3[None, None, :]).reshape(-1)
+            self._layers.append((pm, ps, flat))
+        hm = np.array(hinge_m, dtype=np.intp)
+        self._hinge_pairs = (hm, np.array(hinge_s, dtype=np.intp),
+                             ((3 * hm[:, None] + i3[None, :]) * n_pose + 3 + 3 * nb
+                              + np.array([self._hinges[j] for j in hinge_s], dtype=np.intp
+                                         )[:, None]).reshape(-1))
+        self._root_flat = ((3 * np.arange(nm)[:, None] + i3[None, :]) * n_pose
+                           + i3[None, :]).reshape(-1)
+        self._mseg = np.array(top.marker_segments, dtype=np.intp)
+
+    def forward(self, state: PoseState, theta: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations (T, J, 3, 3) and joint positions (T, J, 3) of every segment."""
+        top = self.top
+        n, nseg = state.n_frames, top.n_segments
+        world_r = np.empty((n, nseg, 3, 3))
+        world_p = np.empty((n, nseg, 3))
+        world_r[:, 0] = state.rotations[:, self._blocks[0]]
+        world_p[:, 0] = state.root_m
+        for j in range(1, nseg):
+            p = top.parents[j]
+            off = theta[top.offset_slot(j): top.offset_slot(j) + 3]
+            world_p[:, j] = world_p[:, p] + world_r[:, p] @ off
+            h = self._hinges[j]
+            if h >= 0:
+                a = theta[top.axis_slot(h): top.axis_slot(h) + 3]
+                local = so3_exp(state.angles_rad[:, h, None] * (a / np.linalg.norm(a)))
+            else:
+                local = state.rotations[:, self._blocks[j]]
+            world_r[:, j] = world_r[:, p] @ local
+        return world_r, world_p
+
+    def residual(self, state: PoseState, theta: np.ndarray, markers_m: np.ndarray
+                 ) -> np.ndarray:
+        """Residuals (T, 3M) [m] (model minus observed; NaN observations count as 0)."""
+        return self._markers(state, theta, markers_m)[0]
+
+    def _markers(self, state: PoseState, theta: np.ndarray, markers_m: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        top = self.top
+        n = state.n_frames
+        world_r, world_p = self.forward(state, theta)
+        lms = theta[top.n_bone:].reshape(-1, 3)
+        x = world_p[:, self._mseg] + np.einsum("tmij,mj->tmi", world_r[:, self._mseg], lms)
+        r = (x - np.nan_to_num(markers_m)).reshape(n, 3 * top.n_markers)
+        return r, x, world_r, world_p
+
+    def __call__(self, state: PoseState, theta: np.ndarray,
+                 markers_m: np.ndarray) -> list[np.ndarray]:
+        top = self.top
+        n, nm = state.n_frames, top.n_markers
+        r, x, world_r, world_p = self._markers(state, theta, markers_m)
+        jac = np.zeros((n, 3 * nm * top.n_pose))
+        jac[:, self._root_flat] = 1.0
+        for layer, (pm, ps, flat) in enumerate(self._layers):
+            arm = x[:, pm] - world_p[:, ps]  # (T, P, 3)
+            w = world_r[:, ps]  # (T, P, 3, 3): column k is the world axis k
+            # Column k: w[..., :, k] x arm, i.e. -skew(arm) @ w.
+            cols = np.empty(w.shape)
+            a0, a1, a2 = arm[:, :, 0, None], arm[:, :, 1, None], arm[:, :, 2, None]
+            cols[:, :, 0] = w[:, :, 1] * a2 - w[:, :, 2] * a1
+            cols[:, :, 1] = w[:, :, 2] * a0 - w[:, :, 0] * a2
+            cols[:, :, 2] = w[:, :, 0] * a1 - w[:, :, 1] * a0
+            if layer == 0:
+                jac[:, flat] = cols.reshape(n, -1)
+            else:
+                jac[:, flat] += cols.reshape(n, -1)
+        hm, hs, hflat = self._hinge_pairs
+        if hm.size:
+            axes = np.stack([theta[top.axis_slot(self._hinges[j]): top.axis_slot(
+                self._hinges[j]) + 3] for j in hs])
+            axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+            world_a = np.einsum("tpij,pj->tpi", world_r[:, hs], axes)
+            jac[:, hflat] = np.cross(world_a, x[:, hm] - world_p[:, hs]).reshape(n, -1)
+        return [r, jac.reshape(n, 3 * nm, top.n_pose)]

@@ -145,6 +145,35 @@ def test_every_jacobian_matches_central_differences(rng: np.random.Generator) ->
         assert np.abs(others).max() < FD_ATOL
 
 
+
+@pytest.mark.parametrize("markerless", [_model.RELAY, _model.TIED])
+def test_numpy_pose_jacobian_matches_casadi_and_central_differences(
+        rng: np.random.Generator, markerless: str) -> None:
+    """Pass one's hand-written Jacobian (ball blocks, a hinge, relay or tied segments): its
+    residuals are CasADi's to round-off, its Jacobian matches central differences of its own
+    residuals under `apply_step` and equals CasADi's."""
+    skeleton, top, motion = _model_and_motion(rng, markerless)
+    state = _model.motion_to_state(top, skeleton, motion)
+    theta = _model.theta_from_skeleton(top, skeleton)
+    obs = _reference_landmarks(skeleton, top, motion) + rng.normal(scale=0.01,
+                                                                   size=(N_FRAMES, 41, 3))
+    obs[0, 3] = np.nan  # a missing marker counts as 0, as in the CasADi functions
+    model = _model.NumpyPoseJacobian(top)
+    r, jp = model(state, theta, obs)
+    r_ca, jp_ca = _model.evaluate(top, "pose_jac", state, theta, obs)
+    np.testing.assert_allclose(r, r_ca, atol=FK_ATOL_M, rtol=0)
+    np.testing.assert_allclose(model.residual(state, theta, obs), r, atol=0, rtol=0)
+    fd = np.zeros_like(jp)
+    for k in range(top.n_pose):
+        step = np.zeros((N_FRAMES, top.n_pose))
+        step[:, k] = FD_STEP
+        plus = model.residual(apply_step(top, state, step), theta, obs)
+        minus = model.residual(apply_step(top, state, -step), theta, obs)
+        fd[:, :, k] = (plus - minus) / (2 * FD_STEP)
+    np.testing.assert_allclose(jp, fd, atol=FD_ATOL, rtol=0)
+    np.testing.assert_allclose(jp, jp_ca, atol=FK_ATOL_M, rtol=0)
+    assert np.abs(jp).max() > 0.1  # a Jacobian of zeros would pass nothing above
+
 def test_topology_of_the_cmu_set() -> None:
     template = mocap.human_template()
     marker_set = mocap.load_marker_set("cmu")
@@ -180,6 +209,21 @@ def test_rotation_helpers(rng: np.random.Generator) -> None:
     got = np.einsum("tij,tj->ti", m, a / np.linalg.norm(a, axis=1, keepdims=True))
     np.testing.assert_allclose(got, b / np.linalg.norm(b, axis=1, keepdims=True), atol=1e-12)
 
+
+
+def test_pass_one_log_matches_so3_log(rng: np.random.Generator) -> None:
+    """Pass one's cheaper rotation log (direct formula below 2 pi / 3) against `so3_log`, from
+    1e-9 rad to pi."""
+    from estimate._ik import _log
+
+    w = rng.normal(size=(4000, 3))
+    w *= rng.uniform(0.0, np.pi, (4000, 1)) / np.linalg.norm(w, axis=1, keepdims=True)
+    w[:10] *= 1e-9
+    w[10:20] *= (np.pi - 1e-7) / np.linalg.norm(w[10:20], axis=1, keepdims=True)
+    r = _frames.so3_exp(w)
+    np.testing.assert_allclose(_log(r), _frames.so3_log(r), atol=ROTATION_ATOL, rtol=0)
+    np.testing.assert_allclose(_log(r[:, None]), _frames.so3_log(r)[:, None],
+                               atol=ROTATION_ATOL, rtol=0)
 
 def test_kabsch_recovers_a_planted_transform(rng: np.random.Generator) -> None:
     ref = rng.normal(scale=0.1, size=(5, 3))
