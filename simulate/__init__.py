@@ -33,7 +33,33 @@ bench/simulate.py; ../shared/MEASUREMENTS.md for the formulations):
   parent at the rest pose: nothing says how they move, and a weak servo lets them flap (into
   the floor at take-off).
 - Ground: a box sole per foot segment against a plane at the estimated floor, friction 1 when
-  planted and 0.05 when sliding, contact time constant clamped by MuJoCo to 2 steps.
+  planted and 0.05 when sliding, contact time constant clamped by MuJoCo to 2 steps. The
+  contacts are nearly hard (solimp 0.99/0.999 [-]) next to the marker springs (0.9/0.95):
+  MuJoCo weighs conflicting soft constraints by d / (1 - d), and at its default the dozens
+  of marker springs of a leg held a giant's foot 20 mm into the floor.
+- Soles fitted to the data (`simulate._contacts.fit_soles`): the template's foot capsule,
+  scaled with the character, does not sit where the sole under the captured markers is (on
+  CMU 01_01 the actor's box stood 5-12 mm in the floor, tilted 4 deg). The box of each foot
+  is placed from its own landmarks on the frames it stands on the floor: a heel edge below
+  the heel marker and a ball edge below the toe marker, each at the 25th percentile
+  (`sole_fit_percentile` [%]) of the depths that put it on the floor, so the floor, the
+  contact geometry and the targets agree.
+- Floor clamp (`floor_clamp`): the physics follows targets lifted wherever they would put a
+  fitted sole below the floor (foot landmarks by the depth, the leg's by a share falling to
+  0 at the hip); the metrics compare with the targets as given, IK runs on those.
+- Static friction (`pin_time_constant_s` [s], clamped by MuJoCo to 2 steps; `pin_*`): a
+  planted foot's heel and ball points are pinned horizontally where they came to rest on the
+  floor (slower than 0.1 m/s, lower than 5 mm) for the rest of the contact, released when
+  they rise 10 mm or the tag ends. Each pin is a soft `connect` from the point to a light
+  slider on a vertical slide joint under a mocap anchor: it resists sliding only, never the
+  contact. MuJoCo's friction alone let planted feet creep with their targets (a stance whose
+  targets drift 60 mm moved the feet 60 mm; pinned, 10 mm).
+- Landings (`landing_substeps` [-]): frames where a sole comes down faster than 0.3 m/s
+  onto the floor are stepped 4x finer, so the contact stops a giant's 3 m/s landing within
+  a few mm instead of 20.
+- Skate is measured where a foot slides: at the sole's heel and ball points while they are
+  planted on the floor (the ankle and toe joints, `joint_skate_mm_per_frame`, also count a
+  foot rolling over its heel or ball, ~2 mm/frame on those frames in either method).
 - Stability: MuJoCo's warnings (it resets the simulation silently on NaN/huge values) and a
   velocity bound are checked every frame; a bad frame is restored and retried with the step
   halved, up to 3 times, then `SimulateError` names the frame. MuJoCo's warnings go to the
@@ -44,7 +70,7 @@ from simulate._config import SimulateConfig
 from simulate._stage import SimulateInputs, SimulateOutput, SimulateReport, Status, run
 
 # Bumped by hand whenever the stage's results change.
-STAGE_VERSION = 1
+STAGE_VERSION = 2
 
 __all__ = [
     "STAGE_VERSION",

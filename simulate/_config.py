@@ -50,10 +50,56 @@ class SimulateConfig:
         total_mass_kg: the character's mass [kg]; None = its segments' masses, or a body mass
             index of 24.5 kg/m^2 when they are missing.
         contact_time_constant_s: foot-floor contact stiffness, solref time constant [s];
-            MuJoCo clamps it to >= 2 physics steps (16.7 ms at one step per 120 Hz frame).
+            MuJoCo clamps it to >= 2 physics steps (16.7 ms at one step per 120 Hz frame,
+            4.2 ms on landing frames).
         contact_damping_ratio: foot-floor contact damping ratio [-].
-        friction_planted: foot-floor friction coefficient while the foot is tagged planted [-].
+        contact_impedance: solimp (d_min, d_max, width_m) of the foot-floor contacts
+            [-, -, m]. Where targets ask a foot into the floor, the contact and the marker
+            springs pull against each other and MuJoCo weighs each by d / (1 - d): at 0.999
+            against the markers' 0.95 the floor wins ~50 to 1 per constraint, enough against
+            the dozens of marker springs of a whole leg (at MuJoCo's default 0.95 the giant's
+            feet sank 20 mm into the floor where its targets asked 30).
+        sole_fit_percentile: where the foot's contact box is put below its landmarks [%]. On
+            each frame a sole edge stands on the floor, the data say how far below the
+            landmarks the edge is; the edge goes at this percentile of those distances (50 =
+            the median; lower = less deep below the landmarks, so the targets hold the foot
+            above the floor on fewer planted frames, and the floor contact pushes it up on
+            more of them). See `simulate._contacts.fit_soles`.
+        friction_planted: foot-floor friction coefficient while the foot is tagged planted [-]
+            (MuJoCo's friction, beside the pins: frictionless planted feet slid ~30% more).
         friction_sliding: foot-floor friction coefficient otherwise [-].
+        pin_time_constant_s: static friction of planted feet, as the solref time constant of
+            the sole pins [s] (MuJoCo clamps it to >= 2 physics steps); None = no pins
+            (MuJoCo's friction alone, which lets a planted foot creep with its targets). A
+            pin holds a sole point (heel or ball) of a planted foot horizontally where it
+            came to rest on the floor, for the rest of the contact (native form only; see
+            `simulate._physics._Pins`).
+        pin_damping_ratio: damping ratio of the pins [-] (their anchors are still: 1 is
+            critical damping without lag).
+        pin_impedance: solimp (d_min, d_max, width_m) of the pins [-, -, m]: as hard as the
+            contacts, for the same reason.
+        pin_touch_height_m: a sole point of a planted foot is pinned once it is lower than
+            this above the floor [m] ...
+        pin_touch_speed_m_per_s: ... and slower than this horizontally [m/s] (a point that
+            lands sliding is pinned where it stops, not where it first touched) ...
+        pin_release_height_m: ... and released when it rises above this or the tag ends [m].
+        landing_substeps: physics steps per step on landing frames (native form): where a
+            foot's sole, placed by the targets, comes down faster than
+            `landing_speed_m_per_s` and will be within `landing_height_m` of the floor two
+            frames on, that frame, the one before and the two after are stepped this many
+            times finer, so that the contact, whose stiffness MuJoCo limits to 2 steps,
+            stops the foot within a few mm (a giant's feet land at up to 3 m/s, 25 mm per
+            frame; at one step per frame they sank 20 mm); 1 = never.
+        landing_height_m: see `landing_substeps` [m].
+        landing_speed_m_per_s: see `landing_substeps` [m/s] (the synthetic walk's feet,
+            which meet the floor at ~0.3 m/s, need none).
+        floor_clamp: drive the physics with targets that keep each foot's fitted sole out of
+            the floor: where the targets put the sole below it, the foot's landmarks rise by
+            that depth and the leg's by a share falling linearly to 0 at the hip. Otherwise
+            the contact and the dozens of marker springs of the leg pull against each
+            other, and where the targets dive 30-70 mm into the floor (a toon's short legs
+            at take-off, a giant's toe-off) the foot sinks 10-20 mm for a frame or two.
+            The metrics compare with the targets as given; the IK baseline runs on those.
         planted_heel_height_m: heel marker lift (height above its standing height) below which
             the heel counts as down [m].
         planted_toe_height_m: the same for the toe marker [m].
@@ -85,8 +131,20 @@ class SimulateConfig:
     total_mass_kg: float | None = None
     contact_time_constant_s: float = 0.01
     contact_damping_ratio: float = 1.0
+    contact_impedance: tuple[float, float, float] = (0.99, 0.999, 0.001)
+    sole_fit_percentile: float = 25.0
     friction_planted: float = 1.0
     friction_sliding: float = 0.05
+    pin_time_constant_s: float | None = 0.01
+    pin_damping_ratio: float = 1.0
+    pin_impedance: tuple[float, float, float] = (0.99, 0.999, 0.001)
+    pin_touch_height_m: float = 0.005
+    pin_touch_speed_m_per_s: float = 0.1
+    pin_release_height_m: float = 0.01
+    landing_substeps: int = 4
+    landing_height_m: float = 0.005
+    landing_speed_m_per_s: float = 0.3
+    floor_clamp: bool = True
     planted_heel_height_m: float = 0.03
     planted_toe_height_m: float = 0.03
     planted_speed_m_per_s: float = 0.3
@@ -108,18 +166,26 @@ class SimulateConfig:
                               f"got {self.physics_form!r}")
         if self.steps_per_frame is not None and self.timestep_s is not None:
             raise ConfigError("[simulate] set steps_per_frame or timestep_s, not both")
-        object.__setattr__(self, "marker_impedance",
-                           tuple(float(v) for v in self.marker_impedance))
-        if len(self.marker_impedance) != 3:
-            raise ConfigError("[simulate] marker_impedance must be (d_min, d_max, width_m); "
-                              f"got {self.marker_impedance!r}")
-        d_min, d_max, width = self.marker_impedance
-        if not (0.0 < d_min < 1.0 and 0.0 < d_max < 1.0 and width > 0.0):
-            raise ConfigError("[simulate] marker_impedance needs 0 < d_min, d_max < 1 and "
-                              f"width_m > 0; got {self.marker_impedance!r}")
+        for name in ("marker_impedance", "contact_impedance", "pin_impedance"):
+            value = getattr(self, name)
+            try:
+                value = tuple(float(v) for v in value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"[simulate] {name} must be (d_min, d_max, width_m); "
+                                  f"got {value!r}") from None
+            if len(value) != 3:
+                raise ConfigError(f"[simulate] {name} must be (d_min, d_max, width_m); "
+                                  f"got {value!r}")
+            d_min, d_max, width = value
+            if not (0.0 < d_min < 1.0 and 0.0 < d_max < 1.0 and width > 0.0):
+                raise ConfigError(f"[simulate] {name} needs 0 < d_min, d_max < 1 and "
+                                  f"width_m > 0; got {value!r}")
+            object.__setattr__(self, name, value)
         positive = ("servo_damping_ratio", "marker_time_constant_s", "marker_damping_ratio",
                     "contact_time_constant_s", "contact_damping_ratio",
-                    "planted_heel_height_m", "planted_toe_height_m", "planted_speed_m_per_s")
+                    "planted_heel_height_m", "planted_toe_height_m", "planted_speed_m_per_s",
+                    "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
+                    "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s")
         non_negative = ("servo_frequency_hz", "body_damping_per_s", "friction_planted",
                         "friction_sliding", "ik_damping")
         for f in fields(self):
@@ -134,12 +200,24 @@ class SimulateConfig:
                                                    and self.marker_lead_s >= 0):
             raise ConfigError(f"[simulate] marker_lead_s must be >= 0 or None; got "
                               f"{self.marker_lead_s!r}")
+        if self.pin_time_constant_s is not None and not (
+                isinstance(self.pin_time_constant_s, int | float)
+                and math.isfinite(self.pin_time_constant_s) and self.pin_time_constant_s > 0):
+            raise ConfigError("[simulate] pin_time_constant_s must be > 0 or None (no pins); "
+                              f"got {self.pin_time_constant_s!r}")
+        if self.pin_release_height_m < self.pin_touch_height_m:
+            raise ConfigError(f"[simulate] pin_release_height_m ({self.pin_release_height_m}) "
+                              f"must be >= pin_touch_height_m ({self.pin_touch_height_m})")
+        if not (isinstance(self.sole_fit_percentile, int | float)
+                and 0.0 <= self.sole_fit_percentile <= 100.0):
+            raise ConfigError("[simulate] sole_fit_percentile must be in [0, 100]; got "
+                              f"{self.sole_fit_percentile!r}")
         if self.timestep_s is not None and not self.timestep_s > 0:
             raise ConfigError(f"[simulate] timestep_s must be > 0; got {self.timestep_s!r}")
         if self.total_mass_kg is not None and not self.total_mass_kg > 0:
             raise ConfigError(f"[simulate] total_mass_kg must be > 0; got {self.total_mass_kg!r}")
         for name, lo in (("steps_per_frame", 1), ("max_retries", 0),
-                         ("ik_iterations", 1),
+                         ("ik_iterations", 1), ("landing_substeps", 1),
                          ("initial_ik_iterations", 1)):
             v = getattr(self, name)
             if v is None and name == "steps_per_frame":

@@ -42,6 +42,7 @@ class IKSolver:
         self._lambda_eye = self.damping * np.eye(model.nv)
         self._hess = np.zeros((model.nv, model.nv))
         self._dq = np.zeros(model.nv)
+        self._grad = np.zeros(model.nv)
 
     def iterate(self, qpos: np.ndarray, targets_m: np.ndarray, visible: np.ndarray) -> float:
         """One Gauss-Newton step; updates `qpos` (nq,) in place.
@@ -67,10 +68,13 @@ class IKSolver:
         j_w = self._jac * w3[:, None]
         err = (targets_m - d.site_xpos[self.site_ids]).ravel() * w3
         hess = self._hess
-        np.matmul(j_w.T, j_w, out=hess)
+        # MuJoCo's single-threaded products, not BLAS: with OpenBLAS's default threads on a
+        # busy machine these small products ran ~50x slower (thread contention).
+        mujoco.mju_mulMatTMat(hess, j_w, j_w)
         hess += self._lambda_eye
         mujoco.mju_cholFactor(hess, 0.0)
-        mujoco.mju_cholSolve(self._dq, hess, j_w.T @ err)
+        mujoco.mju_mulMatTVec(self._grad, j_w, err)
+        mujoco.mju_cholSolve(self._dq, hess, self._grad)
         mujoco.mj_integratePos(m, qpos, self._dq, 1.0)
         return float(np.sqrt(np.mean(err**2)))
 

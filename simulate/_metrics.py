@@ -8,11 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.units import MM_PER_M
-from simulate._model import CharacterModel, Limb
+from simulate._model import CharacterModel, Limb, sole_points_m
 
 # Penetration and floating are counted beyond this tolerance [m] (soft contacts sink a little,
 # and marker placement is rarely better than this).
@@ -67,6 +68,7 @@ class LimbReach:
 class Metrics:
     marker_error_mm: Stats
     skate_mm_per_frame: Stats
+    joint_skate_mm_per_frame: Stats
     skate_weighted_mm_per_frame: float
     penetration_mm: Stats
     floating_mm: Stats
@@ -124,16 +126,33 @@ def foot_points_m(cm: CharacterModel, positions_m: np.ndarray, rotations: np.nda
     return out
 
 
+def sole_points_world_m(cm: CharacterModel, positions_m: np.ndarray, rotations: np.ndarray
+                        ) -> np.ndarray:
+    """(T, 2, 2, 3): per foot (left, right), the heel and ball points of its sole (the
+    middles of the back and front bottom edges of its ankle segment's contact box) [m]."""
+    ch = cm.character
+    out = np.empty((positions_m.shape[0], 2, 2, 3))
+    for side in range(2):
+        segment, points = sole_points_m(cm, side)
+        j = ch.index(segment)
+        out[:, side] = positions_m[:, j, None] + np.einsum("tij,kj->tki", rotations[:, j],
+                                                           points)
+    return out
+
+
 def foot_lowest_z_m(cm: CharacterModel, positions_m: np.ndarray, rotations: np.ndarray
                     ) -> np.ndarray:
     """(T, 2) height of the lowest corner of each foot's contact boxes [m]."""
     ch, m = cm.character, cm.model
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
     out = np.full((positions_m.shape[0], 2), np.inf)
-    for side, foot in enumerate(cm.feet):
-        for seg_name, gid in zip(foot.segments, cm.foot_geom_ids[side], strict=True):
-            j = ch.index(seg_name)
-            corners = m.geom_pos[gid] + signs * m.geom_size[gid]  # (8, 3) in the segment frame
+    for side in range(2):
+        for gid in cm.foot_geom_ids[side]:
+            j = ch.index(m.body(m.geom_bodyid[gid]).name)
+            turn = np.empty(9)
+            mujoco.mju_quat2Mat(turn, m.geom_quat[gid])
+            # (8, 3) box corners in the segment frame.
+            corners = m.geom_pos[gid] + (signs * m.geom_size[gid]) @ turn.reshape(3, 3).T
             z = positions_m[:, j, 2:3] + np.einsum("tk,ck->tc", rotations[:, j, 2], corners)
             out[:, side] = np.minimum(out[:, side], z.min(axis=1))
     return out
@@ -161,10 +180,20 @@ def compute(cm: CharacterModel, motion: Motion, targets_m: np.ndarray, planted: 
                          np.nansum(err, axis=1) / np.maximum(seen.sum(axis=1), 1), np.nan)
     marker_error = Stats.of(per_frame * MM_PER_M)
 
+    # Skate: the sole's heel and ball points sliding on the floor while the foot is planted
+    # (both frames tagged and the point within the contact tolerance of the floor on both).
+    # The joints above the sole are no measure of it: a foot rolling over its heel or ball
+    # carries the ankle forward ~2 mm/frame with no point of the sole sliding.
+    held = planted[1:] & planted[:-1]  # (T-1, 2)
+    sole = sole_points_world_m(cm, poses.positions_m, poses.rotations)  # (T, 2, 2, 3)
+    on_floor = sole[..., 2] - floor_height_m < CONTACT_TOLERANCE_M  # (T, 2, 2)
+    counted = held[:, :, None] & on_floor[1:] & on_floor[:-1]
+    sole_disp = np.linalg.norm(np.diff(sole[..., :2], axis=0), axis=-1)  # (T-1, 2, 2)
+    skate = Stats.of(sole_disp[counted] * MM_PER_M)
+
     feet = foot_points_m(cm, poses.positions_m, poses.rotations)  # (T, 2, 2, 3)
     disp = np.linalg.norm(np.diff(feet[..., :2], axis=0), axis=-1)  # (T-1, 2 feet, 2 points)
-    held = planted[1:] & planted[:-1]  # (T-1, 2)
-    skate = Stats.of((disp[held].reshape(-1)) * MM_PER_M)
+    joint_skate = Stats.of((disp[held].reshape(-1)) * MM_PER_M)
     heights = feet[1:, :, :, 2] - floor_height_m
     scale = np.array([SKATE_HEIGHT_ANKLE_M, SKATE_HEIGHT_TOES_M])
     weight = np.where(heights < scale, 2.0 - np.power(2.0, heights / scale), 0.0)
@@ -191,6 +220,7 @@ def compute(cm: CharacterModel, motion: Motion, targets_m: np.ndarray, planted: 
     return Metrics(
         marker_error_mm=marker_error,
         skate_mm_per_frame=skate,
+        joint_skate_mm_per_frame=joint_skate,
         skate_weighted_mm_per_frame=weighted,
         penetration_mm=penetration,
         floating_mm=floating,

@@ -2,10 +2,12 @@
 
 One body per segment (body name = segment name, joint name = segment name), a free root and
 ball or hinge joints, a capsule per segment carrying the segment's mass, one site per landmark
-(site name = marker name), a contact box under each foot segment, and a floor plane. The
-marker springs of the native mapping (a mocap body per marker and a soft `connect` equality)
-are added on top by `add_marker_targets`; the character's MJCF text (`CharacterModel.mjcf_xml`)
-is written before that, so it holds the character and the floor only.
+(site name = marker name), a contact box under each foot segment (fitted to the trial by
+`simulate._contacts.fit_soles`, or the capsule's bounding box), and a floor plane. The marker
+springs of the native mapping (a mocap body per marker and a soft `connect` equality) and the
+sole pins of planted feet (`add_foot_pins`) are added on top; the character's MJCF text
+(`CharacterModel.mjcf_xml`) is written before that, so it holds the character and the floor
+only, and the recorded qpos are the character's (the pins' sliders come after them).
 
 MuJoCo's body order is depth-first and may differ from the skeleton's order, so every lookup
 goes through names (`model.jnt_qposadr`, `model.body(name)`), never through positions.
@@ -14,6 +16,7 @@ goes through names (`model.jnt_qposadr`, `model.body(name)`), never through posi
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import mujoco
@@ -21,7 +24,7 @@ import numpy as np
 
 from mocap.errors import SimulateError
 from mocap.motion import Motion
-from mocap.skeleton import JointType, Skeleton
+from mocap.skeleton import JointType, Segment, Skeleton
 from mocap.units import GRAVITY_M_PER_S2, axis_angle_to_quat, quat_normalize
 
 log = logging.getLogger(__name__)
@@ -72,6 +75,7 @@ class ModelParams:
         friction_sliding: foot friction coefficient while not planted [-].
         joint_limits: apply the skeleton's joint ranges.
         gravity: simulate gravity (9.81 m/s^2 down).
+        contact_impedance: solimp (d_min, d_max, width [m]) of the foot-floor contacts.
     """
 
     timestep_s: float
@@ -84,6 +88,7 @@ class ModelParams:
     friction_sliding: float
     joint_limits: bool
     gravity: bool = True
+    contact_impedance: tuple[float, float, float] = (0.99, 0.999, 0.001)
 
 
 @dataclass(frozen=True)
@@ -108,6 +113,25 @@ class Foot:
     toe_offset_m: tuple[float, float, float]
     heel_marker: str | None
     toe_marker: str | None
+
+
+@dataclass(frozen=True)
+class Sole:
+    """A foot's contact box, fitted to the trial (see `simulate._contacts.fit_soles`).
+
+    Attributes:
+        segment: the segment carrying the box.
+        pos_m: box centre in the segment frame [m].
+        quat: box orientation in the segment frame (wxyz); its local +Z is the sole's normal
+            (up when the foot stands flat), its local +X points forward.
+        half_size_m: box half extents along its own axes [m]; the bottom face (-Z) is the
+            sole.
+    """
+
+    segment: str
+    pos_m: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    half_size_m: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -265,6 +289,13 @@ class CharacterModel:
     servo_damping: np.ndarray  # (J,) servo damping per joint [N m s/rad]
     mocap_ids: np.ndarray | None = None  # (M,) mocap index per landmark's target
     eq_ids: np.ndarray | None = None  # (M,) equality id per landmark's connect
+    pin_side: np.ndarray | None = None  # (P,) foot (0 left, 1 right) of each sole pin
+    pin_site_ids: np.ndarray | None = None  # (P,) site of each pin on its foot
+    pin_mocap_ids: np.ndarray | None = None  # (P,) mocap index of each pin's anchor
+    pin_eq_ids: np.ndarray | None = None  # (P,) equality id of each pin
+    pin_slider_qpos: np.ndarray | None = None  # (P,) qpos index of each pin's slider
+    pin_slider_dof: np.ndarray | None = None  # (P,) dof index of each pin's slider
+    nq_character: int = 0  # qpos entries of the character itself (the pins' come after)
 
     @property
     def marker_names(self) -> tuple[str, ...]:
@@ -304,8 +335,19 @@ class CharacterModel:
         return Motion(rate_hz, self.character.segment_names, root, quat_normalize(rotations))
 
 
+def default_sole(segment: Segment) -> Sole:
+    """The contact box of a foot segment without a fitted sole: its capsule's bounding box
+    in the segment frame (the rest pose's flat sole)."""
+    ends = segment.capsule_ends_m
+    lo = ends.min(axis=0) - segment.radius_m
+    hi = ends.max(axis=0) + segment.radius_m
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    return Sole(segment.name, (float(centre[0]), float(centre[1]), float(centre[2])),
+                (1.0, 0.0, 0.0, 0.0), (float(half[0]), float(half[1]), float(half[2])))
+
+
 def _add_segment(spec: mujoco.MjSpec, parent_body: mujoco.MjsBody, character: Skeleton,
-                 j: int, mass_kg: float, params: ModelParams, foot_segments: set[str],
+                 j: int, mass_kg: float, params: ModelParams, soles: Mapping[str, Sole | None],
                  contact_solref: tuple[float, float]) -> mujoco.MjsBody:
     seg = character.segments[j]
     body = parent_body.add_body(name=seg.name, pos=seg.offset_m.tolist())
@@ -330,24 +372,26 @@ def _add_segment(spec: mujoco.MjSpec, parent_body: mujoco.MjsBody, character: Sk
                       fromto=np.concatenate(ends).tolist(), **shape)
     else:
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=ends[0].tolist(), **shape)
-    if seg.name in foot_segments:
-        # The capsule's bounding box in the segment frame: a flat sole for foot-floor contact.
-        lo = ends.min(axis=0) - seg.radius_m
-        hi = ends.max(axis=0) + seg.radius_m
+    sole = soles.get(seg.name)
+    if sole is not None:
         body.add_geom(name=f"{seg.name}_contact", type=mujoco.mjtGeom.mjGEOM_BOX,
-                      pos=(0.5 * (lo + hi)).tolist(), size=(0.5 * (hi - lo)).tolist(),
-                      density=0.0, contype=_FOOT_CONTYPE, conaffinity=0, condim=3,
+                      pos=list(sole.pos_m), quat=list(sole.quat), size=list(sole.half_size_m),
+                      density=0.0, contype=_FOOT_CONTYPE, conaffinity=0, condim=3, priority=1,
                       friction=[params.friction_sliding, 0.0, 0.0],
-                      solref=list(contact_solref), rgba=[0.3, 0.3, 0.8, 0.4])
+                      solref=list(contact_solref), solimp=[*params.contact_impedance, 0.5, 2.0],
+                      rgba=[0.3, 0.3, 0.8, 0.4])
     for lm in character.landmarks:
         if lm.segment == seg.name:
             body.add_site(name=lm.marker, pos=lm.offset_m.tolist(), size=[0.01, 0, 0])
     return body
 
 
-def build_character(character: Skeleton, floor_height_m: float,
-                    params: ModelParams) -> CharacterModel:
+def build_character(character: Skeleton, floor_height_m: float, params: ModelParams,
+                    soles: Mapping[str, Sole | None] | None = None) -> CharacterModel:
     """Compile the character with its servo gains set from its rest-pose mass matrix.
+
+    Every foot segment gets a contact box: `soles[segment]` when given (None there: no
+    contact box on that segment), else `default_sole` (its capsule's bounding box).
 
     Gains (Zordan & Hodgins 2002, scaled by inertia): with w = 2 pi servo_frequency_hz and I
     the smallest diagonal entry of the joint-space mass matrix over the joint's DOFs at rest,
@@ -362,7 +406,10 @@ def build_character(character: Skeleton, floor_height_m: float,
     feet = find_feet(character)
     limbs = find_limbs(character, feet)
     masses = segment_masses_kg(character, params.total_mass_kg)
-    foot_segments = {s for f in feet for s in f.segments}
+    boxes: dict[str, Sole | None] = {s: default_sole(character.segment(s))
+                                     for f in feet for s in f.segments}
+    if soles is not None:
+        boxes.update({k: v for k, v in soles.items() if k in boxes})
     contact_solref = (params.contact_time_constant_s, params.contact_damping_ratio)
 
     spec = mujoco.MjSpec()
@@ -374,12 +421,14 @@ def build_character(character: Skeleton, floor_height_m: float,
     spec.worldbody.add_geom(name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE,
                             pos=[0.0, 0.0, floor_height_m], size=[0.0, 0.0, 0.05],
                             contype=0, conaffinity=_FLOOR_CONAFFINITY, condim=3,
-                            friction=[0.0, 0.0, 0.0], rgba=[0.8, 0.8, 0.8, 1.0])
+                            friction=[0.0, 0.0, 0.0], solref=list(contact_solref),
+                            solimp=[*params.contact_impedance, 0.5, 2.0],
+                            rgba=[0.8, 0.8, 0.8, 1.0])
     bodies: dict[str, mujoco.MjsBody] = {}
     for j, seg in enumerate(character.segments):
         parent = spec.worldbody if seg.parent is None else bodies[seg.parent]
         bodies[seg.name] = _add_segment(spec, parent, character, j, masses[j], params,
-                                        foot_segments, contact_solref)
+                                        boxes, contact_solref)
     model = _compile(spec, character)
 
     # Servo gains from the rest-pose mass matrix.
@@ -412,14 +461,15 @@ def build_character(character: Skeleton, floor_height_m: float,
     body_ids = np.array([model.body(s.name).id for s in character.segments])
     jids = [model.joint(s.name).id for s in character.segments]
     return CharacterModel(
-        character=character, spec=spec, model=model, mjcf_xml=mjcf_xml,
+        character=character, spec=spec, model=model, mjcf_xml=mjcf_xml, nq_character=model.nq,
         floor_height_m=float(floor_height_m), feet=feet, limbs=limbs, masses_kg=masses,
         body_ids=body_ids,
         qpos_adr=np.array([model.jnt_qposadr[i] for i in jids]),
         dof_adr=np.array([model.jnt_dofadr[i] for i in jids]),
         site_ids=np.array([model.site(lm.marker).id for lm in character.landmarks]),
         foot_geom_ids=tuple(  # type: ignore[arg-type]
-            np.array([model.geom(f"{s}_contact").id for s in f.segments]) for f in feet),
+            np.array([model.geom(f"{s}_contact").id for s in f.segments
+                      if boxes[s] is not None], dtype=int) for f in feet),
         servo_stiffness=stiffness, servo_damping=damping)
 
 
@@ -451,6 +501,86 @@ def add_marker_targets(cm: CharacterModel, time_constants_s: np.ndarray, damping
                              for lm in cm.character.landmarks])
     cm.eq_ids = np.array([model.equality(TARGET_PREFIX + lm.marker).id
                           for lm in cm.character.landmarks])
+
+
+PIN_PREFIX = "pin_"
+# A pin's slider weighs this fraction of its foot segment: light enough to follow the foot up
+# and down without load, heavy enough to keep the constraint well conditioned.
+_PIN_SLIDER_MASS_FRACTION = 0.01
+# Where on a foot's sole the pins hold it: the middle of the heel's and of the ball's edge.
+PIN_POINTS = ("heel", "ball")
+
+
+def sole_points_m(cm: CharacterModel, side: int) -> tuple[str, np.ndarray]:
+    """The ankle segment of foot `side` and (2, 3) heel and ball points of its sole in that
+    segment's frame [m]: the middles of the back and front bottom edges of its contact box."""
+    m = cm.model
+    foot = cm.feet[side]
+    gid = m.geom(f"{foot.ankle_segment}_contact").id
+    turn = np.empty(9)
+    mujoco.mju_quat2Mat(turn, m.geom_quat[gid])
+    size = m.geom_size[gid]
+    local = np.array([[-size[0], 0.0, -size[2]], [size[0], 0.0, -size[2]]])
+    return foot.ankle_segment, m.geom_pos[gid] + local @ turn.reshape(3, 3).T
+
+
+def add_foot_pins(cm: CharacterModel, time_constant_s: float, damping_ratio: float,
+                  impedance: tuple[float, float, float]) -> None:
+    """Add the static-friction pins: per foot, a site at the heel and at the ball of the sole
+    (`sole_points_m`), a mocap anchor body per site and a soft `connect` equality between
+    them, inactive until the stage pins the point; then recompile `cm.model`.
+
+    Args:
+        cm: the character model, with its contact boxes.
+        time_constant_s: solref time constant of the pins [s].
+        damping_ratio: solref damping ratio of the pins [-].
+        impedance: solimp (d_min, d_max, width [m]).
+    """
+    spec = cm.spec
+    names = []
+    geoms = {cm.model.geom(i).name for i in range(cm.model.ngeom)}
+    for side, foot in enumerate(cm.feet):
+        if f"{foot.ankle_segment}_contact" not in geoms:
+            continue
+        segment, points = sole_points_m(cm, side)
+        body = spec.body(segment)
+        slider_mass = _PIN_SLIDER_MASS_FRACTION * float(cm.masses_kg[cm.character.index(segment)])
+        for point, p in zip(PIN_POINTS, points, strict=True):
+            name = f"{PIN_PREFIX}{foot.side}_{point}"
+            body.add_site(name=name, pos=p.tolist(), size=[0.005, 0, 0])
+            # The anchor holds x, y; a light slider on a vertical slide joint below it leaves
+            # the height free, so the pin never fights the floor contact (a `connect` alone
+            # constrains all three axes).
+            anchor = spec.worldbody.add_body(name=name, mocap=True)
+            slider = anchor.add_body(name=f"{name}_slider", gravcomp=1.0)
+            slider.add_joint(name=f"{name}_slider", type=mujoco.mjtJoint.mjJNT_SLIDE,
+                             axis=[0.0, 0.0, 1.0])
+            slider.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.005, 0.0, 0.0],
+                            mass=slider_mass, contype=0, conaffinity=0)
+            slider.add_site(name=f"{name}_anchor", size=[0.005, 0, 0])
+            spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                              name=name, name1=name, name2=f"{name}_anchor", active=False,
+                              solref=[float(time_constant_s), float(damping_ratio)],
+                              solimp=[*impedance, 0.5, 2.0])
+            names.append((side, name))
+    model = _compile(spec, cm.character)
+    # MuJoCo scales a constraint's softness by its bodies' inverse weights at qpos0; a light
+    # slider's would make the pin as soft as the slider is light. The slider only carries the
+    # height, so the pin's softness is the foot's alone.
+    for _, n in names:
+        model.body_invweight0[model.body(f"{n}_slider").id] = 0.0
+    cm.model = model
+    # Sites are numbered body by body: the new ones on the feet renumber the landmarks'.
+    cm.site_ids = np.array([model.site(lm.marker).id for lm in cm.character.landmarks])
+    cm.pin_side = np.array([side for side, _ in names], dtype=int)
+    cm.pin_site_ids = np.array([model.site(n).id for _, n in names], dtype=int)
+    cm.pin_mocap_ids = np.array([model.body_mocapid[model.body(n).id] for _, n in names],
+                                dtype=int)
+    cm.pin_eq_ids = np.array([model.equality(n).id for _, n in names], dtype=int)
+    cm.pin_slider_qpos = np.array([model.jnt_qposadr[model.joint(f"{n}_slider").id]
+                                   for _, n in names], dtype=int)
+    cm.pin_slider_dof = np.array([model.jnt_dofadr[model.joint(f"{n}_slider").id]
+                                  for _, n in names], dtype=int)
 
 
 # The welds of unobserved segments are as stiff as MuJoCo allows at the step (solref time

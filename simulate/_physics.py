@@ -50,7 +50,9 @@ class Schedule:
         visible: (T, M) bool, markers that pull in each frame (seen and weight > 0).
         planted: (T, 2) bool, left / right foot planted.
         period_s: frame period [s].
-        lead_s: how far ahead of the frame the targets are sampled [s].
+        lead_s: how far ahead of the frame the targets are sampled [s], at one step per frame.
+        step_lag: 1 when the lead grows as the step shrinks (the native form's springs lag by
+            v (2 tau zeta^2 - h)), 0 otherwise.
     """
 
     targets_m: np.ndarray
@@ -58,6 +60,7 @@ class Schedule:
     planted: np.ndarray
     period_s: float
     lead_s: float
+    step_lag: float = 0.0
 
     @property
     def n_frames(self) -> int:
@@ -66,7 +69,9 @@ class Schedule:
     def sample(self, frame: int, n_sub: int) -> np.ndarray:
         """(n_sub, M, 3) targets at the end of each of `n_sub` equal substeps from frame - 1
         to frame, shifted by the lead, linearly interpolated between frames."""
-        steps = (frame - 1.0 + np.arange(1, n_sub + 1) / n_sub) + self.lead_s / self.period_s
+        # The native spring's lag is v (2 tau zeta^2 - h): a finer step h lags more.
+        lead = self.lead_s + self.step_lag * self.period_s * (1.0 - 1.0 / n_sub)
+        steps = (frame - 1.0 + np.arange(1, n_sub + 1) / n_sub) + lead / self.period_s
         steps = np.clip(steps, 0.0, self.n_frames - 1.0)
         lo = np.floor(steps).astype(int)
         hi = np.minimum(lo + 1, self.n_frames - 1)
@@ -114,6 +119,110 @@ class _FrictionSwitch:
     def set(self, planted: np.ndarray) -> None:
         for side in (0, 1):
             self.model.geom_friction[self.geoms[side], 0] = self.mu[int(bool(planted[side]))]
+
+
+@dataclass(frozen=True)
+class PinSettings:
+    """When the sole pins hold (see `SimulateConfig`).
+
+    Attributes:
+        floor_height_m: the floor [m].
+        touch_height_m: a sole point of a planted foot lower than this above the floor ...
+        touch_speed_m_per_s: ... and slower than this horizontally is pinned where it is ...
+        release_height_m: ... until it rises above this or the foot's tag ends [m].
+        period_s: the frame period [s].
+    """
+
+    floor_height_m: float
+    touch_height_m: float
+    touch_speed_m_per_s: float
+    release_height_m: float
+    period_s: float
+
+
+class _Pins:
+    """Static friction: the heel and ball points of a planted foot's sole, held horizontally
+    where they came to rest on the floor.
+
+    Each pin (see `simulate._model.add_foot_pins`) joins a sole point to a slider that hangs
+    from a mocap anchor on a vertical slide joint: the anchor sits at the touchdown spot, the
+    slider follows the point up and down, so the pin resists sliding only and leaves the
+    height to the floor contact. A point is pinned once its foot is tagged planted and it is
+    on the floor and slow; it holds for the rest of the contact and lets go when it lifts or
+    the tag ends. The frame loop reads the last step's kinematics (one step old, so no extra
+    `mj_kinematics` per frame).
+    """
+
+    def __init__(self, cm: CharacterModel, data: mujoco.MjData, planted: np.ndarray,
+                 settings: PinSettings) -> None:
+        if (cm.pin_site_ids is None or cm.pin_side is None or cm.pin_mocap_ids is None
+                or cm.pin_eq_ids is None or cm.pin_slider_qpos is None
+                or cm.pin_slider_dof is None):
+            raise SimulateError("internal: the model has no sole pins")
+        self.data = data
+        self.sites = cm.pin_site_ids
+        self.mocap = cm.pin_mocap_ids.tolist()
+        self.eqs = cm.pin_eq_ids.tolist()
+        self.side = cm.pin_side.tolist()
+        self.slider_qpos = cm.pin_slider_qpos.tolist()
+        self.slider_dof = cm.pin_slider_dof.tolist()
+        tags = planted[:, cm.pin_side]  # (T, P)
+        self.tag_lists: list[list[bool]] = tags.tolist()
+        self.any_tag: list[bool] = [bool(v) for v in np.any(tags, axis=1).tolist()]
+        n = len(self.sites)
+        self.pinned = [False] * n
+        self.n_pinned = 0
+        self.anchor: list[list[float]] = [[0.0, 0.0, 0.0] for _ in range(n)]
+        self.last: list[list[float]] = data.site_xpos[self.sites].tolist()
+        self.max_step_sq = (settings.touch_speed_m_per_s * settings.period_s) ** 2
+        self.touch_z = settings.floor_height_m + settings.touch_height_m
+        self.release_z = settings.floor_height_m + settings.release_height_m
+
+    def update(self, t: int) -> None:
+        """Pin, hold or release each point for frame t (before its steps)."""
+        # A handful of points: plain Python on scalars is several times faster here than
+        # numpy on tiny arrays, and this runs every frame.
+        d = self.data
+        x: list[list[float]] = d.site_xpos[self.sites].tolist()
+        last, self.last = self.last, x
+        if not (self.any_tag[t] or self.n_pinned):
+            return
+        tagged = self.tag_lists[t]
+        pinned = self.pinned
+        changed = []
+        for k in range(len(x)):
+            z = x[k][2]
+            if pinned[k]:
+                if not tagged[k] or z > self.release_z:
+                    pinned[k] = False
+                    changed.append(k)
+            elif tagged[k] and z < self.touch_z:
+                dx, dy = x[k][0] - last[k][0], x[k][1] - last[k][1]
+                if dx * dx + dy * dy < self.max_step_sq:
+                    self._pin(k, x)
+                    changed.append(k)
+        if changed:
+            self.n_pinned = sum(pinned)
+            for k in changed:
+                d.eq_active[self.eqs[k]] = pinned[k]
+
+    def _pin(self, k: int, x: list[list[float]]) -> None:
+        d = self.data
+        anchor = list(x[k])
+        # A point pinned while another of its foot holds is anchored where the rigid foot
+        # puts it relative to that one's anchor: anchors that disagree with the foot's shape
+        # would set two nearly hard constraints against each other.
+        for j in range(len(x)):
+            if j != k and self.pinned[j] and self.side[j] == self.side[k]:
+                anchor[0] += self.anchor[j][0] - x[j][0]
+                anchor[1] += self.anchor[j][1] - x[j][1]
+                break
+        self.pinned[k] = True
+        self.anchor[k] = anchor
+        d.mocap_pos[self.mocap[k]] = anchor
+        # The slider starts at the point, at rest.
+        d.qpos[self.slider_qpos[k]] = 0.0
+        d.qvel[self.slider_dof[k]] = 0.0
 
 
 def _run_frames(model: mujoco.MjModel, data: mujoco.MjData, schedule: Schedule,
@@ -169,17 +278,24 @@ def _run_frames(model: mujoco.MjModel, data: mujoco.MjData, schedule: Schedule,
 
 def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0: np.ndarray,
                steps: np.ndarray, friction_planted: float, friction_sliding: float,
-               max_retries: int) -> Result:
-    """The MuJoCo-native mapping (mocap bodies + soft connect equalities + qpos_spring)."""
+               max_retries: int, pins: PinSettings | None = None) -> Result:
+    """The MuJoCo-native mapping (mocap bodies + soft connect equalities + qpos_spring),
+    with the sole pins of `cm` (`add_foot_pins`) when `pins` is given."""
     model = cm.model
     data = mujoco.MjData(model)
     data.qpos[:] = qpos0
     data.qvel[:] = qvel0
+    mujoco.mj_kinematics(model, data)
     if cm.mocap_ids is None or cm.eq_ids is None:
         raise SimulateError("internal: the native form needs the marker targets in the model")
-    in_order = (np.array_equal(cm.mocap_ids, np.arange(model.nmocap))
-                and np.array_equal(cm.eq_ids, np.arange(model.neq)))
+    n_markers = len(cm.mocap_ids)
+    # The markers' mocap bodies and equalities come first (in landmark order) when the
+    # model was built by `add_marker_targets`: slices then replace fancy indexing.
+    in_order = (np.array_equal(cm.mocap_ids, np.arange(n_markers))
+                and np.array_equal(cm.eq_ids, np.arange(n_markers)))
     mocap_ids, eq_ids = cm.mocap_ids, cm.eq_ids
+    pinning = _Pins(cm, data, schedule.planted, pins) \
+        if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
     friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
     # Frames of one step take their targets from one array precomputed for the whole trial.
     frame_targets = np.stack([schedule.sample(t, 1)[0] for t in range(schedule.n_frames)])
@@ -196,16 +312,18 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
     def prepare(t: int) -> None:
         if visible_changes[t]:
             if in_order:
-                eq_active[:] = visible[t]
+                eq_active[:n_markers] = visible[t]
             else:
                 eq_active[eq_ids] = visible[t]
         if planted_changes[t]:
             friction.set(planted[t])
+        if pinning is not None:
+            pinning.update(t)
 
     def frame_step(t: int, n_sub: int) -> None:
         if n_sub == 1:
             if in_order:
-                mocap_pos[:] = frame_targets[t]
+                mocap_pos[:n_markers] = frame_targets[t]
             else:
                 mocap_pos[mocap_ids] = frame_targets[t]
             mujoco.mj_step(model, data)
@@ -214,7 +332,12 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
             mocap_pos[mocap_ids] = x
             mujoco.mj_step(model, data)
 
-    return _run_frames(model, data, schedule, steps, max_retries, frame_step, prepare)
+    result = _run_frames(model, data, schedule, steps, max_retries, frame_step, prepare)
+    if cm.nq_character and cm.nq_character < model.nq:
+        # The pins' sliders come after the character in qpos.
+        result = Result(np.ascontiguousarray(result.qpos[:, :cm.nq_character]),
+                        result.retried_frames, result.steps_per_frame)
+    return result
 
 
 def run_explicit(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0: np.ndarray,

@@ -26,6 +26,9 @@ from simulate._ik import IKSolver, rigid_fit_root
 log = logging.getLogger(__name__)
 
 ARTIFACT_SCHEMA = 1
+# A generalised speed [rad/s or m/s] beyond which a first-frame velocity is a fitting
+# artefact, not motion (limbs turn at most a few tens of rad/s, mostly far less).
+_MAX_INITIAL_SPEED = 20.0
 
 
 class Status(enum.Enum):
@@ -199,8 +202,14 @@ class SimulateReport:
         planted_source: "input" or "detected"; planted_fraction: (left, right) share of
             frames tagged planted.
         marker_error_mm: per-frame mean landmark-target distance [mm], mean/p95/max over frames.
-        skate_mm_per_frame: horizontal displacement of ankle and toe points between
-            consecutive planted frames [mm/frame], mean/p95/max.
+        skate_mm_per_frame: horizontal displacement of the soles' heel and ball points
+            (the middles of the back and front bottom edges of each foot's contact box)
+            between consecutive frames where the foot is tagged planted and the point is
+            within 5 mm of the floor [mm/frame], mean/p95/max: how far planted feet slide.
+        joint_skate_mm_per_frame: the same of the ankle joint and the toe point over every
+            pair of planted frames [mm/frame]; it also counts a foot rolling over its heel
+            or ball (the ankle swings forward with the sole still), ~2 mm/frame on those
+            frames for either method.
         skate_weighted_mm_per_frame: mean over all frames of displacement x (2 - 2^(h/H)) for
             h < H (h the point's height above the floor; H = 0.04 m toes, 0.08 m ankles).
         penetration_mm: depth of the lowest foot contact point below the floor beyond 5 mm
@@ -211,6 +220,7 @@ class SimulateReport:
         limb_reach_deg: knee / elbow name -> largest extension reached [deg] (180 = straight),
             from the output's joints and from a marker triplet on output and data.
         frames_per_s: mapped frames per second of wall time (the frame loop).
+        landing_frames: frames stepped `landing_substeps` times finer (a foot landing).
         retried_frames: frames that diverged and were recomputed with a smaller step.
         ignored_markers: target markers without a landmark; unpulled_landmarks: landmarks
             without a target or with weight 0.
@@ -229,6 +239,7 @@ class SimulateReport:
     planted_fraction: tuple[float, float]
     marker_error_mm: _metrics.Stats
     skate_mm_per_frame: _metrics.Stats
+    joint_skate_mm_per_frame: _metrics.Stats
     skate_weighted_mm_per_frame: float
     penetration_mm: _metrics.Stats
     floating_mm: _metrics.Stats
@@ -236,6 +247,7 @@ class SimulateReport:
     data_jitter_m_per_s3: float
     limb_reach_deg: Mapping[str, _metrics.LimbReach]
     frames_per_s: float
+    landing_frames: int = 0
     retried_frames: tuple[int, ...] = ()
     ignored_markers: tuple[str, ...] = ()
     unpulled_landmarks: tuple[str, ...] = ()
@@ -255,6 +267,7 @@ class SimulateReport:
             "planted_fraction": list(self.planted_fraction),
             "marker_error_mm": self.marker_error_mm.to_dict(),
             "skate_mm_per_frame": self.skate_mm_per_frame.to_dict(),
+            "joint_skate_mm_per_frame": self.joint_skate_mm_per_frame.to_dict(),
             "skate_weighted_mm_per_frame": self.skate_weighted_mm_per_frame,
             "penetration_mm": self.penetration_mm.to_dict(),
             "floating_mm": self.floating_mm.to_dict(),
@@ -262,6 +275,7 @@ class SimulateReport:
             "data_jitter_m_per_s3": self.data_jitter_m_per_s3,
             "limb_reach_deg": {k: v.to_dict() for k, v in self.limb_reach_deg.items()},
             "frames_per_s": self.frames_per_s,
+            "landing_frames": self.landing_frames,
             "retried_frames": list(self.retried_frames),
             "ignored_markers": list(self.ignored_markers),
             "unpulled_landmarks": list(self.unpulled_landmarks),
@@ -288,7 +302,12 @@ def _fill_occluded(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 def _initial_state(cm: _model.CharacterModel, solver: IKSolver, targets_m: np.ndarray,
                    visible: np.ndarray, iterations: int, period_s: float
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """qpos fitted to frame 0 (rigid root fit, then IK) and qvel from frames 0 -> 1."""
+    """qpos fitted to frame 0 (rigid root fit, then IK) and qvel from frames 0 -> 1.
+
+    The velocity is the difference of two fits that start from each other (frame 0 fitted,
+    frame 1 from it, frame 0 again from that), so what the first fit had left unconverged
+    does not read as motion; a DOF still faster than a body moves starts at rest.
+    """
     model = cm.model
     ch = cm.character
     q0 = model.qpos0.copy()
@@ -301,10 +320,18 @@ def _initial_state(cm: _model.CharacterModel, solver: IKSolver, targets_m: np.nd
     for _ in range(iterations):
         solver.iterate(q0, targets_m[0], visible[0])
     q1 = q0.copy()
-    for _ in range(max(1, iterations // 4)):
+    for _ in range(iterations):
         solver.iterate(q1, targets_m[1], visible[1])
+    q0 = q1.copy()
+    for _ in range(iterations):
+        solver.iterate(q0, targets_m[0], visible[0])
     qvel0 = np.zeros(model.nv)
     mujoco.mj_differentiatePos(model, qvel0, period_s, q0, q1)
+    fast = np.abs(qvel0) > _MAX_INITIAL_SPEED
+    if fast.any():
+        log.debug("%d DOFs start at rest: the first two fits differ by more than %g /s",
+                  int(fast.sum()), _MAX_INITIAL_SPEED)
+        qvel0[fast] = 0.0
     return q0, qvel0
 
 
@@ -390,8 +417,11 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         contact_time_constant_s=config.contact_time_constant_s,
         contact_damping_ratio=config.contact_damping_ratio,
         friction_sliding=config.friction_sliding, joint_limits=config.joint_limits,
-        gravity=config.gravity)
-    cm = _model.build_character(ch, floor, params)
+        gravity=config.gravity, contact_impedance=config.contact_impedance)
+    pulled = np.where(visible[..., None], targets, np.nan)
+    soles = _contacts.fit_soles(ch, feet, pulled, planted, floor, rate,
+                                config.planted_speed_m_per_s, config.sole_fit_percentile)
+    cm = _model.build_character(ch, floor, params, soles)
     w_norm = weights / max(float(weights.max()), 1e-12)
     if config.method == "physics" and config.physics_form == "native":
         # Stiffness scales with the weight: time constant / sqrt(weight / largest weight).
@@ -399,21 +429,45 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         _model.add_marker_targets(cm, tcs, config.marker_damping_ratio, config.marker_impedance)
     if config.method == "physics":
         _model.weld_unobserved(cm)
+    native = config.method == "physics" and config.physics_form == "native"
+    pins = None
+    if native and config.pin_time_constant_s is not None:
+        _model.add_foot_pins(cm, config.pin_time_constant_s, config.pin_damping_ratio,
+                             config.pin_impedance)
+        pins = _physics.PinSettings(floor, config.pin_touch_height_m,
+                                    config.pin_touch_speed_m_per_s,
+                                    config.pin_release_height_m, period)
 
-    filled = _fill_occluded(targets, ch.rest_landmarks_m())
+    boxes = {k: v for k, v in soles.items() if v is not None}
+    sole_heights = _contacts.sole_heights_m(ch, feet, boxes, pulled, floor)
+    drive = targets
+    if config.method == "physics" and config.floor_clamp:
+        # The physics is driven by targets that keep the fitted soles out of the floor (the
+        # metrics still compare against the targets as given, and IK runs on those).
+        depth = np.nan_to_num(np.maximum(0.0, -sole_heights), nan=0.0)
+        drive = np.array(targets)
+        for side, foot in enumerate(feet):
+            drive[:, :, 2] += _contacts.leg_weights(ch, foot)[None, :] * depth[:, side, None]
+    filled = _fill_occluded(drive, ch.rest_landmarks_m())
     lead = config.lead_for(period / steps) if config.method == "physics" else 0.0
-    schedule = _physics.Schedule(filled, visible, planted, period, lead)
+    step_lag = 1.0 if native and config.marker_lead_s is None else 0.0
+    schedule = _physics.Schedule(filled, visible, planted, period, lead, step_lag)
     solver = IKSolver(cm.model, cm.site_ids, w_norm, config.ik_damping)
     q0, qvel0 = _initial_state(cm, solver, filled, visible, config.initial_ik_iterations,
                                period)
 
     substeps = np.full(n_frames, steps, dtype=int)
+    landing = np.zeros(n_frames, dtype=bool)
+    if native and config.landing_substeps > 1:
+        landing = _contacts.landing_frames(sole_heights, rate, config.landing_height_m,
+                                           config.landing_speed_m_per_s)
+        substeps[landing] = steps * config.landing_substeps
     start = time.perf_counter()
     if config.method == "ik":
         result = _physics.run_ik(cm, schedule, q0, solver, config.ik_iterations)
     elif config.physics_form == "native":
         result = _physics.run_native(cm, schedule, q0, qvel0, substeps, config.friction_planted,
-                                     config.friction_sliding, config.max_retries)
+                                     config.friction_sliding, config.max_retries, pins)
     else:
         result = _physics.run_explicit(cm, schedule, q0, qvel0, substeps,
                                        config.friction_planted,
@@ -425,7 +479,6 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
     motion = cm.motion_from_qpos(result.qpos, rate)
     poses = forward_kinematics(ch, motion)
     landmarks = landmark_positions(ch, motion, poses)
-    pulled = np.where(visible[..., None], targets, np.nan)
     metrics = _metrics.compute(cm, motion, pulled, planted, floor)
 
     output = SimulateOutput(
@@ -443,12 +496,14 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         planted_fraction=(float(planted[:, 0].mean()), float(planted[:, 1].mean())),
         marker_error_mm=metrics.marker_error_mm,
         skate_mm_per_frame=metrics.skate_mm_per_frame,
+        joint_skate_mm_per_frame=metrics.joint_skate_mm_per_frame,
         skate_weighted_mm_per_frame=metrics.skate_weighted_mm_per_frame,
         penetration_mm=metrics.penetration_mm, floating_mm=metrics.floating_mm,
         jitter_m_per_s3=metrics.jitter_m_per_s3,
         data_jitter_m_per_s3=metrics.data_jitter_m_per_s3,
         limb_reach_deg=metrics.limb_reach_deg,
         frames_per_s=n_frames / elapsed if elapsed > 0 else float("inf"),
+        landing_frames=int(landing.sum()),
         retried_frames=tuple(result.retried_frames),
         ignored_markers=ignored, unpulled_landmarks=unpulled)
     log.info("simulate %s: marker error %.2f mm mean, skate %.3f mm/frame, %.0f frames/s",

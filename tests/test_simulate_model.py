@@ -159,3 +159,25 @@ def test_character_without_landmarks_is_refused() -> None:
     bare = mocap.human_template().with_landmarks(())
     with pytest.raises(mocap.SimulateError, match="no landmarks"):
         _model.build_character(bare, 0.0, params())
+
+
+def test_sole_pins_stay_out_of_the_character_and_sit_on_the_sole() -> None:
+    character = mocap.human_template()
+    cm = _model.build_character(character, 0.0, params())
+    nq = cm.model.nq
+    _model.add_foot_pins(cm, 0.01, 1.0, (0.99, 0.999, 0.001))
+    assert cm.nq_character == nq and cm.model.nq == nq + 4  # one slider per pin, after
+    assert mujoco.MjModel.from_xml_string(cm.mjcf_xml).nq == nq  # the export has no pins
+    assert not cm.model.eq_active0[cm.pin_eq_ids].any()  # off until the stage pins a point
+    # The landmark sites were renumbered by the new ones: names still match.
+    for sid, lm in zip(cm.site_ids, character.landmarks, strict=True):
+        assert cm.model.site(int(sid)).name == lm.marker
+    data = mujoco.MjData(cm.model)
+    mujoco.mj_forward(cm.model, data)
+    rest = character.rest_positions_m()
+    for side, foot in enumerate(cm.feet):
+        j = character.index(foot.ankle_segment)
+        seg = character.segment(foot.ankle_segment)
+        sole_z = rest[j, 2] + float((seg.capsule_ends_m[:, 2] - seg.radius_m).min())
+        pins = cm.pin_site_ids[cm.pin_side == side]
+        np.testing.assert_allclose(data.site_xpos[pins, 2], sole_z, atol=FK_ATOL_M)

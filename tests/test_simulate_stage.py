@@ -25,10 +25,14 @@ TRUTH_ERROR_MEAN_MAX_MM = 2.5
 KNEE_STRAIGHT_TOL_DEG = 2.0  # issue: within 2 deg of full extension when the data's is straight
 SKATE_MAX_MM_PER_FRAME = 1.0  # issue
 SKATE_RATIO_TO_IK_MAX = 0.5  # issue: at most half the IK mode's skate
-# issue: no penetration beyond the metric's 5 mm tolerance. The jump's flat-footed landing at
-# 1.4 m/s is the exception: for a frame the foot sinks ~5 mm into MuJoCo's soft contact,
-# whose time constant is clamped to 2 steps (16.7 ms at one step per 120 Hz frame).
-JUMP_LANDING_PENETRATION_ALLOWANCE_MM = 1.0
+# issue: no penetration beyond the metric's 5 mm tolerance, the jump's flat-footed landing at
+# 1.4 m/s included (with MuJoCo's default contact impedance it sank ~5 mm for a frame; the
+# nearly hard contacts, solimp 0.999, hold it).
+# A stance whose targets all drift 0.2 mm/frame (60 mm in 3 s): MuJoCo's friction alone lets
+# the planted feet go with them (measured 60 of 60 mm), the sole pins hold them (measured
+# 10 mm: the pins yield a little to the dozens of marker springs pulling the body along).
+PINNED_DRIFT_MAX_FRACTION = 0.25
+UNPINNED_DRIFT_MIN_FRACTION = 0.9
 # A 0.5 m target jump: the other landmarks stay within this of the truth once it is over.
 TELEPORT_RECOVERED_ERROR_MM = 5.0
 
@@ -115,10 +119,32 @@ def test_body_filters_marker_noise(runs: dict[str, Runs], name: str) -> None:
 @pytest.mark.parametrize("name", SCENES)
 def test_no_floor_penetration(runs: dict[str, Runs], name: str) -> None:
     report = runs[name].physics[1]
-    allowance = JUMP_LANDING_PENETRATION_ALLOWANCE_MM if name == "jump" else 0.0
-    assert report.penetration_mm.max <= allowance
-    assert report.penetration_mm.p95 == 0.0
+    assert report.penetration_mm.max == 0.0
     assert report.floating_mm.p95 == 0.0
+
+
+def test_pins_hold_planted_feet_against_drifting_targets() -> None:
+    scene = synthetic_scenes.stance(duration_s=3.0)
+    positions = np.array(scene.targets.positions_m)
+    n = positions.shape[0]
+    drift_m = 0.0002 * np.arange(n)
+    positions[..., 0] += drift_m[:, None]  # the whole capture slides forwards
+    targets = mocap.MarkerTrial(scene.targets.names, positions, scene.targets.rate_hz)
+    inputs = simulate.SimulateInputs(scene.character, targets, planted=scene.planted,
+                                     floor_height_m=scene.floor_height_m)
+    ankle = scene.character.index("l_foot")
+    start = 60  # once the first pins hold (0.5 s in)
+
+    def foot_drift(config: simulate.SimulateConfig) -> float:
+        out, _ = simulate.run(inputs, config)
+        x = out.joint_positions_m[:, ankle, 0]
+        return float(x[-1] - x[start])
+
+    target_drift = float(drift_m[-1] - drift_m[start])
+    pinned = foot_drift(simulate.SimulateConfig())
+    friction_only = foot_drift(simulate.SimulateConfig(pin_time_constant_s=None))
+    assert abs(pinned) <= PINNED_DRIFT_MAX_FRACTION * target_drift
+    assert friction_only >= UNPINNED_DRIFT_MIN_FRACTION * target_drift  # the contrast
 
 
 def test_two_runs_are_bit_identical(runs: dict[str, Runs]) -> None:
