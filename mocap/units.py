@@ -29,6 +29,7 @@ __all__ = [
     "QUATERNION_ORDER",
     "UP_AXIS",
     "axis_angle_to_quat",
+    "axis_rotation_matrix",
     "euler_to_matrix",
     "matrix_to_euler",
     "matrix_to_quat",
@@ -172,7 +173,11 @@ def quat_to_axis_angle(q: npt.ArrayLike) -> np.ndarray:
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
-def _axis_matrix(axis: str, angle_rad: np.ndarray) -> np.ndarray:
+def axis_rotation_matrix(axis: str, angle_rad: npt.ArrayLike) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) about the named axis ("x", "y" or "z") by angle_rad."""
+    if axis not in _AXES:
+        raise ValueError(f"axis must be 'x', 'y' or 'z'; got {axis!r}")
+    angle_rad = np.asarray(angle_rad, dtype=float)
     c, s = np.cos(angle_rad), np.sin(angle_rad)
     m = np.zeros((*np.shape(angle_rad), 3, 3))
     i = _AXES[axis]
@@ -197,9 +202,9 @@ def euler_to_matrix(angles_rad: npt.ArrayLike, order: str) -> np.ndarray:
     order = order.lower()
     if len(order) != 3 or any(a not in _AXES for a in order):
         raise ValueError(f"Euler order must be three of 'x', 'y', 'z'; got {order!r}")
-    m = _axis_matrix(order[0], angles_rad[..., 0])
-    m = m @ _axis_matrix(order[1], angles_rad[..., 1])
-    return m @ _axis_matrix(order[2], angles_rad[..., 2])
+    m = axis_rotation_matrix(order[0], angles_rad[..., 0])
+    m = m @ axis_rotation_matrix(order[1], angles_rad[..., 1])
+    return m @ axis_rotation_matrix(order[2], angles_rad[..., 2])
 
 
 def matrix_to_euler(m: npt.ArrayLike, order: str) -> np.ndarray:

@@ -49,7 +49,7 @@ import numpy as np
 from mocap.errors import ConfigError, FileFormatError, format_choices
 from mocap.motion import Motion
 from mocap.skeleton import JointType, Segment, Skeleton
-from mocap.units import matrix_to_euler, matrix_to_quat, quat_to_matrix
+from mocap.units import axis_rotation_matrix, matrix_to_euler, matrix_to_quat, quat_to_matrix
 
 __all__ = [
     "BVH_FROM_WORLD",
@@ -374,19 +374,6 @@ def _parse_motion(lines: list[str], start: int, n_channels: int, path: Path
     return values.reshape(n_frames, n_channels), frame_time_s
 
 
-def _axis_rotation(axis: str, angle_rad: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    m = np.zeros((*np.shape(angle_rad), 3, 3))
-    i = "xyz".index(axis)
-    j, k = (i + 1) % 3, (i + 2) % 3
-    m[..., i, i] = 1.0
-    m[..., j, j] = c
-    m[..., k, k] = c
-    m[..., k, j] = s
-    m[..., j, k] = -s
-    return m
-
-
 def read_bvh(path: str | Path, *, units: str = DEFAULT_UNITS, name: str | None = None,
              radius_m: float = DEFAULT_RADIUS_M) -> tuple[Skeleton, Motion]:
     """Read a BVH file into a skeleton and its motion (Z up, metres; see the module docstring).
@@ -436,7 +423,7 @@ def read_bvh(path: str | Path, *, units: str = DEFAULT_UNITS, name: str | None =
                 position[:, "xyz".index(axis)] = values
                 moved = True
             else:
-                rotations_bvh[:, j] = rotations_bvh[:, j] @ _axis_rotation(
+                rotations_bvh[:, j] = rotations_bvh[:, j] @ axis_rotation_matrix(
                     axis, np.deg2rad(values))
         if j == 0:
             root_position = position
