@@ -17,6 +17,8 @@ demo: $(STAMP)
 	$(BIN)/marionette run --demo
 
 test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy mocap estimate retarget simulate pipeline
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)

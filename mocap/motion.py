@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 from mocap._frozen import readonly_array
 from mocap.errors import MotionError, format_choices
 from mocap.skeleton import JointType, Skeleton

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -91,38 +92,38 @@ def timeline_image(series: Mapping[str, np.ndarray], rate_hz: float, *, title: s
         cv2.putText(img, name, (left + 10 + 150 * k, top - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     _COLOURS[k % len(_COLOURS)], 1, cv2.LINE_AA)
     cv2.rectangle(img, (left, top), (width - right, height - bottom), (90, 90, 90), 1)
-    for v in (lo, hi):
-        cv2.putText(img, f"{v:.1f}", (4, int(y(np.array(v))) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    _TEXT, 1, cv2.LINE_AA)
+    for tick in (lo, hi):
+        cv2.putText(img, f"{tick:.1f}", (4, int(y(np.array(tick))) + 4),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, _TEXT, 1, cv2.LINE_AA)
     cv2.putText(img, f"{title} [{unit}] over {n / rate_hz:.1f} s", (left, height - 8),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.45, _TEXT, 1, cv2.LINE_AA)
     return img
 
 
-def estimate_images(output: object) -> dict[str, np.ndarray]:
-    return {"actor_rest_pose": rest_pose_image(output.skeleton)}  # type: ignore[attr-defined]
+def estimate_images(output: Any) -> dict[str, np.ndarray]:
+    return {"actor_rest_pose": rest_pose_image(output.skeleton)}
 
 
-def retarget_images(output: object) -> dict[str, np.ndarray]:
+def retarget_images(output: Any) -> dict[str, np.ndarray]:
     out = output  # RetargetOutput
-    planted = np.asarray(out.planted, bool)  # type: ignore[attr-defined]
-    rate = out.targets.rate_hz  # type: ignore[attr-defined]
+    planted = np.asarray(out.planted, bool)
+    rate = out.targets.rate_hz
     return {
-        "character_rest_pose": rest_pose_image(out.character),  # type: ignore[attr-defined]
+        "character_rest_pose": rest_pose_image(out.character),
         "contacts": timeline_image(
-            {"left foot": planted[:, 0].astype(float), "right foot": planted[:, 1] + 0.0},
+            {"left foot": planted[:, 0].astype(float), "right foot": planted[:, 1].astype(float)},
             rate, title="planted (shaded: left, then right)", unit="0/1",
             shading=(planted[:, 0], planted[:, 1])),
     }
 
 
-def simulate_images(output: object) -> dict[str, np.ndarray]:
+def simulate_images(output: Any) -> dict[str, np.ndarray]:
     out = output  # SimulateOutput
-    motion = out.motion  # type: ignore[attr-defined]
+    motion = out.motion
     names = list(motion.segment_names)
-    joints = np.asarray(out.joint_positions_m)  # type: ignore[attr-defined]
-    floor = float(out.floor_height_m)  # type: ignore[attr-defined]
-    planted = np.asarray(out.planted, bool)  # type: ignore[attr-defined]
+    joints = np.asarray(out.joint_positions_m)
+    floor = float(out.floor_height_m)
+    planted = np.asarray(out.planted, bool)
     images = {}
     if "l_foot" in names and "r_foot" in names:
         heights = {side: (joints[:, names.index(f"{side[0]}_foot"), 2] - floor) * 1e3
@@ -131,7 +132,7 @@ def simulate_images(output: object) -> dict[str, np.ndarray]:
             {"left ankle": heights["left"], "right ankle": heights["right"]}, motion.rate_hz,
             title="ankle height above the floor (shaded: planted left, then right)", unit="mm",
             shading=(planted[:, 0], planted[:, 1]))
-    err = np.linalg.norm(np.asarray(out.landmarks_m) - np.asarray(out.targets_m), axis=-1)  # type: ignore[attr-defined]
+    err = np.linalg.norm(np.asarray(out.landmarks_m) - np.asarray(out.targets_m), axis=-1)
     with np.errstate(invalid="ignore"):
         per_frame = np.nanmean(err, axis=1) * 1e3
     images["marker_error"] = timeline_image({"mean landmark error": per_frame}, motion.rate_hz,

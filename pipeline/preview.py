@@ -109,7 +109,7 @@ def render_preview(path: str | Path, scene: PreviewScene, *, fps: float = 30.0,
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
     os.close(fd)
-    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (2 * width, height))
+    writer = cv2.VideoWriter(tmp, cv2.VideoWriter.fourcc(*"mp4v"), fps, (2 * width, height))
     try:
         if not writer.isOpened():
             raise FileFormatError(f"{path}: OpenCV cannot open an mp4 writer here")

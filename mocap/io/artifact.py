@@ -215,7 +215,7 @@ def save_npz(path: str | Path, arrays: Mapping[str, np.ndarray]) -> None:
             raise FileFormatError(f"{path}: array {k!r} has dtype object; npz artifacts hold no "
                                   "pickles")
     _atomic_write(Path(path),
-                  lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))
+                  lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))  # type: ignore[arg-type]  # numpy's stub types **kwds as its bool flag
 
 
 def load_npz(path: str | Path) -> dict[str, np.ndarray]:
