@@ -9,6 +9,8 @@ Prints a table; the warm run should execute zero stages.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import sys
 import tempfile
 import time
@@ -24,8 +26,9 @@ from pipeline.lock import read_lock  # noqa: E402
 
 def run_once(markers: Path, character: str, out: Path, cache: Path) -> tuple[float, dict]:
     t0 = time.perf_counter()
-    code = cli_main(["run", "--markers", str(markers), "--character", character,
-                     "--out", str(out), "--cache", str(cache)])
+    with contextlib.redirect_stdout(io.StringIO()):  # the run's own summary table
+        code = cli_main(["run", "--markers", str(markers), "--character", character,
+                         "--out", str(out), "--cache", str(cache)])
     wall_s = time.perf_counter() - t0
     if code != 0:
         raise SystemExit(f"marionette run failed with exit code {code}")
