@@ -28,6 +28,7 @@ from scipy.optimize import least_squares  # noqa: E402
 
 import mocap  # noqa: E402
 from estimate import EstimateConfig, _fit, _gaps, _ik, _joint_centres, _model  # noqa: E402
+from estimate.stage import fit_on_frames  # noqa: E402
 from mocap.io.trial import read_trial  # noqa: E402
 
 DEFAULT_TRIAL = ROOT / "examples" / "data" / "cmu" / "01_01.c3d"
@@ -67,17 +68,7 @@ def main() -> None:
     t_init = _cpu() - t0
 
     t0 = _cpu()
-    warm = _ik.solve_poses(top, guess.theta, markers[frames], weights[frames],
-                           start.take(frames), huber_delta_m=config.huber_delta_m,
-                           max_iterations=min(config.ik_max_iterations, 5),
-                           step_tolerance=config.ik_step_tolerance_rad)
-    fit = _fit.fit_skeleton(top, markers[frames], weights[frames], guess.theta, warm.state,
-                            frames, huber_delta_m=config.huber_delta_m,
-                            prior_weight=config.prior_weight,
-                            symmetry_weight=config.symmetry_weight,
-                            max_iterations=config.fit_max_iterations,
-                            rel_tolerance=config.fit_rel_tolerance,
-                            weak_axes=guess.weak_axes)
+    warm, fit = fit_on_frames(top, guess, start, markers, weights, frames, config)
     t_fit = _cpu() - t0
 
     t0 = _cpu()

@@ -368,6 +368,29 @@ def _residuals(landmarks_m: np.ndarray, observed_m: np.ndarray, names: tuple[str
     }
 
 
+def fit_on_frames(top: Topology, guess: Any, start: Any, markers: np.ndarray,
+                  weights: np.ndarray, frames: np.ndarray, config: EstimateConfig
+                  ) -> tuple[Any, Any]:
+    """The skeleton fit on the chosen frames: warm-started poses, then the joint LM fit.
+
+    Returns (warm-start result, fit result); shared by `run` and bench/estimate.py so the
+    benchmark times exactly what the stage runs.
+    """
+    # The fit refines these poses with the skeleton: a few iterations from the guess suffice.
+    warm = _ik.solve_poses(top, guess.theta, markers[frames], weights[frames],
+                           start.take(frames), huber_delta_m=config.huber_delta_m,
+                           max_iterations=min(config.ik_max_iterations, _WARM_ITERATIONS),
+                           step_tolerance=config.ik_step_tolerance_rad)
+    fit = _fit.fit_skeleton(top, markers[frames], weights[frames], guess.theta, warm.state,
+                            frames, huber_delta_m=config.huber_delta_m,
+                            prior_weight=config.prior_weight,
+                            symmetry_weight=config.symmetry_weight,
+                            weak_axes=guess.weak_axes,
+                            max_iterations=config.fit_max_iterations,
+                            rel_tolerance=config.fit_rel_tolerance)
+    return warm, fit
+
+
 def _worse(a: Status, b: Status) -> Status:
     order = [Status.CONVERGED, Status.NO_IMPROVEMENT, Status.MAX_ITERATIONS]
     return a if order.index(a) >= order.index(b) else b
@@ -458,18 +481,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     frames = _fit.select_frames(top, start, weights, config.n_fit_frames, config.seed)
     timings["frame_selection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    # The fit refines these poses with the skeleton: a few iterations from the guess suffice.
-    warm = _ik.solve_poses(top, guess.theta, markers[frames], weights[frames],
-                           start.take(frames), huber_delta_m=config.huber_delta_m,
-                           max_iterations=min(config.ik_max_iterations, _WARM_ITERATIONS),
-                           step_tolerance=config.ik_step_tolerance_rad)
-    fit = _fit.fit_skeleton(top, markers[frames], weights[frames], guess.theta, warm.state,
-                            frames, huber_delta_m=config.huber_delta_m,
-                            prior_weight=config.prior_weight,
-                            symmetry_weight=config.symmetry_weight,
-                            weak_axes=guess.weak_axes,
-                            max_iterations=config.fit_max_iterations,
-                            rel_tolerance=config.fit_rel_tolerance)
+    warm, fit = fit_on_frames(top, guess, start, markers, weights, frames, config)
     timings["fit"] = time.perf_counter() - t0
     log.info("skeleton fit on %d frames: %s after %d iterations, cost %.4g -> %.4g m^2",
              frames.size, fit.status.value, fit.iterations, fit.cost_initial, fit.cost_final)
