@@ -1,12 +1,14 @@
-"""Every stage's `output_hash` for the demo and the shared CMU/HDM05 trials, recorded or checked.
+"""Every stage's content hash for the demo and the shared CMU/HDM05 trials, recorded or checked.
 
     .venv/bin/python bench/output_hashes.py --record bench/output_hashes.json
     .venv/bin/python bench/output_hashes.py --check bench/output_hashes.json
 
 A refactoring that must not change behaviour keeps these hashes equal. Each trial runs the whole
-pipeline from an empty cache (`marionette run`, default settings) and the hashes are read from
-its `run.lock.json`. Outputs are bit-identical from run to run on one machine and library set,
-but not across CPUs or library versions: record on the machine you check on. Trials under
+pipeline from an empty cache (`marionette run`, default settings); per stage of its
+`run.lock.json`, the hash covers the artifact bytes and the exported files only (the engine's
+`output_hash`), not the cache key, so settings that do not change results may come and go.
+Outputs are bit-identical from run to run on one machine and library set, but not across CPUs
+or library versions: record on the machine you check on. Trials under
 `../shared/data` that are absent are skipped with a note.
 """
 
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import io
 import json
 import sys
@@ -45,7 +48,19 @@ def stage_hashes(markers: Path, extra: tuple[str, ...], tmp: Path) -> dict[str, 
     if code != 0:
         raise SystemExit(f"marionette run on {markers} failed with exit code {code}")
     lock = json.loads((out / "run.lock.json").read_text())
-    return {s["name"]: s["output_hash"] for s in lock["stages"]}
+    return {s["name"]: content_hash(tmp / "cache", s["name"], s["key"]) for s in lock["stages"]}
+
+
+def content_hash(cache: Path, stage: str, key: str) -> str:
+    """sha256 of what a stage computed: its artifact's bytes and its files (by their sha256).
+
+    Read from the entry's meta.json, so that the figure does not depend on how the engine of
+    the code under test defines `output_hash` (once it also covered the cache key).
+    """
+    meta = json.loads((cache / stage / key[:2] / key / "meta.json").read_text())
+    content = {"artifact_sha256": meta["artifact_sha256"], "files": meta.get("files", {})}
+    return hashlib.sha256(json.dumps(content, sort_keys=True,
+                                     separators=(",", ":")).encode()).hexdigest()
 
 
 def collect(only: set[str] | None) -> dict[str, dict[str, str]]:
