@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import numpy.typing as npt
@@ -26,3 +26,20 @@ def readonly_array(value: npt.ArrayLike, shape_tail: tuple[int, ...] | None = No
 def frozen_mapping(value: Mapping[str, Any] | None) -> Mapping[str, Any]:
     """A read-only view of a copy of value."""
     return MappingProxyType(dict(value or {}))
+
+
+class ReadOnlyDict(dict[str, Any]):
+    """A dict that refuses changes; `dataclasses.asdict`, `copy`, `pickle` and `json` treat it
+    as a dict (config and character mappings that must stay JSON-able)."""
+
+    def _refuse(self, *args: Any, **kwargs: Any) -> NoReturn:
+        raise TypeError("this mapping is read-only; use dataclasses.replace")
+
+    __setitem__ = __delitem__ = __ior__ = _refuse
+    clear = pop = popitem = setdefault = update = _refuse
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> ReadOnlyDict:
+        return self
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (dict(self),))

@@ -8,16 +8,13 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Mapping
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import estimate
 import retarget
 import simulate
 from mocap import human_template
-from mocap.errors import RetargetError, format_choices
-from mocap.io.bvh import read_bvh
+from mocap.io import character
 from pipeline import debug_images, export
 from pipeline.engine import RunInput, StageDef
 
@@ -85,25 +82,12 @@ STAGES: tuple[StageDef, ...] = (
 
 def load_character(name_or_path: str) -> Any:
     """A character spec or skeleton: a built-in name, a TOML spec, an MJCF or a BVH file."""
-    path = Path(name_or_path)
-    if path.suffix.lower() == ".bvh":
-        skeleton, _ = read_bvh(path)
-        return retarget.character_from_skeleton(skeleton)
-    return retarget.load_character(name_or_path)
+    return character.load_character(name_or_path)
 
 
 def character_input(name_or_path: str) -> RunInput:
     """The run input "character": its file enters the cache keys (built-ins too)."""
-    builtins = retarget.builtin_character_names()
-    if name_or_path in builtins:
-        files: tuple[Path, ...] = (
-            Path(str(resources.files("retarget") / "characters" / f"{name_or_path}.toml")),)
-        params: dict[str, Any] = {"builtin": name_or_path}
-    else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            raise RetargetError(
-                f"--character {name_or_path!r}: not a built-in character "
-                f"({format_choices(builtins)}) and no such file (.toml, .xml, .bvh)")
-        files, params = (path,), {}
-    return RunInput("character", functools.partial(load_character, name_or_path), files, params)
+    source = character.locate_character(name_or_path)
+    params: dict[str, Any] = {"builtin": source.builtin} if source.builtin else {}
+    return RunInput("character", functools.partial(load_character, name_or_path), source.files,
+                    params)

@@ -8,19 +8,14 @@ actor's foot (and resting hand) contacts are held on the character's floor and b
 out smoothly. The output carries the contact schedule that simulate uses for planted feet.
 """
 
-from retarget._characters import (
-    BUILTIN_CHARACTERS,
+from mocap.character import (
     SCALE_GROUPS,
     CharacterSpec,
-    builtin_character_names,
-    character_from_mjcf,
     character_from_skeleton,
     character_from_toml,
-    load_character,
 )
 from retarget.config import ContactAnchor, RetargetConfig
 from retarget.stage import (
-    STAGE_VERSION,
     LimbReport,
     RetargetInputs,
     RetargetOutput,
@@ -29,8 +24,10 @@ from retarget.stage import (
     run,
 )
 
+# Bumped by hand whenever the stage's results change.
+STAGE_VERSION = 1
+
 __all__ = [
-    "BUILTIN_CHARACTERS",
     "SCALE_GROUPS",
     "STAGE_VERSION",
     "CharacterSpec",
@@ -41,10 +38,7 @@ __all__ = [
     "RetargetOutput",
     "RetargetReport",
     "Status",
-    "builtin_character_names",
-    "character_from_mjcf",
     "character_from_skeleton",
     "character_from_toml",
-    "load_character",
     "run",
 ]

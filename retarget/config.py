@@ -6,8 +6,9 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, NoReturn
+from typing import NoReturn
 
+from mocap._frozen import ReadOnlyDict
 from mocap.errors import ConfigError
 
 __all__ = ["ContactAnchor", "RetargetConfig"]
@@ -23,23 +24,6 @@ class ContactAnchor(enum.Enum):
     # only the slip the proportion change would add is removed (the actor's own slip is kept,
     # scaled), so retargeting onto the actor is exactly the identity.
     FOLLOW = "follow"
-
-
-class ReadOnlyDict(dict[str, Any]):
-    """A dict that refuses changes; `dataclasses.asdict`, `copy`, `pickle` and `json` treat it
-    as a dict (internal to the stage: config and character mappings)."""
-
-    def _refuse(self, *args: Any, **kwargs: Any) -> NoReturn:
-        raise TypeError("this mapping is read-only; use dataclasses.replace")
-
-    __setitem__ = __delitem__ = __ior__ = _refuse
-    clear = pop = popitem = setdefault = update = _refuse
-
-    def __deepcopy__(self, memo: dict[int, Any]) -> ReadOnlyDict:
-        return self
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (type(self), (dict(self),))
 
 
 def _fail(message: str) -> NoReturn:

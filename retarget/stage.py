@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from mocap._frozen import frozen_mapping
+from mocap.character import CharacterSpec
 from mocap.errors import MotionError, RetargetError, SkeletonError
 from mocap.io.artifact import (
     motion_from_arrays,
@@ -29,12 +30,10 @@ from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.skeleton import Skeleton
 from mocap.units import MM_PER_M
 from retarget import _contacts
-from retarget._characters import CharacterSpec
 from retarget._mapping import build_mapping, pose_character
 from retarget.config import ContactAnchor, RetargetConfig
 
 __all__ = [
-    "STAGE_VERSION",
     "LimbReport",
     "RetargetInputs",
     "RetargetOutput",
@@ -45,7 +44,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-STAGE_VERSION = 1
 ARTIFACT_SCHEMA = 1
 FOOT_NAMES = ("left_foot", "right_foot")
 HAND_NAMES = ("left_hand", "right_hand")
@@ -92,8 +90,8 @@ class RetargetInputs:
             raise RetargetError(f"actor {self.actor.name!r} has no landmarks to retarget")
         if not isinstance(self.character, CharacterSpec | Skeleton):
             raise RetargetError(
-                "character must be a CharacterSpec or a Skeleton (see retarget.load_character); "
-                f"got {type(self.character).__name__}")
+                "character must be a CharacterSpec or a Skeleton (see "
+                f"mocap.io.character.load_character); got {type(self.character).__name__}")
         try:
             self.actor_motion.check_skeleton(self.actor)
         except MotionError as exc:

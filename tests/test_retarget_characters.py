@@ -1,4 +1,8 @@
-"""Characters for retargeting: built-in and TOML specs, MuJoCo humanoids, other skeletons."""
+"""Characters for retargeting: built-in and TOML specs, MuJoCo humanoids, other skeletons.
+
+The specs are `mocap.character` (re-exported by retarget); the files are read by
+`mocap.io.character` and `mocap.io.mjcf_character`.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +18,14 @@ import mocap
 import retarget
 from mocap.errors import RetargetError
 from mocap.io.bvh import read_bvh, write_bvh
+from mocap.io.character import (
+    BUILTIN_CHARACTERS,
+    builtin_character_names,
+    load_character,
+    locate_character,
+)
 from mocap.io.mjcf import skeleton_to_mjcf_xml
+from mocap.io.mjcf_character import character_from_mjcf
 
 # Scaling multiplies floats by the factor: round-off only.
 SCALE_RTOL = 1e-12
@@ -38,15 +49,15 @@ def lengths(skeleton: mocap.Skeleton) -> dict[str, float]:
 # --- built-in and TOML specs -----------------------------------------------------------------
 
 def test_builtin_characters_are_listed_and_load() -> None:
-    assert retarget.builtin_character_names() == retarget.BUILTIN_CHARACTERS == (
+    assert builtin_character_names() == BUILTIN_CHARACTERS == (
         "actor", "child", "giant", "toon")
-    for name in retarget.BUILTIN_CHARACTERS:
-        spec = retarget.load_character(name)
+    for name in BUILTIN_CHARACTERS:
+        spec = load_character(name)
         assert isinstance(spec, retarget.CharacterSpec) and spec.name == name
 
 
 def test_actor_spec_is_the_actor(actor: mocap.Skeleton) -> None:
-    character = retarget.load_character("actor").resolve(actor)
+    character = load_character("actor").resolve(actor)
     assert character.segments == actor.segments
     assert character.landmarks == ()
 
@@ -54,7 +65,7 @@ def test_actor_spec_is_the_actor(actor: mocap.Skeleton) -> None:
 @pytest.mark.parametrize(("name", "factor"), [("child", 0.6), ("giant", 1.8)])
 def test_uniform_characters_scale_the_actor(actor: mocap.Skeleton, name: str,
                                             factor: float) -> None:
-    character = retarget.load_character(name).resolve(actor)
+    character = load_character(name).resolve(actor)
     for seg in actor.segment_names:
         assert lengths(character)[seg] == pytest.approx(factor * lengths(actor)[seg],
                                                         rel=SCALE_RTOL)
@@ -66,7 +77,7 @@ def test_uniform_characters_scale_the_actor(actor: mocap.Skeleton, name: str,
 
 
 def test_toon_scales_groups(actor: mocap.Skeleton) -> None:
-    character = retarget.load_character("toon").resolve(actor)
+    character = load_character("toon").resolve(actor)
     want = {"head": 1.6, "pelvis": 1.2, "lumbar": 1.2, "thorax": 1.2, "neck": 1.2,
             "l_clavicle": 1.2, "r_clavicle": 1.2, "l_upperarm": 1.4, "r_forearm": 1.4,
             "l_thigh": 0.6, "r_shank": 0.6, "l_hand": 1.0, "r_foot": 1.0, "l_toes": 1.0}
@@ -125,15 +136,35 @@ def test_spec_on_an_actor_lacking_segments(actor: mocap.Skeleton) -> None:
 def test_load_character_files_and_errors(tmp_path: Path) -> None:
     path = tmp_path / "tall.toml"
     path.write_text('description = "long legs"\n[scale]\nlegs = 1.3\n', encoding="utf-8")
-    spec = retarget.load_character(path)
+    spec = load_character(path)
     assert isinstance(spec, retarget.CharacterSpec)
     assert spec.name == "tall" and spec.scale_by_group == {"legs": 1.3}
     with pytest.raises(RetargetError, match="unknown character 'dragon'.*actor, child, giant"):
-        retarget.load_character("dragon")
+        load_character("dragon")
     with pytest.raises(RetargetError, match="cannot read character"):
-        retarget.load_character(tmp_path / "missing.toml")
-    with pytest.raises(RetargetError, match="read_bvh.*character_from_skeleton"):
-        retarget.load_character(tmp_path / "x.bvh")
+        load_character(tmp_path / "missing.toml")
+    with pytest.raises(RetargetError, match=r"character '.*tall\.txt'.*actor, child.*\.bvh"):
+        load_character(tmp_path / "tall.txt")
+
+
+def test_locate_character_names_the_file_and_the_choices(tmp_path: Path) -> None:
+    """The files a character stands for (what a cache key hashes), nothing read."""
+    builtin = locate_character("toon")
+    assert builtin.builtin == "toon" and builtin.kind == "toml"
+    assert builtin.files == (builtin.path,) and builtin.path.name == "toon.toml"
+    assert builtin.path.parent.name == "characters" and builtin.path.is_file()
+    assert load_character("toon") == retarget.character_from_toml(
+        builtin.path.read_text(encoding="utf-8"), name="toon",
+        source="built-in character 'toon'")
+    path = tmp_path / "tall.toml"
+    path.write_text("[scale]\nlegs = 1.3\n", encoding="utf-8")
+    assert locate_character(path).files == (path,)
+    assert locate_character(str(path)).builtin is None
+    with pytest.raises(RetargetError, match=r"missing\.bvh.*not a built-in.*actor, child.*\.xml"):
+        locate_character(tmp_path / "missing.bvh")
+    with pytest.raises(RetargetError, match="unknown character 'dragon'.*actor, child"):
+        locate_character("dragon")
+    assert locate_character(tmp_path / "later.xml", must_exist=False).kind == "mjcf"
 
 
 def test_spec_validation() -> None:
@@ -160,7 +191,7 @@ def renamed_mjcf(skeleton: mocap.Skeleton) -> tuple[str, dict[str, str]]:
 
 def test_mjcf_reads_back_a_written_skeleton(actor: mocap.Skeleton) -> None:
     xml, names = renamed_mjcf(actor)
-    character = retarget.character_from_mjcf(xml, name="written")
+    character = character_from_mjcf(xml, name="written")
     assert character.name == "written"
     assert set(character.segment_names) == set(names.values())
     assert character.root.name == names["pelvis"]
@@ -262,7 +293,7 @@ MINI_MAP = {
 
 
 def test_mjcf_mini_humanoid_geometry() -> None:
-    character = retarget.character_from_mjcf(MINI_HUMANOID)
+    character = character_from_mjcf(MINI_HUMANOID)
     model = mujoco.MjModel.from_xml_string(MINI_HUMANOID)
     assert character.name == "mjcf"
     assert character.root.name == "hips"  # the free body, not the table
@@ -303,15 +334,15 @@ def test_mjcf_mini_humanoid_geometry() -> None:
 def test_mjcf_from_file_and_root_choice(tmp_path: Path) -> None:
     path = tmp_path / "mini.xml"
     path.write_text(MINI_HUMANOID, encoding="utf-8")
-    loaded = retarget.load_character(path)
+    loaded = load_character(path)
     assert isinstance(loaded, mocap.Skeleton) and loaded.name == "mini"
-    table = retarget.character_from_mjcf(path, root_body="table")
+    table = character_from_mjcf(path, root_body="table")
     assert table.segment_names == ("table",)
     no_free = MINI_HUMANOID.replace("<freejoint/>", "")
     with pytest.raises(RetargetError, match="root_body= one of hips, table"):
-        retarget.character_from_mjcf(no_free)
+        character_from_mjcf(no_free)
     with pytest.raises(RetargetError, match="no body 'waist'; bodies:.*hips"):
-        retarget.character_from_mjcf(MINI_HUMANOID, root_body="waist")
+        character_from_mjcf(MINI_HUMANOID, root_body="waist")
 
 
 @pytest.mark.parametrize(("old", "new", "match"), [
@@ -322,12 +353,12 @@ def test_mjcf_from_file_and_root_choice(tmp_path: Path) -> None:
 ])
 def test_mjcf_errors(old: str, new: str, match: str) -> None:
     with pytest.raises(RetargetError, match=match):
-        retarget.character_from_mjcf(MINI_HUMANOID.replace(old, new, 1))
+        character_from_mjcf(MINI_HUMANOID.replace(old, new, 1))
 
 
 def test_mjcf_missing_file(tmp_path: Path) -> None:
     with pytest.raises(RetargetError, match="missing.xml"):
-        retarget.character_from_mjcf(tmp_path / "missing.xml")
+        character_from_mjcf(tmp_path / "missing.xml")
 
 
 # --- other skeletons (BVH) -------------------------------------------------------------------
@@ -346,6 +377,10 @@ def test_bvh_skeleton_keeps_bone_ratios(tmp_path: Path, actor: mocap.Skeleton) -
     write_bvh(path, actor, mocap.Motion.rest(actor, 3, 120.0), units="m")
     skeleton, _ = read_bvh(path, units="m")
     character = retarget.character_from_skeleton(skeleton)
+    # The loader reads a BVH character the same way (at read_bvh's default units).
+    loaded = load_character(path)
+    assert isinstance(loaded, mocap.Skeleton) and loaded.landmarks == ()
+    assert loaded == retarget.character_from_skeleton(read_bvh(path)[0])
     motion = mocap.Motion.rest(actor, 3, 120.0)
     landmarks = mocap.landmark_positions(actor, motion)
     out, _ = retarget.run(retarget.RetargetInputs(actor, motion, landmarks, None, character),

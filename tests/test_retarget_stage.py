@@ -20,6 +20,8 @@ import mocap
 import retarget
 from mocap.errors import ConfigError, RetargetError
 from mocap.io.artifact import load_json, load_npz, save_json, save_npz
+from mocap.io.character import load_character
+from mocap.io.mjcf_character import character_from_mjcf
 from mocap.units import axis_angle_to_quat, matrix_to_quat
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -224,7 +226,7 @@ def retarget_onto(actor: mocap.Skeleton, motion: mocap.Motion, landmarks: np.nda
                   trial: mocap.MarkerTrial | None = None, **config: object
                   ) -> tuple[retarget.RetargetOutput, retarget.RetargetReport]:
     if isinstance(character, str):
-        character = retarget.load_character(character)
+        character = load_character(character)
     return retarget.run(retarget.RetargetInputs(actor, motion, landmarks, trial, character),
                         retarget.RetargetConfig(**config))  # type: ignore[arg-type]
 
@@ -426,7 +428,7 @@ def renamed_mjcf(skeleton: mocap.Skeleton) -> tuple[str, dict[str, str]]:
 def test_an_mjcf_copy_of_the_actor_is_the_identity(walk: tuple) -> None:
     actor, motion, landmarks, _ = walk
     xml, names = renamed_mjcf(actor)
-    character = retarget.character_from_mjcf(xml)
+    character = character_from_mjcf(xml)
     out, _ = retarget_onto(actor, motion, landmarks, character, segment_map=names)
     np.testing.assert_allclose(out.targets.positions_m, landmarks, atol=XML_ATOL_M)
     assert out.character.landmark("LHEE").segment == "body_L_FOOT"
@@ -469,7 +471,7 @@ def test_extra_character_segments_keep_their_rest_pose(walk: tuple) -> None:
 def test_an_unmapped_segment_lists_the_candidates(walk: tuple) -> None:
     actor, motion, landmarks, _ = walk
     xml, names = renamed_mjcf(actor)
-    character = retarget.character_from_mjcf(xml)
+    character = character_from_mjcf(xml)
     partial = {k: v for k, v in names.items() if k != "l_shank"}
     with pytest.raises(RetargetError) as err:
         retarget_onto(actor, motion, landmarks, character, segment_map=partial)
@@ -491,7 +493,7 @@ def test_a_differently_built_humanoid_is_posed_like_the_actor(walk: tuple) -> No
     from test_retarget_characters import MINI_HUMANOID, MINI_MAP
 
     actor, motion, landmarks, _ = walk
-    character = retarget.character_from_mjcf(MINI_HUMANOID)
+    character = character_from_mjcf(MINI_HUMANOID)
     out, report = retarget_onto(actor, motion, landmarks, character, segment_map=MINI_MAP,
                                 correct_contacts=False)
     a_poses = mocap.forward_kinematics(actor, motion)
@@ -588,7 +590,7 @@ def test_config_is_json_and_validated() -> None:
 
 def test_inputs_are_checked(walk: tuple) -> None:
     actor, motion, landmarks, _ = walk
-    spec = retarget.load_character("child")
+    spec = load_character("child")
     with pytest.raises(RetargetError, match="must be \\(T, M, 3\\)"):
         retarget.RetargetInputs(actor, motion, landmarks[:-1], None, spec)
     with pytest.raises(RetargetError, match="no frames"):
