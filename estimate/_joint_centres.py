@@ -26,7 +26,7 @@ their XZ plane is the actor's mid-sagittal plane.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -392,6 +392,10 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
                   markers_m: np.ndarray, rate_hz: float) -> InitialGuess:
     """theta for `top` from the cleaned markers (model-marker order, NaN = missing).
 
+    The steps: scale the template to the actor (`overall_scale`), frame the root, place each
+    joint down the tree (`_place_joint`: its centre, then its segment's frame and hinge axis),
+    re-origin the root between its legs, and pack theta.
+
     Args:
         top: the model.
         template: the template skeleton (unscaled); its offsets and hinge axes are the fallbacks.
@@ -401,8 +405,76 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
     """
     frames_per_sample = max(1.0, ERROR_CORRELATION_S * rate_hz)
     k = overall_scale(top, template_landmarks_m, markers_m)
+    walk = _start_walk(top, template, template_landmarks_m * k, markers_m, frames_per_sample, k)
+    _frame_root(walk)
+    done: set[int] = {0}
+    for j in range(1, top.n_segments):
+        if j not in done:
+            done.update(_place_joint(walk, j))
+    _reorigin_root(walk)
+    return InitialGuess(_theta(walk), k, walk.methods, walk.hinge_notes, walk.weak_axes)
+
+
+@dataclass
+class _Walk:
+    """What the walk down the tree knows so far (filled in joint by joint).
+
+    Attributes:
+        top: the model.
+        markers_m: (T, M, 3) cleaned marker positions [m].
+        frames_per_sample: capture frames per independent error sample.
+        tpl_off: (S, 3) the template's joint offsets, scaled to the actor [m].
+        tpl_lm: (M, 3) the template's landmark offsets, scaled [m].
+        tpl_rest: (S, 3) the template's rest joint positions, scaled [m].
+        tpl_rest_lm: (M, 3) the template's rest landmark positions, scaled [m].
+        children: child segment indices of each segment.
+        seg_markers: marker indices of each segment.
+        offsets: (S, 3) the joint offsets found so far [m] (the template's until placed).
+        landmarks: (M, 3) the landmark offsets found so far [m].
+        hinge_axes: (H, 3) hinge axes (the template's until SARA finds them).
+        hinge_index: hinge index of each segment (-1: not a hinge).
+        frames: rigid frames of the segments that have one.
+        joint_in: segment -> (framed ancestor A, the joint's position in A's frame [m]).
+        methods: segment name -> how its joint was found.
+        weak_axes: segment -> the unseen directions of its joint centre (k, 3).
+        joint_world_of: better per-frame joint positions [m], by segment...
+        joint_ok_of: ...and the frames where they hold.
+        hinge_notes: hinge segment name -> how its axis was found.
+    """
+
+    top: Topology
+    markers_m: np.ndarray
+    frames_per_sample: float
+    tpl_off: np.ndarray
+    tpl_lm: np.ndarray
+    tpl_rest: np.ndarray
+    tpl_rest_lm: np.ndarray
+    children: list[list[int]]
+    seg_markers: list[list[int]]
+    offsets: np.ndarray
+    landmarks: np.ndarray
+    hinge_axes: np.ndarray
+    hinge_index: tuple[int, ...]
+    frames: dict[int, _Frame] = field(default_factory=dict)
+    joint_in: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict)
+    methods: dict[str, JointMethod] = field(default_factory=dict)
+    weak_axes: dict[int, np.ndarray] = field(default_factory=dict)
+    joint_world_of: dict[int, np.ndarray] = field(default_factory=dict)
+    joint_ok_of: dict[int, np.ndarray] = field(default_factory=dict)
+    hinge_notes: dict[str, str] = field(default_factory=dict)
+
+    def framed_ancestor(self, j: int) -> int:
+        """The nearest ancestor of segment j that has a frame (-1: none)."""
+        a = self.top.parents[j]
+        while a >= 0 and a not in self.frames:
+            a = self.top.parents[a]
+        return a
+
+
+def _start_walk(top: Topology, template: Skeleton, tpl_lm: np.ndarray, markers_m: np.ndarray,
+                frames_per_sample: float, k: float) -> _Walk:
+    """The walk's starting state: the template scaled by k, nothing placed yet."""
     tpl_off = np.array([template.segment(n).offset_m * k for n in top.segment_names])
-    tpl_lm = template_landmarks_m * k
     tpl_rest = np.zeros((top.n_segments, 3))  # the template's rest joints, scaled [m]
     for j in range(1, top.n_segments):
         tpl_rest[j] = tpl_rest[top.parents[j]] + tpl_off[j]
@@ -411,220 +483,312 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
                 for j in range(top.n_segments)]
     seg_markers = [[m for m in range(top.n_markers) if top.marker_segments[m] == j]
                    for j in range(top.n_segments)]
-    frames: dict[int, _Frame] = {}
-    joint_in: dict[int, tuple[int, np.ndarray]] = {}  # j -> (framed ancestor A, position in A)
-    offsets = tpl_off.copy()
-    landmarks = tpl_lm.copy()
-    methods: dict[str, JointMethod] = {}
-    weak_axes: dict[int, np.ndarray] = {}  # unseen directions of each joint (k, 3)
-    joint_world_of: dict[int, np.ndarray] = {}  # better per-frame joint positions, by segment
-    joint_ok_of: dict[int, np.ndarray] = {}
     hinge_axes = np.array([template.segment(top.segment_names[j]).axis
                            for j in range(top.n_segments) if top.kinds[j] == HINGE]
                           ).reshape(-1, 3)
-    hinge_notes: dict[str, str] = {}
-    hinge_index = top.hinge_of()
+    return _Walk(top=top, markers_m=markers_m, frames_per_sample=frames_per_sample,
+                 tpl_off=tpl_off, tpl_lm=tpl_lm, tpl_rest=tpl_rest, tpl_rest_lm=tpl_rest_lm,
+                 children=children, seg_markers=seg_markers, offsets=tpl_off.copy(),
+                 landmarks=tpl_lm.copy(), hinge_axes=hinge_axes, hinge_index=top.hinge_of())
 
-    def framed_ancestor(j: int) -> int:
-        a = top.parents[j]
-        while a >= 0 and a not in frames:
-            a = top.parents[a]
-        return a
 
-    # Root: cluster frame of its markers (origin at the template's root joint for now).
-    root_idx = seg_markers[0]
+def _frame_root(w: _Walk) -> None:
+    """The root's cluster frame from its markers (origin at the template's root joint for now)."""
+    root_idx = w.seg_markers[0]
     if len(root_idx) >= 3:
-        frame, ref = _cluster_frame(tpl_lm[root_idx], markers_m[:, root_idx])
+        frame, ref = _cluster_frame(w.tpl_lm[root_idx], w.markers_m[:, root_idx])
         if frame.ok.any():
-            frames[0] = frame
-            landmarks[root_idx] = ref
-    joint_in[0] = (0, np.zeros(3))
-    methods[top.segment_names[0]] = JointMethod(
-        TEMPLATE if 0 not in frames else FUNCTIONAL, "root",
-        "root origin at the midpoint of its two functional leg joints" if 0 in frames else
+            w.frames[0] = frame
+            w.landmarks[root_idx] = ref
+    w.joint_in[0] = (0, np.zeros(3))
+    w.methods[w.top.segment_names[0]] = JointMethod(
+        TEMPLATE if 0 not in w.frames else FUNCTIONAL, "root",
+        "root origin at the midpoint of its two functional leg joints" if 0 in w.frames else
         "root has fewer than three markers: its frame follows the template",
-        0 if 0 in frames else 3)
+        0 if 0 in w.frames else 3)
 
-    done: set[int] = {0}
-    for j in range(1, top.n_segments):
-        if j in done:
-            continue
-        chain = [j]
-        while top.kinds[chain[-1]] in MARKERLESS:
-            chain.append(children[chain[-1]][0])
-        owner = chain[-1]
-        p = top.parents[j]
-        a = framed_ancestor(j)
-        name = top.segment_names[j]
-        idx = seg_markers[owner]
-        span = tpl_off[chain[1:]].sum(axis=0) if len(chain) > 1 else np.zeros(3)
-        # Where the template puts the (effective) centre, in the ancestor's frame.
-        parent_pos = joint_in[p][1] if p in joint_in else np.zeros(3)
-        prior_first = parent_pos + tpl_off[j]
-        if a >= 0 and seg_markers[a]:
-            # Anchored on the ancestor's nearest markers rather than on its joint, which may
-            # itself be a guess (the template knows a clavicle's joint sits behind CLAV).
-            prior_first = _anchored(tpl_rest[j], tpl_rest_lm[seg_markers[a]],
-                                    landmarks[seg_markers[a]] + joint_in[a][1], prior_first)
-        prior_eff = prior_first + span / 2.0
+
+@dataclass
+class _CentreFit:
+    """One joint's fitted centre.
+
+    Attributes:
+        centre_a: the effective centre (mid-chain for a chain without markers) in the
+            framed ancestor's frame [m].
+        method: how it was found.
+        owner_frame: the owner segment's frame when the fit gave one (SCoRE), else None.
+        sphere_inputs: what a sphere fit ran on (local points, valid, prior, carrier, frame),
+            for the hinge refit; None for SCoRE or no fit.
+    """
+
+    centre_a: np.ndarray
+    method: JointMethod
+    owner_frame: _Frame | None = None
+    sphere_inputs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, _Frame] | None = None
+
+
+def _place_joint(w: _Walk, j: int) -> list[int]:
+    """Place joint j (and the chain of markerless segments it starts); returns the chain.
+
+    A chain runs from j through segments without markers to the first one with markers (the
+    owner, whose markers decide the chain's effective centre).
+    """
+    top = w.top
+    chain = [j]
+    while top.kinds[chain[-1]] in MARKERLESS:
+        chain.append(w.children[chain[-1]][0])
+    owner = chain[-1]
+    p = top.parents[j]
+    a = w.framed_ancestor(j)
+    idx = w.seg_markers[owner]
+    span = w.tpl_off[chain[1:]].sum(axis=0) if len(chain) > 1 else np.zeros(3)
+    parent_pos = w.joint_in[p][1] if p in w.joint_in else np.zeros(3)
+    prior_eff = _centre_prior(w, j, a, parent_pos, span)
+    fit = _fit_centre(w, chain, a, span, prior_eff)
+    _place_chain(w, chain, a, parent_pos, span, prior_eff, fit)
+
+    owner_frame = fit.owner_frame
+    if owner_frame is None and a >= 0 and idx:
+        owner_frame = _owner_frame(w, chain, a)
+    if owner_frame is not None and top.kinds[owner] == HINGE and a >= 0:
+        owner_frame = _fit_hinge(w, chain, a, parent_pos, owner_frame, fit.sphere_inputs)
+    elif top.kinds[owner] == HINGE:
+        w.hinge_notes[top.segment_names[owner]] = (
+            "no frame for SARA (too few markers): the template's axis")
+    if owner_frame is not None and owner_frame.ok.any():
+        w.frames[owner] = owner_frame
+        w.joint_in[owner] = (owner, np.zeros(3))
+    return chain
+
+
+def _centre_prior(w: _Walk, j: int, a: int, parent_pos: np.ndarray, span: np.ndarray
+                  ) -> np.ndarray:
+    """Where the template puts joint j's (effective) centre, in the ancestor's frame [m]."""
+    prior_first = parent_pos + w.tpl_off[j]
+    if a >= 0 and w.seg_markers[a]:
+        # Anchored on the ancestor's nearest markers rather than on its joint, which may
+        # itself be a guess (the template knows a clavicle's joint sits behind CLAV).
+        prior_first = _anchored(w.tpl_rest[j], w.tpl_rest_lm[w.seg_markers[a]],
+                                w.landmarks[w.seg_markers[a]] + w.joint_in[a][1], prior_first)
+    return prior_first + span / 2.0
+
+
+def _fit_centre(w: _Walk, chain: list[int], a: int, span: np.ndarray, prior_eff: np.ndarray
+                ) -> _CentreFit:
+    """The functional centre of the chain's joint: SCoRE when its owner has three markers or
+    more, else a sphere fit; the template's where the motion does not pin it down."""
+    j, owner = chain[0], chain[-1]
+    idx = w.seg_markers[owner]
+    if not (a >= 0 and idx):
+        return _CentreFit(prior_eff, JointMethod(
+            TEMPLATE, "none", "no framed ancestor: template proportions",
+            weak_axes=tuple(tuple(r) for r in np.eye(3).tolist())))
+    owner_frame = None
+    sphere_inputs = None
+    if len(idx) >= 3:
+        centre_a, weak, used, owner_frame = _score_fit(w, a, idx, span, prior_eff)
+        technique = "score"
+    else:
+        centre_a, weak, used, sphere_inputs = _sphere_fit(w, chain, a, prior_eff)
+        technique = "sphere"
+    n_weak = weak.shape[0]
+    kind = (FUNCTIONAL, FUNCTIONAL_AXIS_FROM_TEMPLATE, TEMPLATE, TEMPLATE)[n_weak]
+    if kind == TEMPLATE:
         centre_a = prior_eff
-        method = JointMethod(TEMPLATE, "none", "no framed ancestor: template proportions",
-                             weak_axes=tuple(tuple(r) for r in np.eye(3).tolist()))
-        owner_frame: _Frame | None = None
-        owner_local_joint: np.ndarray | None = None
-        sphere_inputs = None
-        if a >= 0 and idx:
-            fa = frames[a]
-            if len(idx) >= 3:
-                fo, ref = _cluster_frame(tpl_lm[idx], markers_m[:, idx])
-                valid = fa.ok & fo.ok
-                prior_b = -span / 2.0  # the owner's cluster origin sits at its joint
-                c_a, c_b, weak, used = score_centre(fa.rot, fa.origin, fo.rot, fo.origin,
-                                                    valid, prior_eff, prior_b,
-                                                    frames_per_sample)
-                centre_a = c_a
-                owner_local_joint = c_b + span / 2.0
-                owner_frame = _Frame(fo.rot, _from_frame(fo, owner_local_joint), fo.ok)
-                landmarks[idx] = ref - owner_local_joint
-                technique = "score"
-            else:
-                # When the parent has no frame but one marker (a clavicle's acromion marker),
-                # the joint moves with that marker far more than with the ancestor: fit in the
-                # ancestor's orientation carried along by the parent's marker.
-                carrier = np.zeros(3)
-                fit_frame = fa
-                if p != a and len(seg_markers[p]) == 1:
-                    pm = markers_m[:, seg_markers[p][0]]
-                    pm_ok = np.isfinite(pm).all(axis=1) & fa.ok
-                    if pm_ok.sum() >= 4:
-                        carrier = _to_frame(fa, pm[:, None, :])[pm_ok, 0].mean(axis=0)
-                        fit_frame = _Frame(fa.rot, np.where(pm_ok[:, None], pm, 0.0), pm_ok)
-                local = _to_frame(fit_frame, markers_m[:, idx])
-                valid = np.isfinite(local).all(axis=2) & fit_frame.ok[:, None]
-                centre_f, weak, used = sphere_centre(local, valid, prior_eff - carrier,
-                                                     frames_per_sample)
-                sphere_inputs = (local, valid, prior_eff - carrier, carrier, fit_frame)
-                centre_a = centre_f + carrier
-                if fit_frame is not fa:
-                    joint_world_of[owner] = _from_frame(fit_frame, centre_f)
-                    joint_ok_of[owner] = fit_frame.ok
-                technique = "sphere"
-            n_weak = weak.shape[0]
-            kind = (FUNCTIONAL, FUNCTIONAL_AXIS_FROM_TEMPLATE, TEMPLATE, TEMPLATE)[n_weak]
-            if kind == TEMPLATE:
-                centre_a = prior_eff
-                weak = np.eye(3)
-            if len(chain) == 1:
-                weak_axes[j] = weak
-            detail = {FUNCTIONAL: f"{technique} fit over {used} samples",
-                      FUNCTIONAL_AXIS_FROM_TEMPLATE:
-                          f"{technique} fit over {used} samples; the motion pins the centre "
-                          "in two directions only (to 1 cm), the third is the template's",
-                      TEMPLATE: f"too little range of motion for a {technique} fit "
-                                f"({n_weak} of 3 directions unseen): template proportions "
-                                "scaled to the actor"}[kind]
-            method = JointMethod(kind, technique, detail, n_weak, used,
-                                 tuple(tuple(float(v) for v in row) for row in weak))
-        if len(chain) > 1:
-            # The joints of a chain without markers (the spine, the neck) lie on the
-            # mid-sagittal plane: their sideways place is the template's, here and in the fit.
-            centre_a = centre_a.copy()
-            centre_a[1] = prior_eff[1]
-            for c in chain:
-                weak_axes[c] = _LATERAL
-        first = centre_a - span / 2.0
-        offsets[j] = first - parent_pos
-        joint_in[j] = (a, first)
-        methods[name] = method
-        for i, c in enumerate(chain[1:], start=1):
-            offsets[c] = tpl_off[c]
-            joint_in[c] = (a, first + tpl_off[chain[1:i + 1]].sum(axis=0))
-            methods[top.segment_names[c]] = method
-        for c in chain[:-1]:
-            methods[top.segment_names[c]] = JointMethod(
-                SPLIT, method.technique,
-                f"no markers on {top.segment_names[c]!r}: the {method.technique} centre of "
-                f"{top.segment_names[p]!r}-{top.segment_names[owner]!r} split evenly at "
-                "template proportions", method.weak_directions, method.samples_used)
-        if len(chain) > 1:
-            methods[top.segment_names[owner]] = methods[top.segment_names[chain[0]]]
-        done.update(chain)
+        weak = np.eye(3)
+    if len(chain) == 1:
+        w.weak_axes[j] = weak
+    detail = {FUNCTIONAL: f"{technique} fit over {used} samples",
+              FUNCTIONAL_AXIS_FROM_TEMPLATE:
+                  f"{technique} fit over {used} samples; the motion pins the centre "
+                  "in two directions only (to 1 cm), the third is the template's",
+              TEMPLATE: f"too little range of motion for a {technique} fit "
+                        f"({n_weak} of 3 directions unseen): template proportions "
+                        "scaled to the actor"}[kind]
+    method = JointMethod(kind, technique, detail, n_weak, used,
+                         tuple(tuple(float(v) for v in row) for row in weak))
+    return _CentreFit(centre_a, method, owner_frame, sphere_inputs)
 
-        # The owner's frame, now that its joint is known.
-        if owner_frame is None and a >= 0 and idx:
-            joint_world = joint_world_of.get(owner, _from_frame(frames[a], joint_in[owner][1]))
-            joint_ok = joint_ok_of.get(owner, frames[a].ok)
-            if len(idx) >= 2 and len(chain) == 1:
-                owner_frame, ref = _pinned_frame(tpl_lm[idx], markers_m[:, idx], joint_world,
-                                                 joint_ok)
-                landmarks[idx] = ref
-            else:
-                # One marker (or a tied chain without a cluster): no frame; the landmark is
-                # its mean place in the ancestor frame, relative to the joint.
-                local = _to_frame(frames[a], markers_m[:, idx])
-                for i, m in enumerate(idx):
-                    ok = np.isfinite(local[:, i]).all(axis=1) & frames[a].ok
-                    if ok.any():
-                        landmarks[m] = local[ok, i].mean(axis=0) - joint_in[owner][1]
-        if owner_frame is not None and top.kinds[owner] == HINGE and a >= 0:
-            pinned = owner_frame
-            owner_frame, axis, note = _hinge_frame(frames[a], owner_frame,
-                                                   hinge_axes[hinge_index[owner]])
-            if sphere_inputs is not None and len(chain) == 1 and len(idx) >= 2:
-                # A hinge's centre along its axis is only a convention: fit it across the
-                # SARA axis alone, take the template's place along it, and redo the frames.
-                local, valid, prior_f, carrier, fit_frame = sphere_inputs
-                centre_f, weak, used = sphere_centre(local, valid, prior_f, frames_per_sample,
-                                                     fixed_axes=axis[None, :])
-                first = centre_f + carrier
-                offsets[j] = first - parent_pos
-                joint_in[j] = (a, first)
-                weak_axes[j] = weak
-                methods[name] = JointMethod(
-                    FUNCTIONAL_AXIS_FROM_TEMPLATE, "sphere",
-                    f"sphere fit across the hinge axis over {used} samples; along the axis "
-                    "(a convention for a hinge) the template's place", 1, used,
-                    (tuple(float(v) for v in axis),))
-                world = _from_frame(fit_frame, centre_f)
-                pinned, ref = _pinned_frame(landmarks[idx], markers_m[:, idx], world,
-                                            fit_frame.ok)
-                owner_frame, axis, note = _hinge_frame(frames[a], pinned, axis)
-            hinge_axes[hinge_index[owner]] = axis
-            hinge_notes[top.segment_names[owner]] = note
-            local = np.einsum("tji,tmj->tmi", owner_frame.rot,
-                              markers_m[:, idx] - owner_frame.origin[:, None, :])
-            for i, m in enumerate(idx):
-                ok = np.isfinite(local[:, i]).all(axis=1) & owner_frame.ok
-                if ok.any():
-                    landmarks[m] = local[ok, i].mean(axis=0)
-        elif top.kinds[owner] == HINGE:
-            hinge_notes[top.segment_names[owner]] = (
-                "no frame for SARA (too few markers): the template's axis")
-        if owner_frame is not None and owner_frame.ok.any():
-            frames[owner] = owner_frame
-            joint_in[owner] = (owner, np.zeros(3))
 
-    # Re-origin the root at the midpoint of its mirrored leg joints (the template's convention).
-    legs = [c for c in children[0] if top.segment_names[c].startswith(("l_", "r_"))]
+def _score_fit(w: _Walk, a: int, idx: list[int], span: np.ndarray, prior_eff: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, int, _Frame]:
+    """SCoRE between the ancestor's frame and the owner's cluster frame; sets the owner's
+    landmarks. Returns (centre in the ancestor's frame, weak axes, samples used, the owner's
+    frame with its origin at its joint)."""
+    fa = w.frames[a]
+    fo, ref = _cluster_frame(w.tpl_lm[idx], w.markers_m[:, idx])
+    valid = fa.ok & fo.ok
+    prior_b = -span / 2.0  # the owner's cluster origin sits at its joint
+    c_a, c_b, weak, used = score_centre(fa.rot, fa.origin, fo.rot, fo.origin, valid, prior_eff,
+                                        prior_b, w.frames_per_sample)
+    owner_local_joint = c_b + span / 2.0
+    owner_frame = _Frame(fo.rot, _from_frame(fo, owner_local_joint), fo.ok)
+    w.landmarks[idx] = ref - owner_local_joint
+    return c_a, weak, used, owner_frame
+
+
+def _sphere_fit(w: _Walk, chain: list[int], a: int, prior_eff: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, int,
+                           tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, _Frame]]:
+    """A sphere fit of the owner's one or two markers in the ancestor's frame. Returns (centre
+    in the ancestor's frame, weak axes, samples used, the fit's inputs)."""
+    owner = chain[-1]
+    p = w.top.parents[chain[0]]
+    idx = w.seg_markers[owner]
+    fa = w.frames[a]
+    # When the parent has no frame but one marker (a clavicle's acromion marker), the joint
+    # moves with that marker far more than with the ancestor: fit in the ancestor's
+    # orientation carried along by the parent's marker.
+    carrier = np.zeros(3)
+    fit_frame = fa
+    if p != a and len(w.seg_markers[p]) == 1:
+        pm = w.markers_m[:, w.seg_markers[p][0]]
+        pm_ok = np.isfinite(pm).all(axis=1) & fa.ok
+        if pm_ok.sum() >= 4:
+            carrier = _to_frame(fa, pm[:, None, :])[pm_ok, 0].mean(axis=0)
+            fit_frame = _Frame(fa.rot, np.where(pm_ok[:, None], pm, 0.0), pm_ok)
+    local = _to_frame(fit_frame, w.markers_m[:, idx])
+    valid = np.isfinite(local).all(axis=2) & fit_frame.ok[:, None]
+    centre_f, weak, used = sphere_centre(local, valid, prior_eff - carrier, w.frames_per_sample)
+    sphere_inputs = (local, valid, prior_eff - carrier, carrier, fit_frame)
+    if fit_frame is not fa:
+        w.joint_world_of[owner] = _from_frame(fit_frame, centre_f)
+        w.joint_ok_of[owner] = fit_frame.ok
+    return centre_f + carrier, weak, used, sphere_inputs
+
+
+def _place_chain(w: _Walk, chain: list[int], a: int, parent_pos: np.ndarray, span: np.ndarray,
+                 prior_eff: np.ndarray, fit: _CentreFit) -> None:
+    """Offsets, joint positions and methods of the chain's joints from its fitted centre (the
+    joints between split evenly at template proportions)."""
+    top = w.top
+    j, owner = chain[0], chain[-1]
+    p = top.parents[j]
+    centre_a = fit.centre_a
+    method = fit.method
+    if len(chain) > 1:
+        # The joints of a chain without markers (the spine, the neck) lie on the
+        # mid-sagittal plane: their sideways place is the template's, here and in the fit.
+        centre_a = centre_a.copy()
+        centre_a[1] = prior_eff[1]
+        for c in chain:
+            w.weak_axes[c] = _LATERAL
+    first = centre_a - span / 2.0
+    w.offsets[j] = first - parent_pos
+    w.joint_in[j] = (a, first)
+    w.methods[top.segment_names[j]] = method
+    for i, c in enumerate(chain[1:], start=1):
+        w.offsets[c] = w.tpl_off[c]
+        w.joint_in[c] = (a, first + w.tpl_off[chain[1:i + 1]].sum(axis=0))
+        w.methods[top.segment_names[c]] = method
+    for c in chain[:-1]:
+        w.methods[top.segment_names[c]] = JointMethod(
+            SPLIT, method.technique,
+            f"no markers on {top.segment_names[c]!r}: the {method.technique} centre of "
+            f"{top.segment_names[p]!r}-{top.segment_names[owner]!r} split evenly at "
+            "template proportions", method.weak_directions, method.samples_used)
+    if len(chain) > 1:
+        w.methods[top.segment_names[owner]] = w.methods[top.segment_names[chain[0]]]
+
+
+def _owner_frame(w: _Walk, chain: list[int], a: int) -> _Frame | None:
+    """The owner's frame, now that its joint is known: turning about the joint when it has two
+    markers or more; otherwise no frame, and each landmark its mean place relative to the joint
+    in the ancestor's frame."""
+    owner = chain[-1]
+    idx = w.seg_markers[owner]
+    joint_world = w.joint_world_of.get(owner, _from_frame(w.frames[a], w.joint_in[owner][1]))
+    joint_ok = w.joint_ok_of.get(owner, w.frames[a].ok)
+    if len(idx) >= 2 and len(chain) == 1:
+        owner_frame, ref = _pinned_frame(w.tpl_lm[idx], w.markers_m[:, idx], joint_world,
+                                         joint_ok)
+        w.landmarks[idx] = ref
+        return owner_frame
+    # One marker (or a tied chain without a cluster): no frame; the landmark is its mean place
+    # in the ancestor frame, relative to the joint.
+    local = _to_frame(w.frames[a], w.markers_m[:, idx])
+    for i, m in enumerate(idx):
+        ok = np.isfinite(local[:, i]).all(axis=1) & w.frames[a].ok
+        if ok.any():
+            w.landmarks[m] = local[ok, i].mean(axis=0) - w.joint_in[owner][1]
+    return None
+
+
+def _fit_hinge(w: _Walk, chain: list[int], a: int, parent_pos: np.ndarray, owner_frame: _Frame,
+               sphere_inputs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, _Frame]
+               | None) -> _Frame:
+    """The hinge owner's SARA axis and its frame turned only about it; sets the axis, its note
+    and the owner's landmarks in that frame. Returns the hinge frame."""
+    owner = chain[-1]
+    idx = w.seg_markers[owner]
+    h = w.hinge_index[owner]
+    owner_frame, axis, note = _hinge_frame(w.frames[a], owner_frame, w.hinge_axes[h])
+    if sphere_inputs is not None and len(chain) == 1 and len(idx) >= 2:
+        owner_frame, axis, note = _refit_hinge_centre(w, chain[0], a, parent_pos, axis,
+                                                      sphere_inputs)
+    w.hinge_axes[h] = axis
+    w.hinge_notes[w.top.segment_names[owner]] = note
+    local = np.einsum("tji,tmj->tmi", owner_frame.rot,
+                      w.markers_m[:, idx] - owner_frame.origin[:, None, :])
+    for i, m in enumerate(idx):
+        ok = np.isfinite(local[:, i]).all(axis=1) & owner_frame.ok
+        if ok.any():
+            w.landmarks[m] = local[ok, i].mean(axis=0)
+    return owner_frame
+
+
+def _refit_hinge_centre(w: _Walk, j: int, a: int, parent_pos: np.ndarray, axis: np.ndarray,
+                        sphere_inputs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                             _Frame]) -> tuple[_Frame, np.ndarray, str]:
+    """A hinge's centre along its axis is only a convention: fit it across the SARA axis
+    alone, take the template's place along it, and redo the frames. Returns (hinge frame,
+    axis, note)."""
+    idx = w.seg_markers[j]
+    local, valid, prior_f, carrier, fit_frame = sphere_inputs
+    centre_f, weak, used = sphere_centre(local, valid, prior_f, w.frames_per_sample,
+                                         fixed_axes=axis[None, :])
+    first = centre_f + carrier
+    w.offsets[j] = first - parent_pos
+    w.joint_in[j] = (a, first)
+    w.weak_axes[j] = weak
+    w.methods[w.top.segment_names[j]] = JointMethod(
+        FUNCTIONAL_AXIS_FROM_TEMPLATE, "sphere",
+        f"sphere fit across the hinge axis over {used} samples; along the axis "
+        "(a convention for a hinge) the template's place", 1, used,
+        (tuple(float(v) for v in axis),))
+    world = _from_frame(fit_frame, centre_f)
+    pinned, _ = _pinned_frame(w.landmarks[idx], w.markers_m[:, idx], world, fit_frame.ok)
+    return _hinge_frame(w.frames[a], pinned, axis)
+
+
+def _reorigin_root(w: _Walk) -> None:
+    """Re-origin the root at the midpoint of its mirrored leg joints (the template's
+    convention)."""
+    top = w.top
+    legs = [c for c in w.children[0] if top.segment_names[c].startswith(("l_", "r_"))]
     pairs = {top.segment_names[c][2:] for c in legs}
-    if 0 in frames and len(legs) == 2 and len(pairs) == 1:
-        shift = offsets[legs].mean(axis=0)
-        for c in children[0]:
-            offsets[c] = offsets[c] - shift
-        landmarks[seg_markers[0]] -= shift
-    elif 0 in frames:
-        methods[top.segment_names[0]] = JointMethod(
+    if 0 in w.frames and len(legs) == 2 and len(pairs) == 1:
+        shift = w.offsets[legs].mean(axis=0)
+        for c in w.children[0]:
+            w.offsets[c] = w.offsets[c] - shift
+        w.landmarks[w.seg_markers[0]] -= shift
+    elif 0 in w.frames:
+        w.methods[top.segment_names[0]] = JointMethod(
             FUNCTIONAL, "root", "root origin where the template puts it relative to its markers",
             0)
 
+
+def _theta(w: _Walk) -> np.ndarray:
+    """theta packed from the walk's offsets, hinge axes and landmarks."""
+    top = w.top
     theta = np.zeros(top.n_theta)
     for j in range(1, top.n_segments):
-        theta[top.offset_slot(j): top.offset_slot(j) + 3] = offsets[j]
+        theta[top.offset_slot(j): top.offset_slot(j) + 3] = w.offsets[j]
     for h in range(top.n_hinges):
-        theta[top.axis_slot(h): top.axis_slot(h) + 3] = hinge_axes[h]
+        theta[top.axis_slot(h): top.axis_slot(h) + 3] = w.hinge_axes[h]
     for m in range(top.n_markers):
-        theta[top.landmark_slot(m): top.landmark_slot(m) + 3] = landmarks[m]
-    return InitialGuess(theta, k, methods, hinge_notes, weak_axes)
+        theta[top.landmark_slot(m): top.landmark_slot(m) + 3] = w.landmarks[m]
+    return theta
 
 
 def _hinge_frame(parent: _Frame, child: _Frame, template_axis: np.ndarray
