@@ -422,51 +422,12 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
 
     # 1. Pre-processing.
     t0 = time.perf_counter()
-    cleaned = _gaps.clean(trial.positions_m, trial.rate_hz, max_gap_s=config.max_gap_s,
-                          spike_speed_m_per_s=config.spike_speed_m_per_s,
-                          cutoff_hz=config.cutoff_hz)
-    observed = np.where((cleaned.filled | cleaned.missing)[..., None], np.nan,
-                        cleaned.positions_m)
+    cleaned, observed = _preprocess(trial, config)
     timings["preprocess"] = time.perf_counter() - t0
-    seen_any = [not bool(cleaned.missing[:, m].all()) for m in range(len(names))]
-    never = [n for n, s in zip(names, seen_any, strict=True) if not s]
-    model_names = tuple(n for n, s in zip(names, seen_any, strict=True) if s)
-    model_specs = [marker_set[n] for n in model_names]
-    root_name = template.segment_names[0]
-    if not any(s.segment == root_name for s in model_specs):
-        raise EstimateError(
-            f"no marker on the root segment {root_name!r} is ever seen in "
-            f"{trial.source or 'the trial'}; the estimate needs the root's markers (marker set "
-            f"{marker_set.name!r} puts "
-            f"{[m.name for m in marker_set.markers if m.segment == root_name]} there)")
-    for h in config.hinge_joints:
-        below = {s.segment for s in model_specs}
-        if h not in below and not any(_descends(template, s, h) for s in below):
-            raise EstimateError(f"hinge_joints names {h!r}, which carries no seen marker on or "
-                                "below it; a hinge axis needs markers")
-    top = build_topology(template, model_names, [s.segment for s in model_specs],
-                         config.hinge_joints,
-                         RELAY if config.markerless_joints == "free" else TIED)
-    for h in config.hinge_joints:
-        if top.kinds[top.segment_names.index(h)] != HINGE:
-            raise EstimateError(f"hinge_joints names {h!r}, which cannot be a hinge here")
-    col = [names.index(n) for n in model_names]
-    markers = cleaned.positions_m[:, col]
-    spec_w = np.array([s.weight for s in model_specs])
-    weights = np.where(np.isfinite(markers).all(axis=2), spec_w, 0.0)
-    usable = ((weights > 0).mean(axis=1) >= _USABLE_FRAME_FRACTION).sum()
-    if usable < config.min_fit_frames:
-        raise EstimateError(
-            f"{trial.source or 'the trial'} has {int(usable)} frames with at least "
-            f"{_USABLE_FRAME_FRACTION:.0%} of its markers seen; the skeleton fit needs "
-            f"min_fit_frames = {config.min_fit_frames}")
-    tpl_landmarks: dict[str, np.ndarray] = {}
-    notes: list[str] = []
-    for spec in marker_set.markers:
-        off, note = _template_offset(template, spec.name, spec.segment, spec.offset_m)
-        tpl_landmarks[spec.name] = off
-        if note:
-            notes.append(note)
+    model_names, never = _seen_markers(template, marker_set, trial, cleaned)
+    top = _topology(template, marker_set, model_names, config)
+    markers, weights = _model_markers(marker_set, trial, cleaned, model_names, config)
+    tpl_landmarks, notes = _template_landmarks(template, marker_set)
 
     # 2. Initial guess.
     t0 = time.perf_counter()
@@ -502,22 +463,164 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     output = EstimateOutput(skeleton, motion, landmarks, names)
     timings["total"] = time.perf_counter() - t_start
 
+    report = EstimateReport(
+        status=_worse(fit.status, ik.status).value,
+        fit=_fit_summary(fit, warm, frames),
+        pass_one=_pass_one_summary(ik, trial.n_frames, timings["pass_one"]),
+        residuals=_residuals(landmarks, observed, names),
+        bone_lengths_m=skeleton.bone_lengths_m(),
+        joint_centres=_joint_report(template, guess),
+        fell_back=tuple(_fell_back(template, top, guess, notes, assemble_notes)),
+        preprocessing=_preprocessing_summary(cleaned, names, never, config),
+        timings_s=timings,
+        scale=guess.scale,
+        hinge_axes=dict(guess.hinge_axes),
+    )
+    return output, report
+
+
+# --- the steps of `run` ---------------------------------------------------------------------------
+
+def _preprocess(trial: MarkerTrial, config: EstimateConfig
+                ) -> tuple[_gaps.Cleaned, np.ndarray]:
+    """Spikes out, short gaps filled, optional low-pass (`_gaps.clean`). Returns (the cleaned
+    trial, the positions actually observed: NaN where filled or missing [m])."""
+    cleaned = _gaps.clean(trial.positions_m, trial.rate_hz, max_gap_s=config.max_gap_s,
+                          spike_speed_m_per_s=config.spike_speed_m_per_s,
+                          cutoff_hz=config.cutoff_hz)
+    observed = np.where((cleaned.filled | cleaned.missing)[..., None], np.nan,
+                        cleaned.positions_m)
+    return cleaned, observed
+
+
+def _seen_markers(template: Skeleton, marker_set: MarkerSet, trial: MarkerTrial,
+                  cleaned: _gaps.Cleaned) -> tuple[tuple[str, ...], list[str]]:
+    """The model's markers (those seen at least once) and the never-seen ones.
+
+    Raises:
+        EstimateError: no marker on the root segment is ever seen.
+    """
+    names = marker_set.names
+    seen_any = [not bool(cleaned.missing[:, m].all()) for m in range(len(names))]
+    never = [n for n, s in zip(names, seen_any, strict=True) if not s]
+    model_names = tuple(n for n, s in zip(names, seen_any, strict=True) if s)
+    root_name = template.segment_names[0]
+    if not any(marker_set[n].segment == root_name for n in model_names):
+        raise EstimateError(
+            f"no marker on the root segment {root_name!r} is ever seen in "
+            f"{trial.source or 'the trial'}; the estimate needs the root's markers (marker set "
+            f"{marker_set.name!r} puts "
+            f"{[m.name for m in marker_set.markers if m.segment == root_name]} there)")
+    return model_names, never
+
+
+def _topology(template: Skeleton, marker_set: MarkerSet, model_names: tuple[str, ...],
+              config: EstimateConfig) -> Topology:
+    """The model: the template's segments that carry seen markers, hinges where asked.
+
+    Raises:
+        EstimateError: a hinge with no seen marker on or below it, or one that cannot be a
+            hinge in this model.
+    """
+    model_specs = [marker_set[n] for n in model_names]
+    for h in config.hinge_joints:
+        below = {s.segment for s in model_specs}
+        if h not in below and not any(_descends(template, s, h) for s in below):
+            raise EstimateError(f"hinge_joints names {h!r}, which carries no seen marker on or "
+                                "below it; a hinge axis needs markers")
+    top = build_topology(template, model_names, [s.segment for s in model_specs],
+                         config.hinge_joints,
+                         RELAY if config.markerless_joints == "free" else TIED)
+    for h in config.hinge_joints:
+        if top.kinds[top.segment_names.index(h)] != HINGE:
+            raise EstimateError(f"hinge_joints names {h!r}, which cannot be a hinge here")
+    return top
+
+
+def _model_markers(marker_set: MarkerSet, trial: MarkerTrial, cleaned: _gaps.Cleaned,
+                   model_names: tuple[str, ...], config: EstimateConfig
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The model markers' cleaned positions (T, M, 3) [m] and weights (T, M) (0 where missing).
+
+    Raises:
+        EstimateError: fewer than `min_fit_frames` frames see enough of the markers.
+    """
+    names = marker_set.names
+    col = [names.index(n) for n in model_names]
+    markers = cleaned.positions_m[:, col]
+    spec_w = np.array([marker_set[n].weight for n in model_names])
+    weights = np.where(np.isfinite(markers).all(axis=2), spec_w, 0.0)
+    usable = ((weights > 0).mean(axis=1) >= _USABLE_FRAME_FRACTION).sum()
+    if usable < config.min_fit_frames:
+        raise EstimateError(
+            f"{trial.source or 'the trial'} has {int(usable)} frames with at least "
+            f"{_USABLE_FRAME_FRACTION:.0%} of its markers seen; the skeleton fit needs "
+            f"min_fit_frames = {config.min_fit_frames}")
+    return markers, weights
+
+
+def _template_landmarks(template: Skeleton, marker_set: MarkerSet
+                        ) -> tuple[dict[str, np.ndarray], list[str]]:
+    """Every marker's initial landmark offset [m], and notes where it is not the template's."""
+    tpl_landmarks: dict[str, np.ndarray] = {}
+    notes: list[str] = []
+    for spec in marker_set.markers:
+        off, note = _template_offset(template, spec.name, spec.segment, spec.offset_m)
+        tpl_landmarks[spec.name] = off
+        if note:
+            notes.append(note)
+    return tpl_landmarks, notes
+
+
+def _fit_summary(fit: _fit.FitResult, warm: _ik.IKResult, frames: np.ndarray
+                 ) -> dict[str, Any]:
+    """The report's `fit` section: the skeleton fit's status, cost and frames."""
+    return {"status": fit.status.value, "iterations": fit.iterations,
+            "cost_initial_m2": fit.cost_initial, "cost_final_m2": fit.cost_final,
+            "n_frames": int(frames.size), "frames": frames.tolist(),
+            "cost_trace_m2": list(fit.costs),
+            "warm_start_iterations_mean": float(warm.iterations.mean())}
+
+
+def _pass_one_summary(ik: _ik.IKResult, n_frames: int, seconds: float) -> dict[str, Any]:
+    """The report's `pass_one` section: how the per-frame solves ended, and their speed."""
+    return {"status": ik.status.value,
+            "iterations_mean": float(ik.iterations.mean()),
+            "iterations_max": int(ik.iterations.max()),
+            "frames_converged": int(ik.converged.sum()),
+            "frames_stalled": int(ik.stalled.sum()),
+            "frames_at_max_iterations": int((~ik.converged & ~ik.stalled).sum()),
+            "frames_per_s": float(n_frames / max(seconds, 1e-9))}
+
+
+def _joint_report(template: Skeleton, guess: _joint_centres.InitialGuess
+                  ) -> dict[str, dict[str, Any]]:
+    """The report's `joint_centres`: how each joint's initial centre was found (the template's
+    for segments with no seen marker on or below them)."""
     joint_report = {}
-    fell_back = list(notes)
     for seg_name, method in guess.joints.items():
         joint_report[seg_name] = {"method": method.method, "technique": method.technique,
                                   "detail": method.detail, "fell_back": method.fell_back,
                                   "weak_directions": method.weak_directions,
                                   "weak_axes": [list(a) for a in method.weak_axes],
                                   "samples_used": method.samples_used}
-        if method.fell_back and seg_name != root_name:
-            fell_back.append(f"joint {seg_name!r}: {method.detail}")
     for seg in template.segments:
         if seg.name not in guess.joints:
             joint_report[seg.name] = {"method": _joint_centres.TEMPLATE, "technique": "none",
                                       "detail": "no seen marker on or below this segment",
                                       "fell_back": True, "weak_directions": 3,
                                       "weak_axes": np.eye(3).tolist(), "samples_used": 0}
+    return joint_report
+
+
+def _fell_back(template: Skeleton, top: Topology, guess: _joint_centres.InitialGuess,
+               notes: list[str], assemble_notes: list[str]) -> list[str]:
+    """The report's `fell_back`: every place where the template, not the data, decided."""
+    root_name = template.segment_names[0]
+    fell_back = list(notes)
+    fell_back.extend(f"joint {seg_name!r}: {method.detail}"
+                     for seg_name, method in guess.joints.items()
+                     if method.fell_back and seg_name != root_name)
     fell_back.extend(assemble_notes)
     fell_back.extend(f"hinge {k!r}: {v}" for k, v in guess.hinge_axes.items()
                      if "template" in v)
@@ -530,42 +633,24 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         fell_back.append(f"segments {relay} carry no markers: their rotations start from an "
                          "even split of the bend with their child; only a tiny prior holds the "
                          "part of it (the twist split) that no marker sees")
-    status = _worse(fit.status, ik.status)
-    report = EstimateReport(
-        status=status.value,
-        fit={"status": fit.status.value, "iterations": fit.iterations,
-             "cost_initial_m2": fit.cost_initial, "cost_final_m2": fit.cost_final,
-             "n_frames": int(frames.size), "frames": frames.tolist(),
-             "cost_trace_m2": list(fit.costs),
-             "warm_start_iterations_mean": float(warm.iterations.mean())},
-        pass_one={"status": ik.status.value,
-                  "iterations_mean": float(ik.iterations.mean()),
-                  "iterations_max": int(ik.iterations.max()),
-                  "frames_converged": int(ik.converged.sum()),
-                  "frames_stalled": int(ik.stalled.sum()),
-                  "frames_at_max_iterations": int((~ik.converged & ~ik.stalled).sum()),
-                  "frames_per_s": float(trial.n_frames / max(timings["pass_one"], 1e-9))},
-        residuals=_residuals(landmarks, observed, names),
-        bone_lengths_m=skeleton.bone_lengths_m(),
-        joint_centres=joint_report,
-        fell_back=tuple(fell_back),
-        preprocessing={
-            "spikes_rejected": {n: int(v) for n, v in zip(names, cleaned.spikes.sum(axis=0),
-                                                          strict=True)},
-            "samples_filled": {n: int(v) for n, v in zip(names, cleaned.filled.sum(axis=0),
-                                                         strict=True)},
-            "samples_missing": {n: int(v) for n, v in zip(names, cleaned.missing.sum(axis=0),
-                                                          strict=True)},
-            "spikes_rejected_total": int(cleaned.spikes.sum()),
-            "samples_filled_total": int(cleaned.filled.sum()),
-            "markers_never_seen": never,
-            "low_pass_cutoff_hz": config.cutoff_hz,
-        },
-        timings_s=timings,
-        scale=guess.scale,
-        hinge_axes=dict(guess.hinge_axes),
-    )
-    return output, report
+    return fell_back
+
+
+def _preprocessing_summary(cleaned: _gaps.Cleaned, names: tuple[str, ...], never: list[str],
+                           config: EstimateConfig) -> dict[str, Any]:
+    """The report's `preprocessing` section: spikes rejected, samples filled and missing."""
+    return {
+        "spikes_rejected": {n: int(v) for n, v in zip(names, cleaned.spikes.sum(axis=0),
+                                                      strict=True)},
+        "samples_filled": {n: int(v) for n, v in zip(names, cleaned.filled.sum(axis=0),
+                                                     strict=True)},
+        "samples_missing": {n: int(v) for n, v in zip(names, cleaned.missing.sum(axis=0),
+                                                      strict=True)},
+        "spikes_rejected_total": int(cleaned.spikes.sum()),
+        "samples_filled_total": int(cleaned.filled.sum()),
+        "markers_never_seen": never,
+        "low_pass_cutoff_hz": config.cutoff_hz,
+    }
 
 
 def _descends(skeleton: Skeleton, segment: str, ancestor: str) -> bool:
