@@ -246,6 +246,9 @@ _LIMIT_RE = re.compile(r"\(\s*([^\s()]+)\s+([^\s()]+)\s*\)")
 def read_asf(path: str | Path) -> AsfSkeleton:
     """Read an Acclaim ASF skeleton file.
 
+    The steps: parse the sections (`_parse_asf`), read the units, link the hierarchy, order
+    the bones depth first, and check and convert each bone (`_asf_bone`).
+
     Args:
         path: the .asf file.
 
@@ -256,15 +259,57 @@ def read_asf(path: str | Path) -> AsfSkeleton:
         FileFormatError: the file is missing or malformed (names the file and line).
     """
     path = Path(path)
-    lines = _read_lines(path)
-    name = path.stem
-    units: dict[str, str] = {}
+    text = _parse_asf(path, _read_lines(path))
+    length_scale, angle_unit = _asf_units(path, text.units)
+    to_rad = math.pi / 180.0 if angle_unit == "deg" else 1.0
+    by_name, parent_of = _asf_parents(path, text)
+    ordered = _depth_first(path, text.hierarchy, by_name)
+    bones = [_asf_bone(path, bone_name, by_name[bone_name], parent_of[bone_name], to_rad)
+             for bone_name in ordered]
+    return AsfSkeleton(
+        name=text.name,
+        source=str(path),
+        length_unit_m=INCH_M / length_scale,
+        angles_in_degrees=angle_unit == "deg",
+        root_order=text.root_order,
+        root_axis_order=text.root_axis,
+        root_position=np.array(text.root_position),
+        root_orientation_rad=np.array(text.root_orientation) * to_rad,
+        bones=tuple(bones),
+        units=text.units,
+    )
+
+
+@dataclass
+class _AsfText:
+    """What an ASF file's sections say, before the cross-checks (angles in the file's unit).
+
+    Attributes:
+        name: the skeleton's name (`:name`, else the file name).
+        units: the `:units` entries, lower-case keys.
+        root_order, root_axis, root_position, root_orientation: the `:root` section.
+        raw_bones: one dict per `:bonedata` block (name, direction, length, axis, dof, limits
+            as (text, line) pairs, and the block's first line).
+        hierarchy: (line, parent, children) per `:hierarchy` line.
+    """
+
+    name: str
+    units: dict[str, str] = field(default_factory=dict)
     root_order: tuple[str, ...] = _ROOT_CHANNELS
-    root_axis = "XYZ"
-    root_position = [0.0, 0.0, 0.0]
-    root_orientation = [0.0, 0.0, 0.0]
-    raw_bones: list[dict] = []
-    hierarchy: list[tuple[int, str, list[str]]] = []
+    root_axis: str = "XYZ"
+    root_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    root_orientation: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    raw_bones: list[dict] = field(default_factory=list)
+    hierarchy: list[tuple[int, str, list[str]]] = field(default_factory=list)
+
+
+def _parse_asf(path: Path, lines: list[str]) -> _AsfText:
+    """The sections of an ASF file, line by line (comments and blank lines skipped).
+
+    Raises:
+        FileFormatError: a malformed line or bone block, or no bones at all.
+    """
+    text = _AsfText(name=path.stem)
     section = ""
     bone: dict | None = None
     limits_key = False  # inside a bone's multi-line `limits`
@@ -280,85 +325,113 @@ def read_asf(path: str | Path) -> AsfSkeleton:
                                       f"before {tokens[0]}")
             section = key
             if section == ":name" and len(tokens) > 1:
-                name = " ".join(tokens[1:])
+                text.name = " ".join(tokens[1:])
             elif section == ":units" and len(tokens) > 1:  # `:units` may carry one pair inline
-                units[tokens[1].lower()] = " ".join(tokens[2:])
+                text.units[tokens[1].lower()] = " ".join(tokens[2:])
             continue
         if section == ":units":
-            units[key] = " ".join(tokens[1:])
+            text.units[key] = " ".join(tokens[1:])
         elif section == ":root":
-            if key == "order":
-                root_order = tuple(t.lower() for t in tokens[1:])
-                bad = sorted(set(root_order) - set(_ROOT_CHANNELS))
-                if bad or len(set(root_order)) != len(root_order):
-                    raise FileFormatError(
-                        f"{path}, line {line_no}: root order must list distinct channels of "
-                        f"{', '.join(c.upper() for c in _ROOT_CHANNELS)}; got {line}")
-            elif key == "axis":
-                if len(tokens) < 2:
-                    raise FileFormatError(f"{path}, line {line_no}: root axis needs an order")
-                root_axis = _check_order(tokens[1], path, line_no)
-            elif key == "position":
-                root_position = _floats(tokens[1:], 3, path, line_no, "root position")
-            elif key == "orientation":
-                root_orientation = _floats(tokens[1:], 3, path, line_no, "root orientation")
+            _root_line(text, key, tokens, line, path, line_no)
         elif section == ":bonedata":
-            if key == "begin":
-                if bone is not None:
-                    raise FileFormatError(f"{path}, line {line_no}: 'begin' inside a bone block")
-                bone = {"line": line_no, "dof": (), "limits": [], "axis": None}
-                limits_key = False
-                continue
-            if bone is None:
-                raise FileFormatError(f"{path}, line {line_no}: {tokens[0]!r} outside a "
-                                      "begin/end bone block")
-            if key == "end":
-                for need in ("name", "direction", "length"):
-                    if need not in bone:
-                        raise FileFormatError(
-                            f"{path}, bone starting at line {bone['line']}: missing {need!r}")
-                raw_bones.append(bone)
-                bone = None
-                continue
-            if key.startswith("(") and limits_key:
-                bone["limits"].append((line, line_no))
-                continue
-            limits_key = False
-            if key == "name":
-                if len(tokens) < 2:
-                    raise FileFormatError(f"{path}, line {line_no}: bone name missing")
-                bone["name"] = tokens[1]
-            elif key == "direction":
-                bone["direction"] = _floats(tokens[1:], 3, path, line_no, "direction")
-            elif key == "length":
-                bone["length"] = _floats(tokens[1:], 1, path, line_no, "length")[0]
-            elif key == "axis":
-                values = _floats(tokens[1:], 3, path, line_no, "axis")
-                order = _check_order(tokens[4], path, line_no) if len(tokens) > 4 else "XYZ"
-                bone["axis"] = (values, order)
-            elif key == "dof":
-                dof = tuple(t.lower() for t in tokens[1:])
-                bad = [d for d in dof if d not in _ROTATION_DOFS]
-                if bad or len(set(dof)) != len(dof):
-                    raise FileFormatError(
-                        f"{path}, line {line_no}: dof must list distinct rotations of "
-                        f"rx, ry, rz (bone translations tx/ty/tz/l are not supported); "
-                        f"got {line}")
-                bone["dof"] = dof
-            elif key == "limits":
-                bone["limits"].append((line[len(tokens[0]):], line_no))
-                limits_key = True
-            # id, bodymass, cofmass and other bone fields are not needed.
+            bone, limits_key = _bonedata_line(text, bone, limits_key, key, tokens, line, path,
+                                              line_no)
         elif section == ":hierarchy":
             if key in ("begin", "end"):
                 continue
-            hierarchy.append((line_no, tokens[0], tokens[1:]))
+            text.hierarchy.append((line_no, tokens[0], tokens[1:]))
         # :version, :documentation and unknown sections are skipped.
     if bone is not None:
         raise FileFormatError(f"{path}: bone block starting at line {bone['line']} has no 'end'")
-    if not raw_bones:
+    if not text.raw_bones:
         raise FileFormatError(f"{path}: no :bonedata bones found (is this an ASF file?)")
+    return text
 
+
+def _root_line(text: _AsfText, key: str, tokens: list[str], line: str, path: Path,
+               line_no: int) -> None:
+    """One line of the `:root` section (order, axis, position, orientation)."""
+    if key == "order":
+        text.root_order = tuple(t.lower() for t in tokens[1:])
+        bad = sorted(set(text.root_order) - set(_ROOT_CHANNELS))
+        if bad or len(set(text.root_order)) != len(text.root_order):
+            raise FileFormatError(
+                f"{path}, line {line_no}: root order must list distinct channels of "
+                f"{', '.join(c.upper() for c in _ROOT_CHANNELS)}; got {line}")
+    elif key == "axis":
+        if len(tokens) < 2:
+            raise FileFormatError(f"{path}, line {line_no}: root axis needs an order")
+        text.root_axis = _check_order(tokens[1], path, line_no)
+    elif key == "position":
+        text.root_position = _floats(tokens[1:], 3, path, line_no, "root position")
+    elif key == "orientation":
+        text.root_orientation = _floats(tokens[1:], 3, path, line_no, "root orientation")
+
+
+def _bonedata_line(text: _AsfText, bone: dict | None, limits_key: bool, key: str,
+                   tokens: list[str], line: str, path: Path, line_no: int
+                   ) -> tuple[dict | None, bool]:
+    """One line of the `:bonedata` section: opens, fills or closes a bone block.
+
+    Returns the open bone block (None outside one) and whether a multi-line `limits` goes on.
+    """
+    if key == "begin":
+        if bone is not None:
+            raise FileFormatError(f"{path}, line {line_no}: 'begin' inside a bone block")
+        return {"line": line_no, "dof": (), "limits": [], "axis": None}, False
+    if bone is None:
+        raise FileFormatError(f"{path}, line {line_no}: {tokens[0]!r} outside a "
+                              "begin/end bone block")
+    if key == "end":
+        for need in ("name", "direction", "length"):
+            if need not in bone:
+                raise FileFormatError(
+                    f"{path}, bone starting at line {bone['line']}: missing {need!r}")
+        text.raw_bones.append(bone)
+        return None, limits_key
+    if key.startswith("(") and limits_key:
+        bone["limits"].append((line, line_no))
+        return bone, True
+    _bone_field(bone, key, tokens, line, path, line_no)
+    return bone, key == "limits"
+
+
+def _bone_field(bone: dict, key: str, tokens: list[str], line: str, path: Path,
+                line_no: int) -> None:
+    """One field of a bone block (name, direction, length, axis, dof, limits)."""
+    if key == "name":
+        if len(tokens) < 2:
+            raise FileFormatError(f"{path}, line {line_no}: bone name missing")
+        bone["name"] = tokens[1]
+    elif key == "direction":
+        bone["direction"] = _floats(tokens[1:], 3, path, line_no, "direction")
+    elif key == "length":
+        bone["length"] = _floats(tokens[1:], 1, path, line_no, "length")[0]
+    elif key == "axis":
+        values = _floats(tokens[1:], 3, path, line_no, "axis")
+        order = _check_order(tokens[4], path, line_no) if len(tokens) > 4 else "XYZ"
+        bone["axis"] = (values, order)
+    elif key == "dof":
+        dof = tuple(t.lower() for t in tokens[1:])
+        bad = [d for d in dof if d not in _ROTATION_DOFS]
+        if bad or len(set(dof)) != len(dof):
+            raise FileFormatError(
+                f"{path}, line {line_no}: dof must list distinct rotations of "
+                f"rx, ry, rz (bone translations tx/ty/tz/l are not supported); "
+                f"got {line}")
+        bone["dof"] = dof
+    elif key == "limits":
+        bone["limits"].append((line[len(tokens[0]):], line_no))
+    # id, bodymass, cofmass and other bone fields are not needed.
+
+
+def _asf_units(path: Path, units: Mapping[str, str]) -> tuple[float, str]:
+    """The `:units` length factor (a file length over it is in inches) and the angle unit
+    ("deg" or "rad").
+
+    Raises:
+        FileFormatError: a length that is not a number > 0, or an unknown angle unit.
+    """
     try:
         length_scale = float(units.get("length", "1.0").split()[0])
     except (ValueError, IndexError):
@@ -369,15 +442,22 @@ def read_asf(path: str | Path) -> AsfSkeleton:
     angle_unit = units.get("angle", "deg").split()[0].lower() if units.get("angle") else "deg"
     if angle_unit not in ("deg", "rad"):
         raise FileFormatError(f"{path}: :units angle must be deg or rad; got {angle_unit!r}")
-    to_rad = math.pi / 180.0 if angle_unit == "deg" else 1.0
+    return length_scale, angle_unit
 
+
+def _asf_parents(path: Path, text: _AsfText) -> tuple[dict[str, dict], dict[str, str]]:
+    """The bone blocks by name and each bone's parent from the `:hierarchy`.
+
+    Raises:
+        FileFormatError: duplicate names, unknown bones, two parents, or bones left out.
+    """
     by_name: dict[str, dict] = {}
-    for b in raw_bones:
+    for b in text.raw_bones:
         if b["name"] == ROOT_NAME or b["name"] in by_name:
             raise FileFormatError(f"{path}, line {b['line']}: duplicate bone name {b['name']!r}")
         by_name[b["name"]] = b
     parent_of: dict[str, str] = {}
-    for line_no, parent, children in hierarchy:
+    for line_no, parent, children in text.hierarchy:
         if parent != ROOT_NAME and parent not in by_name:
             raise FileFormatError(f"{path}, line {line_no}: hierarchy names unknown bone "
                                   f"{parent!r}; bones: {format_choices(by_name)}")
@@ -391,8 +471,16 @@ def read_asf(path: str | Path) -> AsfSkeleton:
     orphans = sorted(set(by_name) - set(parent_of))
     if orphans:
         raise FileFormatError(f"{path}: bones {orphans} are not in the :hierarchy section")
+    return by_name, parent_of
 
-    # Depth-first from the root in hierarchy order, so parents come before children.
+
+def _depth_first(path: Path, hierarchy: list[tuple[int, str, list[str]]],
+                 by_name: Mapping[str, dict]) -> list[str]:
+    """The bone names depth first from the root in hierarchy order (parents before children).
+
+    Raises:
+        FileFormatError: a cycle, or bones not connected to the root.
+    """
     children_of: dict[str, list[str]] = {}
     for _, parent, children in hierarchy:
         children_of.setdefault(parent, []).extend(children)
@@ -407,58 +495,59 @@ def read_asf(path: str | Path) -> AsfSkeleton:
     unreachable = sorted(set(by_name) - set(ordered))
     if unreachable:
         raise FileFormatError(f"{path}: bones {unreachable} are not connected to the root")
+    return ordered
 
-    bones = []
-    for bone_name in ordered:
-        b = by_name[bone_name]
-        where = f"{path}, bone {bone_name!r} (line {b['line']})"
-        direction = np.array(b["direction"])
-        norm = float(np.linalg.norm(direction))
-        if b["length"] < 0 or not np.isfinite(b["length"]):
-            raise FileFormatError(f"{where}: length must be >= 0; got {b['length']}")
-        if norm < 1e-9:
-            if b["length"] > 0:
-                raise FileFormatError(f"{where}: direction must be non-zero")
-            direction = np.array([0.0, 1.0, 0.0])
-        else:
-            direction = direction / norm
-        axis_values, axis_order = b["axis"] if b["axis"] is not None else ([0.0] * 3, "XYZ")
-        limits = []
-        for text, line_no in b["limits"]:
-            pairs = _LIMIT_RE.findall(text)
-            if not pairs and text.strip():
-                raise FileFormatError(f"{path}, line {line_no}: limits must be written "
-                                      f"(lo hi); got {text.strip()}")
-            for lo, hi in pairs:
-                try:
-                    limits.append((float(lo) * to_rad, float(hi) * to_rad))
-                except ValueError:
-                    raise FileFormatError(f"{path}, line {line_no}: limits must be numbers; "
-                                          f"got ({lo} {hi})") from None
-        if limits and len(limits) != len(b["dof"]):
-            raise FileFormatError(f"{where}: {len(limits)} limits for {len(b['dof'])} dofs")
-        bones.append(AsfBone(
-            name=bone_name,
-            parent=parent_of[bone_name],
-            direction=direction,
-            length=float(b["length"]),
-            axis_rad=np.array(axis_values) * to_rad,
-            axis_order=axis_order,
-            dof=b["dof"],
-            limits_rad=tuple(limits),
-        ))
-    return AsfSkeleton(
-        name=name,
-        source=str(path),
-        length_unit_m=INCH_M / length_scale,
-        angles_in_degrees=angle_unit == "deg",
-        root_order=root_order,
-        root_axis_order=root_axis,
-        root_position=np.array(root_position),
-        root_orientation_rad=np.array(root_orientation) * to_rad,
-        bones=tuple(bones),
-        units=units,
+
+def _asf_bone(path: Path, bone_name: str, b: dict, parent: str, to_rad: float) -> AsfBone:
+    """One bone block checked and converted (unit direction, angles in radians).
+
+    Raises:
+        FileFormatError: a negative length, a zero direction on a bone with length, or bad
+            limits.
+    """
+    where = f"{path}, bone {bone_name!r} (line {b['line']})"
+    direction = np.array(b["direction"])
+    norm = float(np.linalg.norm(direction))
+    if b["length"] < 0 or not np.isfinite(b["length"]):
+        raise FileFormatError(f"{where}: length must be >= 0; got {b['length']}")
+    if norm < 1e-9:
+        if b["length"] > 0:
+            raise FileFormatError(f"{where}: direction must be non-zero")
+        direction = np.array([0.0, 1.0, 0.0])
+    else:
+        direction = direction / norm
+    axis_values, axis_order = b["axis"] if b["axis"] is not None else ([0.0] * 3, "XYZ")
+    limits = _asf_limits(path, b["limits"], to_rad)
+    if limits and len(limits) != len(b["dof"]):
+        raise FileFormatError(f"{where}: {len(limits)} limits for {len(b['dof'])} dofs")
+    return AsfBone(
+        name=bone_name,
+        parent=parent,
+        direction=direction,
+        length=float(b["length"]),
+        axis_rad=np.array(axis_values) * to_rad,
+        axis_order=axis_order,
+        dof=b["dof"],
+        limits_rad=tuple(limits),
     )
+
+
+def _asf_limits(path: Path, lines: list[tuple[str, int]], to_rad: float
+                ) -> list[tuple[float, float]]:
+    """A bone's `(lo hi)` limit pairs [rad] from its limits lines ((text, line) pairs)."""
+    limits = []
+    for text, line_no in lines:
+        pairs = _LIMIT_RE.findall(text)
+        if not pairs and text.strip():
+            raise FileFormatError(f"{path}, line {line_no}: limits must be written "
+                                  f"(lo hi); got {text.strip()}")
+        for lo, hi in pairs:
+            try:
+                limits.append((float(lo) * to_rad, float(hi) * to_rad))
+            except ValueError:
+                raise FileFormatError(f"{path}, line {line_no}: limits must be numbers; "
+                                      f"got ({lo} {hi})") from None
+    return limits
 
 
 # --- AMC parsing ------------------------------------------------------------------------------
