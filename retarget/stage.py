@@ -26,11 +26,11 @@ from mocap.io.artifact import (
     trial_to_arrays,
 )
 from mocap.markers import MarkerTrial
-from mocap.motion import Motion, forward_kinematics, landmark_positions
+from mocap.motion import Motion, SegmentPoses, forward_kinematics, landmark_positions
 from mocap.skeleton import Skeleton
 from mocap.units import MM_PER_M
 from retarget import _contacts
-from retarget._mapping import build_mapping, pose_character
+from retarget._mapping import CharacterMapping, build_mapping, pose_character
 from retarget.config import ContactAnchor, RetargetConfig
 
 __all__ = [
@@ -369,6 +369,10 @@ def _mm(values: np.ndarray, how: str) -> float:
 def run(inputs: RetargetInputs, config: RetargetConfig) -> tuple[RetargetOutput, RetargetReport]:
     """Retarget the actor's fitted landmarks onto the character.
 
+    The steps: resolve the character, check the landmarks against the actor's kinematics, map
+    the segments, find the contacts and the floor (`_detect_contacts`), pose the character,
+    hold the contacts (`_hold_contacts`), and report.
+
     Raises:
         RetargetError: the inputs do not fit together (landmarks off the actor's kinematics,
             unmapped segments, unknown contact markers, a character that cannot be resolved).
@@ -376,64 +380,19 @@ def run(inputs: RetargetInputs, config: RetargetConfig) -> tuple[RetargetOutput,
     actor, motion, fitted = inputs.actor, inputs.actor_motion, inputs.actor_landmarks_m
     rate = motion.rate_hz
     n_frames = motion.n_frames
-    try:
-        character = (inputs.character.resolve(actor)
-                     if isinstance(inputs.character, CharacterSpec) else inputs.character)
-    except SkeletonError as exc:
-        raise RetargetError(f"character cannot be built on actor {actor.name!r}: {exc}") from None
-
+    character = _resolve_character(inputs)
     actor_poses = forward_kinematics(actor, motion)
-    kinematic = landmark_positions(actor, motion, actor_poses)
-    mismatch = float(np.max(np.linalg.norm(fitted - kinematic, axis=-1))) if n_frames else 0.0
-    if mismatch > config.max_landmark_mismatch_m:
-        worst = int(np.argmax(np.max(np.linalg.norm(fitted - kinematic, axis=-1), axis=0)))
-        raise RetargetError(
-            f"actor_landmarks_m is up to {mismatch * MM_PER_M:.1f} mm from the actor's forward "
-            f"kinematics (worst: {actor.landmarks[worst].marker}); more than "
-            f"max_landmark_mismatch_m = {config.max_landmark_mismatch_m} m: the landmarks, "
-            "skeleton and motion do not come from one fit")
+    mismatch = _landmark_mismatch_m(actor, motion, actor_poses, fitted, config)
 
     mapping = build_mapping(actor, character, config.segment_map)
     # Contacts first: the floor is needed by the world scaling.
     feet, hands = _limbs(actor, config)
-    floor, floor_estimated, masks, bases = _contacts.detect_feet_and_floor(
-        actor, fitted, rate, feet,
-        contact_height_m=config.contact_height_m, release_height_m=config.release_height_m,
-        contact_speed_m_per_s=config.contact_speed_m_per_s,
-        release_speed_m_per_s=config.release_speed_m_per_s,
-        speed_window_s=config.speed_window_s, min_contact_s=config.min_contact_s,
-        min_gap_s=config.min_gap_s, floor_height_m=config.floor_height_m)
-    if not feet and config.floor_height_m is None:
-        log.warning("no foot markers to find the floor by; it is taken at z = 0")
-    for hand in hands:
-        masks[hand.name] = _contacts.detect_hand(
-            fitted, actor_poses.positions_m[:, 0], rate, hand, floor,
-            contact_speed_m_per_s=config.hand_speed_m_per_s,
-            release_speed_m_per_s=config.hand_release_speed_m_per_s,
-            speed_window_s=config.speed_window_s, min_gap_s=config.min_gap_s,
-            hand_min_contact_s=config.hand_min_contact_s,
-            hand_floor_clearance_m=config.hand_floor_clearance_m,
-            hand_support_motion_m=config.hand_support_motion_m)
-
+    floor, floor_estimated, masks, bases = _detect_contacts(actor, fitted, actor_poses, rate,
+                                                            feet, hands, config)
     posed = pose_character(mapping, motion, actor_poses, fitted, floor)
     mapped = posed.targets_m
-    targets = mapped.copy()
-    held = []
-    for limb in [*feet, *hands]:
-        base = bases[limb.name][list(limb.held)] if limb.name in bases else None
-        weights = _contacts.hold_weights(
-            fitted, limb, base, rate, config.speed_window_s, config.plant_height_scale_m,
-            config.plant_speed_scale_m_per_s)
-        correction = np.zeros((n_frames, 3))
-        if config.correct_contacts:
-            correction = _contacts.limb_correction(
-                limb, masks[limb.name], weights, fitted, mapped, mapping.leg_ratio,
-                mapping.ratio[limb.end_segment], base, floor,
-                fixed=config.anchor is ContactAnchor.FIXED,
-                blend_frames=max(1, int(round(config.blend_s * rate))),
-                bridge_frames=int(round(config.bridge_s * rate)))
-            targets += limb.spatial_weight[None, :, None] * correction[:, None, :]
-        held.append((limb, weights, correction))
+    targets, held = _hold_contacts(mapping, [*feet, *hands], masks, bases, fitted, mapped,
+                                   floor, rate, config)
     limbs = {limb.name: _limb_report(limb, masks[limb.name], weights, correction, fitted,
                                      mapped, targets, mapping.character,
                                      mapping.segment_of[limb.end_segment], floor, rate)
@@ -468,3 +427,99 @@ def run(inputs: RetargetInputs, config: RetargetConfig) -> tuple[RetargetOutput,
              n_frames, mapping.character.name, mapping.leg_ratio, floor,
              sum(limbs[n].contacts for n in FOOT_NAMES if n in limbs))
     return output, report
+
+
+# --- the steps of `run` -----------------------------------------------------------------------
+
+def _resolve_character(inputs: RetargetInputs) -> Skeleton:
+    """The character's skeleton: a spec resolved against the actor, or the skeleton given.
+
+    Raises:
+        RetargetError: the spec cannot be built on the actor.
+    """
+    try:
+        return (inputs.character.resolve(inputs.actor)
+                if isinstance(inputs.character, CharacterSpec) else inputs.character)
+    except SkeletonError as exc:
+        raise RetargetError(
+            f"character cannot be built on actor {inputs.actor.name!r}: {exc}") from None
+
+
+def _landmark_mismatch_m(actor: Skeleton, motion: Motion, actor_poses: SegmentPoses,
+                         fitted: np.ndarray, config: RetargetConfig) -> float:
+    """The largest distance between the fitted landmarks and the actor's kinematics [m].
+
+    Raises:
+        RetargetError: it exceeds `max_landmark_mismatch_m` (the inputs are not one fit).
+    """
+    kinematic = landmark_positions(actor, motion, actor_poses)
+    n_frames = motion.n_frames
+    mismatch = float(np.max(np.linalg.norm(fitted - kinematic, axis=-1))) if n_frames else 0.0
+    if mismatch > config.max_landmark_mismatch_m:
+        worst = int(np.argmax(np.max(np.linalg.norm(fitted - kinematic, axis=-1), axis=0)))
+        raise RetargetError(
+            f"actor_landmarks_m is up to {mismatch * MM_PER_M:.1f} mm from the actor's forward "
+            f"kinematics (worst: {actor.landmarks[worst].marker}); more than "
+            f"max_landmark_mismatch_m = {config.max_landmark_mismatch_m} m: the landmarks, "
+            "skeleton and motion do not come from one fit")
+    return mismatch
+
+
+def _detect_contacts(actor: Skeleton, fitted: np.ndarray, actor_poses: SegmentPoses,
+                     rate: float, feet: list[_contacts.Limb], hands: list[_contacts.Limb],
+                     config: RetargetConfig
+                     ) -> tuple[float, bool, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The actor's foot contacts and the floor, then its resting hands.
+
+    Returns (floor height [m], whether it was estimated, contact mask per limb (T,), planted
+    base per foot).
+    """
+    floor, floor_estimated, masks, bases = _contacts.detect_feet_and_floor(
+        actor, fitted, rate, feet,
+        contact_height_m=config.contact_height_m, release_height_m=config.release_height_m,
+        contact_speed_m_per_s=config.contact_speed_m_per_s,
+        release_speed_m_per_s=config.release_speed_m_per_s,
+        speed_window_s=config.speed_window_s, min_contact_s=config.min_contact_s,
+        min_gap_s=config.min_gap_s, floor_height_m=config.floor_height_m)
+    if not feet and config.floor_height_m is None:
+        log.warning("no foot markers to find the floor by; it is taken at z = 0")
+    for hand in hands:
+        masks[hand.name] = _contacts.detect_hand(
+            fitted, actor_poses.positions_m[:, 0], rate, hand, floor,
+            contact_speed_m_per_s=config.hand_speed_m_per_s,
+            release_speed_m_per_s=config.hand_release_speed_m_per_s,
+            speed_window_s=config.speed_window_s, min_gap_s=config.min_gap_s,
+            hand_min_contact_s=config.hand_min_contact_s,
+            hand_floor_clearance_m=config.hand_floor_clearance_m,
+            hand_support_motion_m=config.hand_support_motion_m)
+    return floor, floor_estimated, masks, bases
+
+
+def _hold_contacts(mapping: CharacterMapping, limbs: list[_contacts.Limb],
+                   masks: Mapping[str, np.ndarray], bases: Mapping[str, np.ndarray],
+                   fitted: np.ndarray, mapped: np.ndarray, floor: float, rate: float,
+                   config: RetargetConfig
+                   ) -> tuple[np.ndarray, list[tuple[_contacts.Limb, np.ndarray, np.ndarray]]]:
+    """The mapped targets with each limb's contacts held on the character's floor.
+
+    Returns (targets (T, M, 3) [m], per limb: (limb, hold weights, correction (T, 3) [m])).
+    """
+    n_frames = mapped.shape[0]
+    targets = mapped.copy()
+    held = []
+    for limb in limbs:
+        base = bases[limb.name][list(limb.held)] if limb.name in bases else None
+        weights = _contacts.hold_weights(
+            fitted, limb, base, rate, config.speed_window_s, config.plant_height_scale_m,
+            config.plant_speed_scale_m_per_s)
+        correction = np.zeros((n_frames, 3))
+        if config.correct_contacts:
+            correction = _contacts.limb_correction(
+                limb, masks[limb.name], weights, fitted, mapped, mapping.leg_ratio,
+                mapping.ratio[limb.end_segment], base, floor,
+                fixed=config.anchor is ContactAnchor.FIXED,
+                blend_frames=max(1, int(round(config.blend_s * rate))),
+                bridge_frames=int(round(config.bridge_s * rate)))
+            targets += limb.spatial_weight[None, :, None] * correction[:, None, :]
+        held.append((limb, weights, correction))
+    return targets, held
