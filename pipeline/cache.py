@@ -38,6 +38,7 @@ import numpy as np
 
 from mocap.errors import CacheError, FileFormatError
 from mocap.io.artifact import load_json, load_npz, save_json, save_npz
+from mocap.io.atomic import atomic_write
 
 __all__ = [
     "ARTIFACT_NAME",
@@ -280,7 +281,7 @@ class Cache:
             self.root.mkdir(parents=True, exist_ok=True)
             tag = self.root / TAG_NAME
             if not tag.exists():
-                tag.write_text(TAG_TEXT, encoding="utf-8")
+                atomic_write(tag, TAG_TEXT.encode("utf-8"))
         except OSError as exc:
             raise CacheError(f"cannot create cache directory {self.root}: {exc.strerror}; "
                              f"choose another with --cache DIR or ${CACHE_ENV}") from None

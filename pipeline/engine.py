@@ -16,7 +16,6 @@ import contextlib
 import dataclasses
 import importlib
 import logging
-import os
 import shutil
 import tempfile
 import time
@@ -36,6 +35,7 @@ from mocap.errors import (
     format_choices,
 )
 from mocap.io.artifact import save_json
+from mocap.io.atomic import atomic_copy
 from pipeline.cache import (
     TMP_PREFIX,
     Cache,
@@ -354,16 +354,7 @@ def _install(entry: Entry, out_dir: Path) -> None:
     for src in sorted(src_root.rglob("*")):
         if not src.is_file():
             continue
-        dest = out_dir / src.relative_to(src_root)
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            shutil.copyfile(src, tmp)
-            os.replace(tmp, dest)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_copy(src, out_dir / src.relative_to(src_root))
 
 
 class _Run:

@@ -6,8 +6,6 @@ planted foot as a filled square on the floor line. The camera follows the root h
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +13,7 @@ import cv2
 import numpy as np
 
 from mocap.errors import FileFormatError
+from mocap.io.atomic import atomic_path
 
 __all__ = ["PreviewScene", "render_preview"]
 
@@ -106,29 +105,26 @@ def render_preview(path: str | Path, scene: PreviewScene, *, fps: float = 30.0,
     step = max(scene.rate_hz / fps, 1e-9)
     frame_ids = np.unique(np.clip(np.round(np.arange(0, n_frames, step)).astype(int), 0,
                                   n_frames - 1))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
-    os.close(fd)
-    writer = cv2.VideoWriter(tmp, cv2.VideoWriter.fourcc(*"mp4v"), fps, (2 * width, height))
-    try:
-        if not writer.isOpened():
-            raise FileFormatError(f"{path}: OpenCV cannot open an mp4 writer here")
-        for t in frame_ids:
-            img = np.full((height, 2 * width, 3), 24, dtype=np.uint8)
-            # Front view: looking at the character's face (along -X), its left on the image right.
-            _draw_view(img[:, :width], scene, int(t), horizontal_axis=1, flip=True,
-                       px_per_m=px_per_m, label="front")
-            # Side view: looking from the character's right (along +Y), forward to the right.
-            _draw_view(img[:, width:], scene, int(t), horizontal_axis=0, flip=False,
-                       px_per_m=px_per_m, label="side")
-            stamp = f"{scene.title}  t = {t / scene.rate_hz:6.2f} s"
-            cv2.putText(img, stamp, (8, height - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, _TEXT_BGR,
-                        1, cv2.LINE_AA)
-            writer.write(img)
-        writer.release()
-        os.replace(tmp, path)
-    except BaseException:
-        writer.release()
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path, suffix=".mp4") as tmp:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps,
+                                 (2 * width, height))
+        try:
+            if not writer.isOpened():
+                raise FileFormatError(f"{path}: OpenCV cannot open an mp4 writer here")
+            for t in frame_ids:
+                img = np.full((height, 2 * width, 3), 24, dtype=np.uint8)
+                # Front view: looking at the character's face (along -X), its left on the
+                # image right.
+                _draw_view(img[:, :width], scene, int(t), horizontal_axis=1, flip=True,
+                           px_per_m=px_per_m, label="front")
+                # Side view: looking from the character's right (along +Y), forward to the
+                # right.
+                _draw_view(img[:, width:], scene, int(t), horizontal_axis=0, flip=False,
+                           px_per_m=px_per_m, label="side")
+                stamp = f"{scene.title}  t = {t / scene.rate_hz:6.2f} s"
+                cv2.putText(img, stamp, (8, height - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                            _TEXT_BGR, 1, cv2.LINE_AA)
+                writer.write(img)
+        finally:
+            writer.release()
     return len(frame_ids)

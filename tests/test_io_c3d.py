@@ -176,7 +176,7 @@ def test_cmu_01_01_reads_as_the_cmu_marker_set_in_metres_z_up() -> None:
 
 def test_hdm05_prefixes_trimmed_and_unlabelled_points_dropped(
         caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.INFO, logger="mocap.io.trial"):
+    with caplog.at_level(logging.INFO, logger="mocap.io._trial_rules"):
         trial = read_c3d(HDM)
     assert trial.n_frames == 3990 and trial.rate_hz == 120.0
     assert sorted(trial.names) == sorted(mocap.load_marker_set("cmu").names)
@@ -356,7 +356,7 @@ def test_occluded_samples_become_nan(tmp_path: Path) -> None:
 def test_label_rules(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     labels = ["Bob:LFHD", "Bob:RFHD", "*0", "*12", "", "C7", "C7", "Sam:RFHD", "Box:lid"]
     pts = np.arange(2 * len(labels) * 3, dtype=float).reshape(2, len(labels), 3) + 1.0
-    with caplog.at_level(logging.INFO, logger="mocap.io.trial"):
+    with caplog.at_level(logging.INFO, logger="mocap.io._trial_rules"):
         trial = read_c3d(_write_raw(tmp_path / "labels.c3d", labels, pts))
     # Bob and Sam both have RFHD: both keep their prefixes; Box's lid is unique.
     assert trial.names == ("Bob:LFHD", "Bob:RFHD", "POINT_04", "C7", "C7_2", "Sam:RFHD", "lid")

@@ -11,8 +11,8 @@ import pytest
 
 from mocap import MarkerTrial
 from mocap.errors import FileFormatError
+from mocap.io._trial_rules import UP_SPREAD_RATIO
 from mocap.io.trial import (
-    UP_SPREAD_RATIO,
     assemble_trial,
     detect_up_axis,
     format_summary,

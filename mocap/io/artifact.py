@@ -8,8 +8,6 @@ one npz file; `*_from_arrays(arrays, prefix)` reads them back.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -18,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from mocap.errors import FileFormatError
+from mocap.io.atomic import atomic_write
 from mocap.markers import MarkerSet, MarkerTrial
 from mocap.motion import Motion
 from mocap.skeleton import JointType, Landmark, Segment, Skeleton
@@ -196,26 +195,14 @@ def marker_set_from_dict(doc: Mapping[str, Any], source: str = "") -> MarkerSet:
 
 # --- files ----------------------------------------------------------------------------------
 
-def _atomic_write(path: Path, write: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save_npz(path: str | Path, arrays: Mapping[str, np.ndarray]) -> None:
     """Write arrays to an uncompressed npz atomically (no object arrays allowed)."""
     for k, v in arrays.items():
         if np.asarray(v).dtype == object:
             raise FileFormatError(f"{path}: array {k!r} has dtype object; npz artifacts hold no "
                                   "pickles")
-    _atomic_write(Path(path),
-                  lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))  # type: ignore[arg-type]  # numpy's stub types **kwds as its bool flag
+    atomic_write(path,
+                 lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))  # type: ignore[arg-type]  # numpy's stub types **kwds as its bool flag
 
 
 def load_npz(path: str | Path) -> dict[str, np.ndarray]:
@@ -230,7 +217,7 @@ def load_npz(path: str | Path) -> dict[str, np.ndarray]:
 def save_json(path: str | Path, doc: Any) -> None:
     """Write canonical JSON (sorted keys, 2-space indent) atomically."""
     text = json.dumps(doc, sort_keys=True, indent=2, allow_nan=False) + "\n"
-    _atomic_write(Path(path), lambda f: f.write(text.encode("utf-8")))
+    atomic_write(path, text.encode("utf-8"))
 
 
 def load_json(path: str | Path) -> Any:

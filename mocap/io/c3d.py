@@ -15,7 +15,7 @@ Reading takes three steps:
 2. The point data are read with ezc3d; files it refuses (SGI/MIPS byte order, files whose
    ANALOG:OFFSET is stored as a float, ...) or that `_scan` finds unsafe for it are read with
    the pure-Python `c3d` package.
-3. `mocap.io.trial.assemble_trial` applies the shared rules: units (POINT:UNITS, or the
+3. `mocap.io._trial_rules.assemble_trial` applies the shared rules: units (POINT:UNITS, or the
    `units=` argument), occlusion (negative residual, NaN or exactly (0, 0, 0)), label tidying
    (prefixes, `*N` points, empty and repeated labels, `NAME-k` fragments) and the up axis.
 
@@ -26,7 +26,7 @@ that Vicon stores as points: degrees, newtons, watts) are not markers and are dr
 
 Up axis. POINT:Y_SCREEN (the axis the default view shows as up) is only a hint: files get it
 wrong (ART files say +Y for Z-up data, Phoenix files +Z for X-up data); see
-`mocap.io.trial.detect_up_axis`. `write_c3d` records the axis in a MARIONETTE:UP_AXIS
+`mocap.io._trial_rules.detect_up_axis`. `write_c3d` records the axis in a MARIONETTE:UP_AXIS
 parameter, which `read_c3d` trusts.
 
 Metadata of a read trial: `units_in_file`, `units_used`, `up_axis_in_file`,
@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from mocap.errors import FileFormatError
-from mocap.io.trial import (
+from mocap.io._trial_rules import (
     LENGTH_UNITS_M,
     UP_AXES,
     assemble_trial,

@@ -14,13 +14,13 @@ Reading. Units come from the Units value (or the `units=` argument). A marker wi
 "nan" coordinate in a row is missing in that row, as in OpenSim. Rows shorter than the header
 promises (exporters drop trailing empty cells) are padded with missing samples; longer rows,
 unparsable numbers and header mismatches raise `FileFormatError` naming the file and line.
-Labels go through the same rules as C3D labels (`mocap.io.trial`).
+Labels go through the same rules as C3D labels (`mocap.io._trial_rules`).
 
 Up axis. OpenSim files are Y up by convention, but TRC has no field for it. `write_trc` writes
 Marionette's Z-up coordinates unchanged and records the axis as an extra token `UpAxis=Z` on the
 first line (OpenSim reads only that line's first token, so the file still opens there; it shows
 Z as up, i.e. the subject lying on its back in OpenSim's Y-up view). `read_trc` trusts that
-token; without it the axis is inferred (`mocap.io.trial.detect_up_axis`) with Y as the hint
+token; without it the axis is inferred (`mocap.io._trial_rules.detect_up_axis`) with Y as the hint
 when the body's shape does not decide, or is given with `up=`.
 """
 
@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from mocap.errors import ConfigError, FileFormatError, format_choices
-from mocap.io.trial import (
+from mocap.io._trial_rules import (
     LENGTH_UNITS_M,
     UP_AXES,
     assemble_trial,
@@ -76,7 +76,7 @@ def read_trc(path: str | Path, *, units: str | None = None, up: str | None = Non
     Returns:
         The trial; metadata: `units_in_file`, `units_used`, `up_axis_in_file`,
         `up_axis_detected`, `up_axis_source`, `first_frame` (the first Frame# value),
-        `reader` ("trc"), and the label counts of `mocap.io.trial.assemble_trial`.
+        `reader` ("trc"), and the label counts of `mocap.io._trial_rules.assemble_trial`.
 
     Raises:
         FileFormatError: the file is missing or malformed (the message names the line).
