@@ -6,6 +6,7 @@ cloud, and the actor's motion on it (pass one).
 and an `EstimateReport`.
 """
 
+from estimate._headline import headline
 from estimate.config import EstimateConfig
 from estimate.stage import EstimateInputs, EstimateOutput, EstimateReport, Status, run
 
@@ -19,5 +20,6 @@ __all__ = [
     "EstimateOutput",
     "EstimateReport",
     "Status",
+    "headline",
     "run",
 ]

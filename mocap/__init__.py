@@ -31,6 +31,7 @@ from mocap.motion import (
     hinge_angles_rad,
     landmark_positions,
 )
+from mocap.report import Figure
 from mocap.skeleton import JointType, Landmark, Segment, Skeleton, human_template
 
 __all__ = [
@@ -38,6 +39,7 @@ __all__ = [
     "ConfigError",
     "EstimateError",
     "FileFormatError",
+    "Figure",
     "JointType",
     "Landmark",
     "MarionetteError",

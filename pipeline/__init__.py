@@ -1,18 +1,18 @@
 """The pipeline: estimate -> retarget -> simulate -> export as cached, content-addressed steps.
 
 The only layer that touches the filesystem and the cache. `run` is the Python API the
-`marionette` command calls; stage definitions (`StageDef`) plug into it, by default the real
-ones from `pipeline.stages` (imported only when needed).
+`marionette` command calls; stage definitions (`StageDef`) plug into it, passed explicitly
+(the real ones are `pipeline.stages.STAGES`; run setup is `pipeline.setup`).
+
+Importing this package pins BLAS/OpenMP to one thread per process (`pipeline._blas`): before
+numpy loads through the variables, and for a numpy or scipy already loaded through their
+OpenBLAS, so results are bit-identical whatever was imported first. A user's explicit
+setting wins.
 """
 
-import os as _os
+from pipeline._blas import pin_blas_threads as _pin_blas_threads
 
-# Bit-identical results need one BLAS thread: multi-threaded reductions change the last bits,
-# and the thread count is not part of any cache key. The stages' matrices are small, so one
-# thread is also the fastest. Must happen before numpy is first imported; a user's explicit
-# setting wins.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    _os.environ.setdefault(_var, "1")
+_pin_blas_threads()
 
 from pipeline.cache import cache_key, library_versions, resolve_cache_dir  # noqa: E402
 from pipeline.config import config_to_dict, load_config  # noqa: E402

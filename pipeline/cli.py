@@ -11,12 +11,8 @@
     marionette inspect FILE [--units mm|m] [--up x|y|z]
     marionette clean [--cache DIR] [--stage STAGE]
 
-The stage registry is the module `pipeline.stages`, imported only when a command needs it.
-It provides `STAGES` (StageDef sequence in dependency order) and may provide
-`load_trial(path, *, units, up)` (default `mocap.io.trial.read_trial`),
-`load_marker_set(name_or_path)` (default `mocap.load_marker_set`),
-`character_input(name_or_path) -> RunInput` (needed when a stage reads "character") and
-`DEFAULT_CHARACTER` (used when --character is not given).
+Run setup (the stage registry and its hooks, a trial's run inputs, the run config, the
+demo) is `pipeline.setup`, shared with `marionette batch`.
 
 Errors that Marionette raises on purpose (MarionetteError) print one line on stderr and exit
 with status 2; anything else is a bug and propagates with its traceback.
@@ -26,49 +22,32 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import functools
-import importlib
 import json
 import logging
 import os
 import sys
-import tempfile
 from collections.abc import Sequence
-from importlib import resources
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from mocap.errors import (
-    CacheError,
-    FileFormatError,
-    MarionetteError,
-    MarkerSetError,
-    PipelineError,
-    format_choices,
-)
-from mocap.markers import builtin_marker_set_names, load_marker_set
+from mocap.errors import CacheError, FileFormatError, MarionetteError, PipelineError, format_choices
+from mocap.io.atomic import atomic_write
+from pipeline import setup
 from pipeline.cache import Cache, resolve_cache_dir
-from pipeline.config import load_config
 from pipeline.engine import RunInput, StageDef, load_output
 from pipeline.engine import run as run_pipeline
 from pipeline.engine import status as pipeline_status
 from pipeline.lock import LOCK_NAME, read_lock
 from pipeline.progress import stage_progress
-from pipeline.summary import format_run_summary
+from pipeline.summary import format_run_summary, headlines
 
-__all__ = ["build_parser", "load_registry", "load_run_config", "main", "run_inputs", "write_atomic"]
+__all__ = ["build_parser", "main"]
 
 log = logging.getLogger(__name__)
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-DEMO_MARKERS = REPO_ROOT / "examples" / "data" / "cmu" / "01_01.c3d"
-DEMO_MARKER_SET = "cmu"
-DEMO_CHARACTER = "toon"
-DEMO_OUT = Path("runs") / "demo"
-DEFAULT_MARKER_SET = "cmu"
 EXIT_USER_ERROR = 2
 
 
@@ -84,7 +63,7 @@ def _add_input_options(p: argparse.ArgumentParser, *, batch: bool = False) -> No
         p.add_argument("--markers", metavar="FILE", help="marker trajectories (.c3d or .trc)")
     p.add_argument("--marker-set", metavar="NAME|FILE",
                    help=f"built-in marker set or a marker-set TOML (default: "
-                        f"{DEFAULT_MARKER_SET})")
+                        f"{setup.DEFAULT_MARKER_SET})")
     p.add_argument("--character", metavar="NAME|FILE", help="built-in character or a file")
     p.add_argument("--config", metavar="FILE.toml",
                    help="settings, one [section] per stage")
@@ -112,9 +91,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder (OUT)")
     _add_engine_options(p)
     p.add_argument("--demo", action="store_true",
-                   help=f"the bundled sample: {DEMO_MARKERS.relative_to(REPO_ROOT)} with "
-                        f"marker set {DEMO_MARKER_SET!r} and character {DEMO_CHARACTER!r} "
-                        f"into {DEMO_OUT}")
+                   help=f"the sample of a source checkout: {setup.DEMO_MARKERS_REL} with "
+                        f"marker set {setup.DEMO_MARKER_SET!r} and character "
+                        f"{setup.DEMO_CHARACTER!r} into {setup.DEMO_OUT}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -156,107 +135,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-# --- the registry and the run inputs --------------------------------------------------------
-
-REGISTRY = "pipeline.stages"
-
-
-def load_registry(name: str = REGISTRY) -> ModuleType:
-    """The stage registry module (`pipeline.stages`, or another module with the same hooks).
-
-    Raises:
-        PipelineError: the module does not exist.
-    """
-    try:
-        registry = importlib.import_module(name)
-    except ModuleNotFoundError as exc:
-        if exc.name != name:
-            raise
-        if name == REGISTRY:
-            raise PipelineError("this installation has no stage registry (pipeline/stages.py); "
-                                "only `inspect` and `clean` work without it") from None
-        raise PipelineError(f"stage registry {name!r}: no such module") from None
-    return registry
-
+# --- run setup (pipeline.setup) ---------------------------------------------------------------
 
 def _registry() -> ModuleType:
-    return load_registry(REGISTRY)
-
-
-def _stages(registry: ModuleType) -> tuple[StageDef, ...]:
-    return tuple(registry.STAGES)
-
-
-def _default_load_trial(path: Path, *, units: str | None, up: str | None) -> Any:
-    from mocap.io.trial import read_trial
-
-    return read_trial(path, units=units, up=up)
-
-
-def _builtin_marker_set_file(name: str) -> Path:
-    return Path(str(resources.files("mocap") / "data" / f"{name}.markers.toml"))
-
-
-def run_inputs(markers: str | Path, *, marker_set: str | None, character: str | None,
-               units: str | None, up: str | None, registry: ModuleType) -> list[RunInput]:
-    """The run inputs of one trial: "trial", "marker_set" and (when needed) "character".
-
-    Nothing is loaded here; the engine calls each input's `load` only when a stage that reads
-    it must run. `marionette run` and every `marionette batch` worker build them this way.
-
-    Args:
-        markers: the marker file.
-        marker_set: a built-in marker set name or a marker-set TOML (None: the default).
-        character: a character name or file (None: the registry's DEFAULT_CHARACTER, if any).
-        units, up: how to read the marker file (None: from the file / detected).
-        registry: the stage registry module (its load_trial, load_marker_set and
-            character_input hooks are used when it has them).
-
-    Raises:
-        FileFormatError: the marker file does not exist.
-        MarkerSetError: the marker set is neither built in nor a file.
-        PipelineError: a character was asked for and the registry cannot load characters.
-    """
-    markers = Path(markers)
-    if not markers.is_file():
-        raise FileFormatError(f"--markers {markers}: no such file")
-    load_trial = getattr(registry, "load_trial", _default_load_trial)
-    inputs = [RunInput("trial", functools.partial(load_trial, markers, units=units, up=up),
-                       (markers,), {"units": units, "up": up})]
-
-    spec = marker_set or DEFAULT_MARKER_SET
-    load_set = functools.partial(getattr(registry, "load_marker_set", load_marker_set), spec)
-    if spec in builtin_marker_set_names():
-        inputs.append(RunInput("marker_set", load_set, (_builtin_marker_set_file(spec),),
-                               {"builtin": spec}))
-    elif Path(spec).is_file():
-        inputs.append(RunInput("marker_set", load_set, (Path(spec),), {}))
-    else:
-        raise MarkerSetError(
-            f"--marker-set {spec!r}: not a built-in marker set ("
-            f"{format_choices(builtin_marker_set_names())}) and no such file")
-
-    character = character or getattr(registry, "DEFAULT_CHARACTER", None)
-    if character:
-        make = getattr(registry, "character_input", None)
-        if make is None:
-            raise PipelineError(f"--character {character!r}: this stage registry cannot load "
-                                "characters (pipeline.stages has no character_input)")
-        inputs.append(make(str(character)))
-    return inputs
+    return setup.load_registry(setup.REGISTRY)
 
 
 def _run_inputs(args: argparse.Namespace, registry: ModuleType) -> list[RunInput]:
-    return run_inputs(args.markers, marker_set=args.marker_set, character=args.character,
-                      units=args.units, up=args.up, registry=registry)
-
-
-def load_run_config(source: str | Path | Any, overrides: Sequence[str],
-                    stages: Sequence[StageDef]) -> Any:
-    """The run configuration (section -> config instance) for these stages: `--config`
-    (a TOML path, a parsed mapping, or None) with the `--set` overrides on top."""
-    sections = {s.config_section: s.config_type for s in stages}
-    return load_config(source, sections, overrides)
+    return setup.run_inputs(args.markers, marker_set=args.marker_set, character=args.character,
+                            units=args.units, up=args.up, registry=registry)
 
 
 def _apply_demo(args: argparse.Namespace) -> None:
@@ -265,19 +152,18 @@ def _apply_demo(args: argparse.Namespace) -> None:
             missing = [o for o, v in (("--markers", args.markers), ("--out", args.out)) if not v]
             raise PipelineError(f"{args.command} needs {' and '.join(missing)} (or --demo)")
         return
-    if not DEMO_MARKERS.is_file():
-        raise PipelineError(f"--demo: the bundled sample {DEMO_MARKERS} is missing")
-    args.markers = args.markers or str(DEMO_MARKERS)
-    args.marker_set = args.marker_set or DEMO_MARKER_SET
-    args.character = args.character or DEMO_CHARACTER
-    args.out = args.out or str(DEMO_OUT)
+    demo = setup.demo()
+    args.markers = args.markers or str(demo.markers)
+    args.marker_set = args.marker_set or demo.marker_set
+    args.character = args.character or demo.character
+    args.out = args.out or str(demo.out)
 
 
 def _prepare(args: argparse.Namespace) -> tuple[tuple[StageDef, ...], list[RunInput], Any]:
     _apply_demo(args)
     registry = _registry()
-    stages = _stages(registry)
-    config = load_run_config(args.config, args.overrides, stages)
+    stages = setup.registry_stages(registry)
+    config = setup.load_run_config(args.config, args.overrides, stages)
     return stages, _run_inputs(args, registry), config
 
 
@@ -288,8 +174,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     result = run_pipeline(inputs, config, out_dir=args.out, stages=stages,
                           cache_dir=args.cache, until=args.until, force=args.force,
                           progress=stage_progress)
-    print(format_run_summary([(s.name, s.cache_hit, s.seconds) for s in result.stages],
-                             {s.name: s.report for s in result.stages}))
+    heads = headlines(stages, {s.name: s.report for s in result.stages})
+    print(format_run_summary([(s.name, s.cache_hit, s.seconds) for s in result.stages], heads))
     print(f"\nwrote {result.out_dir}/ (run.lock.json, report.json"
           f"{', ...' if any(s.name.startswith('export') for s in result.stages) else ''})")
     return 0
@@ -365,7 +251,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
             safe = "".join(c if c.isalnum() or c in "_-" else "_" for c in str(name))
             data = _png_bytes(image, f"{stage.name} debug picture {name!r}")
             path = folder / f"{safe}.png"
-            write_atomic(path, data)
+            atomic_write(path, data)
             print(f"picture {path}")
     return 0
 
@@ -376,20 +262,7 @@ def _registry_stage(stage_name: str) -> StageDef | None:
         registry = _registry()
     except PipelineError:
         return None
-    return next((s for s in _stages(registry) if s.name == stage_name), None)
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file and a rename (no half-written file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    return next((s for s in setup.registry_stages(registry) if s.name == stage_name), None)
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
@@ -415,10 +288,10 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     from pipeline import batch
 
     registry = _registry()
-    stages = _stages(registry)
-    config = load_run_config(args.config, args.overrides, stages)
+    stages = setup.registry_stages(registry)
+    config = setup.load_run_config(args.config, args.overrides, stages)
     paths = batch.find_trials(args.markers)
-    tasks = batch.make_tasks(paths, args.out, registry=batch.registry_name(registry),
+    tasks = batch.make_tasks(paths, args.out, registry=setup.registry_name(registry),
                              stages=stages, config=config, cache_dir=args.cache,
                              marker_set=args.marker_set, character=args.character,
                              units=args.units, up=args.up, until=args.until, force=args.force)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import importlib
 import logging
 import shutil
 import tempfile
@@ -36,6 +35,7 @@ from mocap.errors import (
 )
 from mocap.io.artifact import save_json
 from mocap.io.atomic import atomic_copy
+from mocap.report import Figure
 from pipeline.cache import (
     TMP_PREFIX,
     Cache,
@@ -89,6 +89,9 @@ class StageDef:
         writes_files: True for export, the one kind of stage allowed to write into OUT.
         debug_images: optional `debug_images(output) -> {name: image}` for `marionette show`
             (uint8 images, H x W or H x W x 3 BGR).
+        headline: optional `headline(report) -> tuple[Figure, ...]`: the stage's fixed, named
+            figures, read from its report as stored (`mocap.report`); the run summary and the
+            batch summary show them. The engine itself does not call it.
     """
 
     name: str
@@ -101,6 +104,7 @@ class StageDef:
     output_type: type[Any] | None = None
     writes_files: bool = False
     debug_images: Callable[[Any], Mapping[str, np.ndarray]] | None = None
+    headline: Callable[[Mapping[str, Any]], tuple[Figure, ...]] | None = None
 
     def __post_init__(self) -> None:
         if not self.name or not all(c.isalnum() or c in "_-" for c in self.name) or \
@@ -329,11 +333,6 @@ def _as_mapping(inputs: Mapping[str, RunInput] | Sequence[RunInput]) -> dict[str
     return out
 
 
-def _default_stages() -> tuple[StageDef, ...]:
-    # The real registry, imported only when asked for (tests run without it).
-    return tuple(importlib.import_module("pipeline.stages").STAGES)
-
-
 # --- running --------------------------------------------------------------------------------
 
 def _report_dict(report: Any, stage: str) -> Any:
@@ -453,7 +452,7 @@ class _Run:
 
 def run(inputs: Mapping[str, RunInput] | Sequence[RunInput],
         config: Mapping[str, Any] | None = None, *, out_dir: str | Path,
-        stages: Sequence[StageDef] | None = None, cache_dir: str | Path | None = None,
+        stages: Sequence[StageDef], cache_dir: str | Path | None = None,
         until: str | None = None, force: Iterable[str] = (),
         progress: Progress | None = None) -> RunResult:
     """Run the stages (cached), copy exported files into OUT and write OUT/run.lock.json.
@@ -463,7 +462,8 @@ def run(inputs: Mapping[str, RunInput] | Sequence[RunInput],
         config: config section -> config instance (`load_config`); missing sections use the
             config class's defaults.
         out_dir: OUT, where exported files and run.lock.json go.
-        stages: the stage definitions in dependency order; default `pipeline.stages.STAGES`.
+        stages: the stage definitions in dependency order (the registry's `STAGES`,
+            e.g. `pipeline.stages.STAGES`; the engine imports no registry itself).
         cache_dir: the cache root (default: $MARIONETTE_CACHE, else ./.marionette/cache).
         until: run only this stage and the stages it depends on.
         force: stage names to recompute even when cached ("all" for every stage).
@@ -477,7 +477,7 @@ def run(inputs: Mapping[str, RunInput] | Sequence[RunInput],
         PipelineError: unknown --until/--force stage, missing input, bad stage list.
         MarionetteError: whatever a stage or an input loader raises for bad input.
     """
-    all_stages = tuple(stages) if stages is not None else _default_stages()
+    all_stages = tuple(stages)
     _check_stages(all_stages)
     selected = _select(all_stages, until)
     forced = _check_force(all_stages, force)
@@ -567,7 +567,7 @@ def _stale_reasons(p: _Planned, prev: LockedStage | None, lock: RunLock | None,
 
 def status(inputs: Mapping[str, RunInput] | Sequence[RunInput],
            config: Mapping[str, Any] | None = None, *, out_dir: str | Path | None = None,
-           stages: Sequence[StageDef] | None = None, cache_dir: str | Path | None = None,
+           stages: Sequence[StageDef], cache_dir: str | Path | None = None,
            until: str | None = None, force: Iterable[str] = ()) -> tuple[StageStatus, ...]:
     """Which stages `run` with these arguments would take from the cache, and why not.
 
@@ -577,7 +577,7 @@ def status(inputs: Mapping[str, RunInput] | Sequence[RunInput],
     record matches (the cache was cleaned) or there is none; "forced"; "cached entry damaged".
     Nothing is computed or loaded; input files are hashed (memoised).
     """
-    all_stages = tuple(stages) if stages is not None else _default_stages()
+    all_stages = tuple(stages)
     _check_stages(all_stages)
     selected = _select(all_stages, until)
     forced = _check_force(all_stages, force)

@@ -1,7 +1,7 @@
 """The registry of the real stages: estimate -> retarget -> simulate, with their exports.
 
-The CLI and `marionette batch` import this module lazily and read `STAGES` (in dependency
-order), `character_input` and `DEFAULT_CHARACTER`.
+Run setup (`pipeline.setup`, for the CLI and `marionette batch`) imports this module lazily and
+reads `STAGES` (in dependency order), `character_input` and `DEFAULT_CHARACTER`.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ STAGES: tuple[StageDef, ...] = (
         name="estimate", version=estimate.STAGE_VERSION, config_section="estimate",
         config_type=estimate.EstimateConfig, depends_on=("trial", "marker_set"),
         build_inputs=_estimate_inputs, run=estimate.run, output_type=estimate.EstimateOutput,
-        debug_images=debug_images.estimate_images,
+        debug_images=debug_images.estimate_images, headline=estimate.headline,
     ),
     StageDef(
         name="export_actor", version=export.EXPORT_ACTOR_VERSION, config_section="export_actor",
@@ -67,13 +67,13 @@ STAGES: tuple[StageDef, ...] = (
         name="retarget", version=retarget.STAGE_VERSION, config_section="retarget",
         config_type=retarget.RetargetConfig, depends_on=("estimate", "trial", "character"),
         build_inputs=_retarget_inputs, run=retarget.run, output_type=retarget.RetargetOutput,
-        debug_images=debug_images.retarget_images,
+        debug_images=debug_images.retarget_images, headline=retarget.headline,
     ),
     StageDef(
         name="simulate", version=simulate.STAGE_VERSION, config_section="simulate",
         config_type=simulate.SimulateConfig, depends_on=("retarget", "marker_set"),
         build_inputs=_simulate_inputs, run=simulate.run, output_type=simulate.SimulateOutput,
-        debug_images=debug_images.simulate_images,
+        debug_images=debug_images.simulate_images, headline=simulate.headline,
     ),
     StageDef(
         name="export", version=export.EXPORT_VERSION, config_section="export",

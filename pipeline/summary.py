@@ -1,78 +1,80 @@
-"""The table `marionette run` ends with: each stage's headline figures from its report."""
+"""Stage headlines: the table `marionette run` ends with, and the batch summary's columns.
+
+Each stage may define `headline(report) -> tuple[Figure, ...]` (`StageDef.headline`, see
+`mocap.report`). `headlines` applies it to the reports of a run; `format_run_summary` prints
+the figures, and `headline_columns` names them `<stage>.<figure>` for `summary.csv`.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
-__all__ = ["format_run_summary", "headline_metrics"]
+from mocap.report import Figure
+from pipeline.engine import StageDef
+
+__all__ = ["Headline", "format_run_summary", "headline_columns", "headline_lines", "headlines"]
+
+# One stage's headline: (stage name, its figures).
+Headline = tuple[str, tuple[Figure, ...]]
 
 
-def _get(report: Mapping[str, Any], path: str) -> Any:
-    node: Any = report
-    for part in path.split("."):
-        if not isinstance(node, Mapping) or part not in node:
-            return None
-        node = node[part]
-    return node
+def headlines(stages: Sequence[StageDef], reports: Mapping[str, Mapping[str, Any]], *,
+              all_stages: bool = False) -> list[Headline]:
+    """(stage, figures) for each stage with a headline, in stage order.
+
+    Args:
+        stages: the stage definitions.
+        reports: stage name -> report as stored.
+        all_stages: also the stages without a report (their figures are None), so that every
+            row of a batch has the same columns; otherwise only the stages in `reports`.
+    """
+    out: list[Headline] = []
+    for stage in stages:
+        if stage.headline is None or (stage.name not in reports and not all_stages):
+            continue
+        out.append((stage.name, tuple(stage.headline(reports.get(stage.name, {})))))
+    return out
 
 
-def _mm(scale: float = 1.0) -> Callable[[Any], str]:
-    return lambda v: f"{float(v) * scale:.1f} mm"
+def headline_columns(heads: Sequence[Headline]) -> dict[str, Any]:
+    """`<stage>.<figure name>` -> value (None where the report does not hold it)."""
+    return {f"{stage}.{f.name}": f.value for stage, figures in heads for f in figures}
 
 
-# (stage, label, dotted path in the report, formatter); a missing value is left out.
-_HEADLINES: tuple[tuple[str, str, str, Callable[[Any], str]], ...] = (
-    ("estimate", "marker residual, median frame RMS", "residuals.median_frame_rms_m", _mm(1e3)),
-    ("estimate", "marker residual, p95 frame RMS", "residuals.p95_frame_rms_m", _mm(1e3)),
-    ("estimate", "skeleton fit", "fit.status", str),
-    ("estimate", "pass one frames/s", "pass_one.frames_per_s", lambda v: f"{v:,.0f}"),
-    ("retarget", "character", "character", str),
-    ("retarget", "leg-length ratio", "leg_ratio", lambda v: f"{v:.2f}"),
-    ("retarget", "floor height", "floor_height_m", _mm(1e3)),
-    ("simulate", "method", "method", str),
-    ("simulate", "marker error mean / p95",
-     "marker_error_mm", lambda v: f"{v['mean']:.1f} / {v['p95']:.1f} mm"),
-    ("simulate", "planted-foot skate mean / p95",
-     "skate_mm_per_frame", lambda v: f"{v['mean']:.2f} / {v['p95']:.2f} mm/frame"),
-    ("simulate", "floor penetration p95 / max",
-     "penetration_mm", lambda v: f"{v['p95']:.1f} / {v['max']:.1f} mm"),
-    ("simulate", "jitter (landmark jerk)", "jitter_m_per_s3", lambda v: f"{v:,.0f} m/s^3"),
-    ("simulate", "frames/s", "frames_per_s", lambda v: f"{v:,.0f}"),
-)
+def headline_lines(heads: Sequence[Headline]) -> list[tuple[str, str, str]]:
+    """(stage, label, text) per line of the run summary.
 
-
-def headline_metrics(reports: Mapping[str, Mapping[str, Any]]) -> list[tuple[str, str, str]]:
-    """(stage, label, formatted value) for every headline figure the reports hold."""
+    Consecutive figures of a stage with the same label make one line, their values joined by
+    " / " and the unit written once ("2.0 / 4.5 mm"); a line is left out when one of its
+    values is missing.
+    """
     rows = []
-    for stage, label, path, fmt in _HEADLINES:
-        value = _get(reports.get(stage, {}), path)
-        if value is None:
-            continue
-        try:
-            rows.append((stage, label, fmt(value)))
-        except (TypeError, KeyError, ValueError):
-            continue
-    knees = _get(reports.get("simulate", {}), "limb_reach_deg")
-    if isinstance(knees, Mapping):
-        for limb in ("left_knee", "right_knee"):
-            entry = knees.get(limb)
-            if isinstance(entry, Mapping) and entry.get("output_markers_deg") is not None:
-                rows.append(("simulate", f"{limb.replace('_', ' ')} reach (data)",
-                             f"{entry['output_markers_deg']:.1f} deg "
-                             f"({entry.get('data_markers_deg', float('nan')):.1f})"))
+    for stage, figures in heads:
+        groups: list[list[Figure]] = []
+        for f in figures:
+            if groups and groups[-1][0].label == f.label:
+                groups[-1].append(f)
+            else:
+                groups.append([f])
+        for group in groups:
+            if any(f.value is None for f in group):
+                continue
+            unit = group[-1].unit
+            value = " / ".join(f.formatted() for f in group)
+            rows.append((stage, group[0].label, f"{value} {unit}" if unit else value))
     return rows
 
 
 def format_run_summary(stage_rows: Sequence[tuple[str, bool, float]],
-                       reports: Mapping[str, Mapping[str, Any]]) -> str:
+                       heads: Sequence[Headline]) -> str:
     """A plain-text table: stages (computed/cached, seconds), then the headline figures."""
     lines = []
     for name, cache_hit, seconds in stage_rows:
         lines.append(f"{name:<14} {'cached' if cache_hit else 'computed':<9} {seconds:8.2f} s")
     total = sum(s for _, _, s in stage_rows)
     lines.append(f"{'total':<14} {'':<9} {total:8.2f} s")
-    metrics = headline_metrics(reports)
+    metrics = headline_lines(heads)
     if metrics:
         width = max(len(label) for _, label, _ in metrics)
         lines.append("")

@@ -18,6 +18,7 @@ from retarget._characters import (
     character_from_toml,
     load_character,
 )
+from retarget._headline import headline
 from retarget.config import ContactAnchor, RetargetConfig
 from retarget.stage import (
     STAGE_VERSION,
@@ -45,6 +46,7 @@ __all__ = [
     "character_from_mjcf",
     "character_from_skeleton",
     "character_from_toml",
+    "headline",
     "load_character",
     "run",
 ]

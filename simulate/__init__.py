@@ -67,6 +67,7 @@ bench/simulate.py; ../shared/MEASUREMENTS.md for the formulations):
 """
 
 from simulate._config import SimulateConfig
+from simulate._headline import headline
 from simulate._stage import SimulateInputs, SimulateOutput, SimulateReport, Status, run
 
 # Bumped by hand whenever the stage's results change.
@@ -79,5 +80,6 @@ __all__ = [
     "SimulateOutput",
     "SimulateReport",
     "Status",
+    "headline",
     "run",
 ]

@@ -8,7 +8,7 @@ process. Two environment variables let subprocess tests catch a stage mid-run:
 stage append its name to PATH when it starts (before sleeping).
 
 The module is also a stage registry like `pipeline.stages` (STAGES, load_trial), so CLI tests
-can put it in `sys.modules["pipeline.stages"]`.
+can put it in `sys.modules["pipeline.stages"]`. The offset stage has a headline.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from typing import Any, Literal
 import numpy as np
 
 from mocap.errors import PipelineError
+from mocap.report import Figure, number
 from pipeline.engine import RunInput, StageDef
 
 CALLS: Counter[str] = Counter()
@@ -145,11 +146,18 @@ def offset_debug_images(output: Values) -> dict[str, np.ndarray]:
     return {"values": np.repeat(row[None, :], 8, axis=0)}
 
 
+def offset_headline(report: Mapping[str, Any]) -> tuple[Figure, ...]:
+    """The offset stage's headline: its mean and count, on one line of the run summary (their
+    names are also report keys: the batch summary lists each column once)."""
+    return (Figure("mean", "mean / count", number(report, "mean"), "", ".2f"),
+            Figure("n", "mean / count", number(report, "n")))
+
+
 SCALE = StageDef("scale", 1, "scale", ScaleConfig, ("trial",), lambda d: d["trial"], run_scale,
                  Values)
 OFFSET = StageDef("offset", 1, "offset", OffsetConfig, ("scale", "marker_set"),
                   lambda d: (d["scale"], d["marker_set"]), run_offset, Values,
-                  debug_images=offset_debug_images)
+                  debug_images=offset_debug_images, headline=offset_headline)
 EXPORT = StageDef("export", 1, "export", ExportConfig, ("offset",), lambda d: d["offset"],
                   run_export, None, writes_files=True)
 STAGES = (SCALE, OFFSET, EXPORT)

@@ -27,7 +27,7 @@ import stand_in_stages as si
 
 import pipeline
 from mocap.errors import PipelineError
-from pipeline import batch, cli
+from pipeline import batch, cli, setup
 from pipeline.cache import Cache
 from pipeline.lock import LOCK_NAME, read_lock
 
@@ -201,10 +201,21 @@ def test_batch_equals_single_runs_and_a_rerun_executes_nothing(
     assert doc["frames"] == sum(np.loadtxt(p).size for p in trials) == again.frames
     rows = list(csv.DictReader(io.StringIO((out / "summary.csv").read_text())))
     assert [r["trial"] for r in rows] == sorted(names)
-    assert {"frames", "scale_s", "offset_s", "export_s", "marker_error_mm", "frames_per_s",
-            "error", "scale.mean", "offset.n"} <= set(rows[0])
+    assert {"frames", "scale_s", "offset_s", "export_s", "offset.mean", "offset.n",
+            "error", "scale.mean", "scale.n"} <= set(rows[0])
+    header = (out / "summary.csv").read_text().splitlines()[0].split(",")
+    # The headline columns come after the stage times, each once (offset.n is also a report
+    # scalar of the same name).
+    assert header.index("offset.mean") < header.index("error_stage") < header.index("scale.n")
+    assert header.count("offset.n") == 1 and header.count("offset.mean") == 1
     assert all(r["executed"] == "" and r["cache_hits"] == "3" for r in rows)
-    assert all(r["marker_error_mm"] == "" for r in rows)  # the stand-ins report none
+    by_trial = {r["trial"]: r for r in rows}
+    for path, name in zip(trials, names, strict=True):
+        values = np.loadtxt(path)
+        assert float(by_trial[name]["offset.mean"]) == pytest.approx(2 * values.mean() + 1)
+        assert int(by_trial[name]["offset.n"]) == values.size
+        assert by_name[name]["headline"] == {"offset.mean": pytest.approx(2 * values.mean() + 1),
+                                             "offset.n": values.size}
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
 
@@ -330,7 +341,7 @@ def test_settings_reach_the_worker_as_they_reach_a_single_run(capsys, trials: li
     toml = tmp_path / "run.toml"
     toml.write_text('[offset]\nweights = { LFHD = 2 }\nwindow = [1, 3]\nmode = "subtract"\n')
     overrides = ["offset.offset_m=3", "scale.tags=['a', 'b']"]
-    config = cli.load_run_config(toml, overrides, si.STAGES)
+    config = setup.load_run_config(toml, overrides, si.STAGES)
     (task,) = batch.make_tasks(trials[:1], tmp_path / "out", registry="stand_in_stages",
                                stages=si.STAGES, config=config, cache_dir=tmp_path / "cache")
     row = batch.run_trial(task)  # plain data in, plain data out
@@ -441,9 +452,10 @@ def test_scheduler_errors(monkeypatch, capsys, trials: list[Path], tmp_path: Pat
         batch.run_batch(tasks, tmp_path / "out", scheduler="tcp://127.0.0.1:9")
 
 
-# --- rows, metrics and progress -------------------------------------------------------------
+# --- rows, headlines and progress -------------------------------------------------------------
 
-def test_metrics_are_looked_up_defensively() -> None:
+def test_rows_flatten_the_reports_and_hold_the_headline(trials: list[Path],
+                                                       tmp_path: Path) -> None:
     reports = {
         "simulate": {"n_frames": 240, "frames_per_s": 812.5, "status": "ok",
                      "marker_error_mm": {"mean": 2.5, "p95": 6.0, "max": 9.0},
@@ -452,10 +464,6 @@ def test_metrics_are_looked_up_defensively() -> None:
                      "limb_reach_deg": {"left_knee": {"output_joint_deg": 171.0}}},
         "estimate": {"marker_error_mm": {"mean": 7.0, "max": 20.0}, "converged": True},
     }
-    assert batch.metrics_from_reports(reports) == {
-        "marker_error_mm": 2.5, "marker_error_max_mm": 9.0,
-        "skate_mm_per_frame": None,  # its mean is null (NaN): no candidate is a number
-        "penetration_max_mm": 3.0, "frames_per_s": 812.5}
     flat = batch.flatten_report(reports["simulate"], "simulate")
     assert flat == {"simulate.n_frames": 240, "simulate.frames_per_s": 812.5,
                     "simulate.status": "ok", "simulate.marker_error_mm.mean": 2.5,
@@ -464,9 +472,13 @@ def test_metrics_are_looked_up_defensively() -> None:
                     "simulate.limb_reach_deg.left_knee.output_joint_deg": 171.0}
     assert batch.flatten_report(reports["estimate"], "estimate") == {
         "estimate.marker_error_mm.mean": 7.0, "estimate.marker_error_mm.max": 20.0}
-    assert batch.metrics_from_reports({}) == dict.fromkeys(batch.METRIC_KEYS)
-    assert batch.metrics_from_reports({"estimate": {"marker_error_mm": 4.0}})[
-        "marker_error_mm"] == 4.0
+    # A failed trial's row has every headline column, empty.
+    bad = tmp_path / "bad.txt"
+    bad.write_text("not numbers\n")
+    (task,) = tasks_for([bad], tmp_path / "out", tmp_path / "cache")
+    row = batch.run_trial(task)
+    assert row["status"] == "failed" and row["headline"] == {"offset.mean": None,
+                                                             "offset.n": None}
 
 
 def test_progress_line_on_a_terminal() -> None:

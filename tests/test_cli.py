@@ -13,7 +13,7 @@ import pytest
 import stand_in_stages as si
 
 import pipeline
-from pipeline import cli
+from pipeline import cli, setup
 from pipeline.lock import read_lock
 
 USER_ERROR = 2
@@ -155,8 +155,8 @@ def test_clean_removes_the_cache(capsys, numbers: Path, tmp_path: Path) -> None:
     assert code == USER_ERROR and "not a marionette cache" in err
 
 
-def test_demo_wires_the_bundled_sample(capsys, monkeypatch) -> None:
-    assert cli.DEMO_MARKERS.is_file()
+def test_demo_wires_the_bundled_sample(capsys, monkeypatch, tmp_path: Path) -> None:
+    assert setup.demo_markers().is_file()
     code, out, err = run_cli(capsys, "status", "--demo")
     assert code == 0, err
     assert [line.split()[1] for line in out.splitlines()] == ["stale"] * 3
@@ -168,6 +168,11 @@ def test_demo_wires_the_bundled_sample(capsys, monkeypatch) -> None:
     monkeypatch.delattr(si, "character_input")
     code, _, err = run_cli(capsys, "status", "--demo")
     assert code == USER_ERROR and "--character 'toon'" in err
+    # Outside a source checkout (an installed package) the sample is not there: say so.
+    monkeypatch.setattr(setup, "SOURCE_ROOT", tmp_path / "site-packages")
+    code, _, err = run_cli(capsys, "run", "--demo")
+    assert code == USER_ERROR and "source checkout" in err and "--markers FILE" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_inspect_calls_the_trial_summary(capsys, monkeypatch, tmp_path: Path) -> None:
@@ -221,17 +226,37 @@ def test_progress_line_on_a_terminal() -> None:
     assert "failed" in stream.getvalue().splitlines()[-1]
 
 
-def test_run_ends_with_a_summary_table(capsys, numbers: Path) -> None:
-    from pipeline.summary import format_run_summary, headline_metrics
+def test_run_ends_with_a_summary_table(capsys, monkeypatch, numbers: Path) -> None:
+    import importlib
+
+    import estimate
+    import simulate
+    from pipeline.summary import format_run_summary, headline_columns, headline_lines, headlines
 
     code, out, _ = run_cli(capsys, "run", "--markers", str(numbers), "--out", "out")
     assert code == 0
     assert any(line.startswith("total") for line in out.splitlines())
+    assert "offset    mean / count  6.00 / 4" in out.splitlines()  # the stand-in's headline
     reports = {"simulate": {"marker_error_mm": {"mean": 2.04, "p95": 4.5, "max": 9.0},
-                            "method": "physics"},
+                            "method": "physics",
+                            "limb_reach_deg": {"left_knee": {"output_markers_deg": 171.04,
+                                                             "data_markers_deg": 170.2}}},
                "estimate": {"residuals": {"median_frame_rms_m": 0.0031}}}
-    rows = headline_metrics(reports)
+    monkeypatch.delitem(sys.modules, "pipeline.stages")  # the real registry, for this test
+    real_stages = importlib.import_module("pipeline.stages").STAGES
+    real = [s for s in real_stages if s.name in ("estimate", "simulate")]
+    assert [s.headline for s in real] == [estimate.headline, simulate.headline]
+    heads = headlines(real, reports)
+    rows = headline_lines(heads)
     assert ("estimate", "marker residual, median frame RMS", "3.1 mm") in rows
     assert ("simulate", "marker error mean / p95", "2.0 / 4.5 mm") in rows
-    text = format_run_summary([("estimate", False, 1.5), ("simulate", True, 0.25)], reports)
+    assert ("simulate", "method", "physics") in rows
+    assert ("simulate", "left knee reach, output / data", "171.0 / 170.2 deg") in rows
+    # Figures the reports lack are left out of the text, and blank in the batch's columns.
+    assert not [r for r in rows if r[1].startswith(("marker residual, p95", "frames/s"))]
+    columns = headline_columns(heads)
+    assert columns["simulate.marker_error_mean_mm"] == 2.04
+    assert columns["estimate.residual_median_frame_rms_mm"] == pytest.approx(3.1)
+    assert columns["simulate.frames_per_s"] is None
+    text = format_run_summary([("estimate", False, 1.5), ("simulate", True, 0.25)], heads)
     assert "total" in text and "1.75 s" in text and "computed" in text and "cached" in text
