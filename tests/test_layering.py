@@ -109,7 +109,8 @@ def _imported_modules(tree: ast.AST, name: str, is_package: bool, known: set[str
 
 def import_graph(root: Path, packages: tuple[str, ...] = PACKAGES) -> dict[str, set[str]]:
     """module -> the first-party modules it imports, for every module of `packages`."""
-    files = {module_name(root, p): p for pkg in packages for p in sorted((root / pkg).rglob("*.py"))}
+    files = {module_name(root, p): p
+             for pkg in packages for p in sorted((root / pkg).rglob("*.py"))}
     known = set(files)
     return {name: _imported_modules(ast.parse(path.read_text(encoding="utf-8"),
                                               filename=str(path)),
