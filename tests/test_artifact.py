@@ -221,3 +221,29 @@ def test_bad_skeleton_document_names_the_source() -> None:
     doc["schema"] = 99
     with pytest.raises(mocap.FileFormatError, match="schema 99"):
         skeleton_from_dict(doc, source="actor.json")
+
+
+# --- the atomic writer (mocap.io.atomic) ----------------------------------------------------
+
+def test_atomic_write_replaces_the_whole_file_or_nothing(tmp_path: Path) -> None:
+    from mocap.io.atomic import atomic_copy, atomic_path, atomic_write
+
+    path = tmp_path / "sub" / "a.bin"
+    assert atomic_write(path, b"one") == path and path.read_bytes() == b"one"
+    atomic_write(path, lambda f: f.write(b"two"))
+    assert path.read_bytes() == b"two"
+
+    def half_then_fail(f) -> None:
+        f.write(b"half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        atomic_write(path, half_then_fail)
+    assert path.read_bytes() == b"two"  # the old file stays whole
+    assert sorted(p.name for p in path.parent.iterdir()) == ["a.bin"]  # no temporary left
+    copy = atomic_copy(path, tmp_path / "b" / "c.bin")
+    assert copy.read_bytes() == b"two"
+    with atomic_path(tmp_path / "v.mp4", suffix=".mp4") as tmp:
+        assert tmp.parent == tmp_path and tmp.suffix == ".mp4" and tmp.exists()
+        tmp.write_bytes(b"video")
+    assert (tmp_path / "v.mp4").read_bytes() == b"video" and not tmp.exists()
