@@ -157,7 +157,8 @@ class StageResult:
         seconds: wall time spent on the stage in this run [s] (loading or computing).
         lock_wait_s: time spent waiting for another process holding the key's lock [s].
         report: the stage report as stored (`report.to_dict()`, non-finite floats as None).
-        output_hash: sha256 over the entry's artifact, files and meta (no timings).
+        output_hash: sha256 over the entry's artifact, files and meta (not its timings or
+            report).
     """
 
     name: str
