@@ -14,6 +14,7 @@ from mocap.character import (
     character_from_skeleton,
     character_from_toml,
 )
+from retarget._headline import headline
 from retarget.config import ContactAnchor, RetargetConfig
 from retarget.stage import (
     LimbReport,
@@ -40,5 +41,6 @@ __all__ = [
     "Status",
     "character_from_skeleton",
     "character_from_toml",
+    "headline",
     "run",
 ]
