@@ -161,13 +161,15 @@ def _numpy_default(value: Any) -> Any:
 
 
 def output_hash(meta: Mapping[str, Any]) -> str:
-    """sha256 of an entry's content: artifact bytes and files (via their sha256) + meta.
+    """sha256 of what a stage computed: its artifact's bytes and its files (via their sha256).
 
-    Timings and the report are left out (reports carry wall-clock figures such as frames/s),
-    so recomputing a deterministic stage gives the same hash.
+    Only the content counts: the key, the config, the input fingerprints, the versions, the
+    report (wall-clock figures such as frames/s) and the timings are left out, so a
+    deterministic stage gives the same hash whenever it computes the same result, also under
+    another key (a setting that changes nothing, a refactoring).
     """
-    stable = {k: v for k, v in meta.items() if k not in ("timings", "report")}
-    return hashlib.sha256(canonical_json(stable).encode("utf-8")).hexdigest()
+    content = {"artifact_sha256": meta.get("artifact_sha256"), "files": meta.get("files", {})}
+    return hashlib.sha256(canonical_json(content).encode("utf-8")).hexdigest()
 
 
 # --- the cache root -------------------------------------------------------------------------

@@ -142,13 +142,17 @@ def test_entry_round_trip_and_layout(tmp_path: Path) -> None:
     assert [p.name for p in entry.path.parent.iterdir() if p.name.startswith(".tmp-")] == []
 
 
-def test_output_hash_covers_content_not_timings_or_report(tmp_path: Path) -> None:
+def test_output_hash_covers_content_only(tmp_path: Path) -> None:
     meta = store(Cache(tmp_path)).meta
     assert output_hash({**meta, "timings": {"run_s": 99.0}}) == output_hash(meta)
     # Reports carry wall-clock figures (frames/s), so they stay out of the content hash.
     assert output_hash({**meta, "report": {"r": 2.0}}) == output_hash(meta)
     assert output_hash({**meta, "artifact_sha256": "0" * 64}) != output_hash(meta)
     assert output_hash({**meta, "files": {"a.txt": "1" * 64}}) != output_hash(meta)
+    # The key, config and versions say how a result was asked for, not what it is: the same
+    # result under another key (a setting that changes nothing) has the same hash.
+    assert output_hash({**meta, "key": "ab" * 32, "config": {"unused_s": 1.0},
+                        "versions": {"numpy": "0"}}) == output_hash(meta)
 
 
 def test_an_entry_that_appeared_meanwhile_wins(tmp_path: Path) -> None:

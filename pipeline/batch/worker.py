@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import json
 import os
 import socket
@@ -28,7 +27,7 @@ from mocap.report import number
 from pipeline import setup
 from pipeline._blas import pin_blas_threads
 from pipeline.batch.naming import trial_names
-from pipeline.cache import META_NAME, Cache, canonical_json, jsonable, resolve_cache_dir
+from pipeline.cache import META_NAME, Cache, jsonable, output_hash, resolve_cache_dir
 from pipeline.config import config_to_dict
 from pipeline.engine import RunInput, StageDef, _check_force, _select
 from pipeline.engine import run as run_pipeline
@@ -177,19 +176,15 @@ def _tracking(current: dict[str, str | None], name: str) -> Iterator[None]:
 
 
 def content_hash(cache_dir: str | Path, stage: str, key: str) -> str | None:
-    """sha256 over a cache entry's artifact and exported files only.
-
-    The engine's `output_hash` covers the same and the entry's meta (stage version, config,
-    input fingerprints, library versions; not its report or timings), so two runs whose keys
-    differ have different output hashes even when they produced the same bits; this hash
-    tells whether they did. None when the entry cannot be read.
-    """
+    """The engine's `output_hash` of a cache entry (its artifact and exported files only),
+    read back from the entry itself; None when the entry cannot be read."""
     try:
         meta = json.loads((Cache(cache_dir).entry_dir(stage, key) / META_NAME).read_text())
-        payload = {"artifact_sha256": meta["artifact_sha256"], "files": meta["files"]}
-    except (OSError, ValueError, KeyError, TypeError):
+        if "artifact_sha256" not in meta:
+            return None
+        return output_hash(meta)
+    except (OSError, ValueError, TypeError, AttributeError):
         return None
-    return hashlib.sha256(canonical_json(payload).encode("utf-8")).hexdigest()
 
 
 def _worker_id() -> str:
