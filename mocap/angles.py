@@ -50,6 +50,12 @@ segment, if any); ``trunk_lab_*`` (same three words): the thorax relative to the
 midline angles read like Plug-in Gait's left-side angles (LPelvisAngles); the right side's
 reading negates the obliquity/lateral flexion and the rotation.
 
+Checked against Plug-in Gait (tests/test_angles.py): its own segment frames of the shared gait
+captures give its stored hip, knee and pelvis angles (LHipAngles, RKneeAngles, LPelvisAngles,
+...) to 0.1 deg RMS, both sides. The ankle follows ISB instead (rotation about the foot's
+vertical axis last): its dorsiflexion is within about 1 deg of Plug-in Gait's, its other two
+angles are not Plug-in Gait's (whose foot frame and offsets differ).
+
 Segments are found by name (`pelvis`, `thorax`, `l_thigh`, `l_shank`, `l_foot`, `r_*`, as in
 `mocap.skeleton.human_template`); a joint whose segments a skeleton lacks gives NaN columns.
 """

@@ -3,12 +3,16 @@
 Every expected value here is built from a joint rotation we chose, so the tests check the
 sequence and the signs, not only a round trip. One test is independent of the decomposition:
 knee flexion against the 3D hip-knee-ankle angle of the forward-kinematics joint positions.
+And one is against Plug-in Gait itself: its stored segment frames (O/A/L/P points) of the shared
+gait captures, put through `joint_angles_from_rotations_deg`, give the hip, knee and pelvis
+angles the same files store (LHipAngles, ...), signs and sides included.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from gait_references import GAIT_CASES, SHARED_DATA, load_case
 
 import mocap
 from mocap.angles import (
@@ -36,6 +40,9 @@ ANGLE_ATOL_DEG = 1e-9
 GEOMETRY_ATOL_DEG = 1e-7
 # Random Cardan triples stay inside human range and away from gimbal lock (b = +-90 deg).
 MAX_FLEXION_DEG, MAX_SECOND_DEG, MAX_ROTATION_DEG = 120.0, 60.0, 60.0
+# Plug-in Gait's stored frame points are float32 positions 100 mm from their origin, so the
+# frames rebuilt from them are ~1e-3 rad off; measured 0.00-0.07 deg RMS on all three files.
+PIG_AGREEMENT_RMS_DEG = 0.15
 
 SIDE_SIGN = {"l": -1.0, "r": 1.0}  # second/third Cardan angle -> anatomical angle
 # Cardan (a) -> anatomical flexion for each joint of the leg.
@@ -308,3 +315,57 @@ def test_joint_angles_checks(template: mocap.Skeleton) -> None:
     q_motion = mocap.Motion(RATE_HZ, template.segment_names, q_motion.root_position_m, q)
     assert joint_angles_deg(template, q_motion).column("l_knee_flexion")[0] == pytest.approx(
         30.0, abs=ANGLE_ATOL_DEG)
+
+
+def _pig_rotation(positions: dict[str, np.ndarray], code: str, foot: bool = False
+                  ) -> np.ndarray:
+    """(T, 3, 3) world rotation of a Plug-in Gait segment in Marionette's axes; NaN if unseen.
+
+    PiG writes each segment as points O (origin) and A, L, P at 100 mm along its X (anterior),
+    Y (left, both sides) and Z (proximal) axes; its foot's Z points from the toe back to the
+    ankle and its X up, so our foot frame (X forward, Z up) is (-Z, Y, X) of PiG's.
+    """
+    origin = positions[code + "O"]
+    a, lat, p = (positions[code + s] - origin for s in "ALP")
+    m = np.stack([-p, lat, a] if foot else [a, lat, p], axis=-1)
+    bad = ~np.isfinite(m).all(axis=(1, 2))
+    m[bad] = np.eye(3)
+    u, _, vt = np.linalg.svd(m)  # the nearest rotation (the points are rounded)
+    r = u @ vt
+    r[bad] = np.nan
+    return r
+
+
+@pytest.mark.parametrize("case", sorted(GAIT_CASES))
+def test_agrees_with_plug_in_gait_on_its_own_segment_frames(case: str) -> None:
+    if not (SHARED_DATA / GAIT_CASES[case]).is_file():
+        pytest.skip(f"the shared gait capture {GAIT_CASES[case]} is absent")
+    ref = load_case(case)
+    trial = ref.trial
+    positions = {n: trial.positions_m[:, trial.index(n)] for n in trial.names}
+    world = {"pelvis": _pig_rotation(positions, "PEL")}
+    for side in "lr":
+        for segment, code in (("thigh", "FE"), ("shank", "TI"), ("foot", "FO")):
+            world[f"{side}_{segment}"] = _pig_rotation(positions, side.upper() + code,
+                                                       foot=segment == "foot")
+    # PiG's pelvis angles are relative to the walking direction, one of the lab's horizontal
+    # axes: turn the lab so that the pelvis faces +X (the nearest quarter turn).
+    heading = np.arctan2(np.nanmedian(world["pelvis"][:, 1, 0]),
+                         np.nanmedian(world["pelvis"][:, 0, 0]))
+    lab = axis_rotation_matrix("z", -np.round(heading / (np.pi / 2)) * np.pi / 2)
+    seen = np.all([np.isfinite(r).all(axis=(1, 2)) for r in world.values()], axis=0)
+    angles = joint_angles_from_rotations_deg(
+        {k: np.where(seen[:, None, None], lab @ r, np.eye(3)) for k, r in world.items()},
+        trial.n_frames)
+    checks = [(f"{side.upper()}{word}Angles", [f"{side}_{joint}_{w}" for w in WORDS[joint]],
+               np.ones(3)) for side in "lr" for joint, word in (("hip", "Hip"), ("knee", "Knee"))]
+    names = ["pelvis_tilt", "pelvis_obliquity", "pelvis_rotation"]
+    checks += [("LPelvisAngles", names, np.ones(3)),
+               ("RPelvisAngles", names, np.array([1.0, -1.0, -1.0]))]  # the right side's reading
+    for label, columns, signs in checks:
+        stored = ref.angles_deg[label]
+        ok = seen & np.isfinite(stored).all(axis=1)
+        assert ok.sum() > 100, label
+        ours = np.stack([angles.column(c) for c in columns], axis=1) * signs
+        rms = np.sqrt(np.mean((ours[ok] - stored[ok]) ** 2, axis=0))
+        assert np.all(rms < PIG_AGREEMENT_RMS_DEG), f"{case} {label}: RMS {rms} deg"
