@@ -53,8 +53,9 @@ reading negates the obliquity/lateral flexion and the rotation.
 Checked against Plug-in Gait (tests/test_angles.py): its own segment frames of the shared gait
 captures give its stored hip, knee and pelvis angles (LHipAngles, RKneeAngles, LPelvisAngles,
 ...) to 0.1 deg RMS, both sides. The ankle follows ISB instead (rotation about the foot's
-vertical axis last): its dorsiflexion is within about 1 deg of Plug-in Gait's, its other two
-angles are not Plug-in Gait's (whose foot frame and offsets differ).
+vertical axis last): its dorsiflexion is 0.1-1.3 deg RMS from Plug-in Gait's on five of the six
+feet (11 deg on one), its other two angles are not Plug-in Gait's (whose foot frame and
+offsets differ).
 
 Segments are found by name (`pelvis`, `thorax`, `l_thigh`, `l_shank`, `l_foot`, `r_*`, as in
 `mocap.skeleton.human_template`); a joint whose segments a skeleton lacks gives NaN columns.
