@@ -93,6 +93,10 @@ class Result:
     seconds: float = 0.0
 
 
+# The built-in set the gait files are estimated with (the trial may lack some of its markers).
+GAIT_MARKER_SET = "plug_in_gait"
+
+
 def pig_lower_set(trial: mocap.MarkerTrial) -> mocap.MarkerSet:
     """The `PIG_LOWER` markers that the trial has and sees, as a marker set."""
     seen = np.asarray(trial.visible().any(axis=0), dtype=bool)
@@ -106,8 +110,7 @@ def _run(trial: mocap.MarkerTrial, marker_set: mocap.MarkerSet, result: Result
     t0 = time.perf_counter()
     try:
         out, report = estimate.run(
-            estimate.EstimateInputs(trial.select(marker_set.names), marker_set,
-                                    mocap.human_template()),
+            estimate.EstimateInputs(trial, marker_set, mocap.human_template()),
             estimate.EstimateConfig())
     except mocap.MarionetteError as exc:
         result.error = f"{type(exc).__name__}: {exc}"
@@ -146,7 +149,7 @@ def _knee(result: Result, ours: Mapping[str, np.ndarray],
 def gait_case(name: str) -> Result:
     ref: GaitReference = load_case(name)
     raw = ref.raw_trial()
-    marker_set = pig_lower_set(raw)
+    marker_set = mocap.load_marker_set(GAIT_MARKER_SET)
     result = Result(f"{name} ({ref.primary.name})", ref.path.name, raw.n_frames,
                     len(marker_set.names))
     ran = _run(raw, marker_set, result)

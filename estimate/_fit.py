@@ -36,6 +36,11 @@ _GOOD_FRAME_VISIBLE_FRACTION = 0.9
 # `_joint_centres.SEEN_STD_M`), per fitted frame, relative to one marker coordinate: there the
 # template decides, as in the initial guess, however the soft tissue happens to pull.
 WEAK_AXIS_WEIGHT = 1.0
+# Weight holding the landmark offsets of virtual markers (joint centres from anatomical rules,
+# which sit at their segment's origin by definition) at their start, per fitted frame: large
+# enough that they do not move (micrometres), small enough to keep the normal equations
+# well conditioned.
+FIXED_LANDMARK_WEIGHT = 1e6
 
 
 @dataclass(frozen=True)
@@ -112,7 +117,8 @@ class _Problem:
     def __init__(self, top: Topology, markers_m: np.ndarray, weights: np.ndarray,
                  theta0: np.ndarray, pose_ref: PoseState, *, huber_delta_m: float,
                  prior_weight: float, symmetry_weight: float,
-                 weak_axes: dict[int, np.ndarray] | None = None) -> None:
+                 weak_axes: dict[int, np.ndarray] | None = None,
+                 fixed_landmarks: tuple[int, ...] = ()) -> None:
         self.top = top
         self.markers = markers_m
         self.weights = weights
@@ -131,6 +137,9 @@ class _Problem:
             if j > 0 and axes.size:
                 sl = slice(top.offset_slot(j), top.offset_slot(j) + 3)
                 self.prior_h[sl, sl] += WEAK_AXIS_WEIGHT * n * axes.T @ axes
+        for m in fixed_landmarks:
+            sl = slice(top.landmark_slot(m), top.landmark_slot(m) + 3)
+            self.prior_h[sl, sl] += FIXED_LANDMARK_WEIGHT * n * np.eye(3)
 
     def _sym(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Symmetry residuals (K,) and their Jacobian (K, n_theta)."""
@@ -237,7 +246,8 @@ def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
                  theta0: np.ndarray, init: PoseState, frames: np.ndarray, *,
                  huber_delta_m: float, prior_weight: float, symmetry_weight: float,
                  max_iterations: int, rel_tolerance: float,
-                 weak_axes: dict[int, np.ndarray] | None = None) -> FitResult:
+                 weak_axes: dict[int, np.ndarray] | None = None,
+                 fixed_landmarks: tuple[int, ...] = ()) -> FitResult:
     """Levenberg-Marquardt over theta and the poses of `frames` (see the module docstring).
 
     Args:
@@ -248,10 +258,12 @@ def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
         frames: (N,) the fit frames' indices in the trial (kept in the result).
         weak_axes: per model segment, directions of its joint centre the motion did not pin
             down (unit rows in the parent frame); the template holds them.
+        fixed_landmarks: model markers whose landmark offsets stay where theta0 has them
+            (virtual markers: rule joint centres at their segment's origin).
     """
     prob = _Problem(top, markers_m, weights, theta0, init, huber_delta_m=huber_delta_m,
                     prior_weight=prior_weight, symmetry_weight=symmetry_weight,
-                    weak_axes=weak_axes)
+                    weak_axes=weak_axes, fixed_landmarks=fixed_landmarks)
     theta = theta0.copy()
     state = init.copy()
     ev = prob.evaluate(theta, state)

@@ -26,6 +26,7 @@ their XZ plane is the actor's mid-sagittal plane.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,6 +60,7 @@ FUNCTIONAL = "functional"
 FUNCTIONAL_AXIS_FROM_TEMPLATE = "functional, along one axis from the template"
 TEMPLATE = "template"
 SPLIT = "functional pair centre split at template proportions"
+ANATOMICAL = "anatomical"
 
 
 @dataclass(frozen=True)
@@ -66,8 +68,10 @@ class JointMethod:
     """How a joint's initial centre was found.
 
     Attributes:
-        method: FUNCTIONAL, FUNCTIONAL_AXIS_FROM_TEMPLATE, TEMPLATE or SPLIT.
-        technique: "score", "sphere", "root", or "none".
+        method: FUNCTIONAL, FUNCTIONAL_AXIS_FROM_TEMPLATE, TEMPLATE, SPLIT or ANATOMICAL
+            (placed by the marker set's `[joints]` rules, the fit then combining them with the
+            motion).
+        technique: "score", "sphere", "root", "rule" or "none".
         detail: a sentence for the report.
         weak_directions: directions of the centre the motion did not pin down better than
             the template prior (0-3).
@@ -85,7 +89,7 @@ class JointMethod:
 
     @property
     def fell_back(self) -> bool:
-        return self.method != FUNCTIONAL
+        return self.method not in (FUNCTIONAL, ANATOMICAL)
 
 
 @dataclass(frozen=True)
@@ -371,13 +375,14 @@ def _anchored(joint_rest: np.ndarray, markers_rest: np.ndarray, markers_actor: n
 
 # --- the walk down the tree -----------------------------------------------------------------------
 
-def overall_scale(top: Topology, template_landmarks_m: np.ndarray, markers_m: np.ndarray
-                  ) -> float:
+def overall_scale(top: Topology, template_landmarks_m: np.ndarray, markers_m: np.ndarray,
+                  markers: Sequence[int] | None = None) -> float:
     """Median ratio of the actor's marker distances to the template's, over marker pairs on one
     segment (1.0 when no segment has two markers)."""
     ratios = []
     for s in range(top.n_segments):
-        idx = [m for m in range(top.n_markers) if top.marker_segments[m] == s]
+        idx = [m for m in (range(top.n_markers) if markers is None else markers)
+               if top.marker_segments[m] == s]
         for i, a in enumerate(idx):
             for b in idx[i + 1:]:
                 d0 = float(np.linalg.norm(template_landmarks_m[a] - template_landmarks_m[b]))
@@ -389,7 +394,9 @@ def overall_scale(top: Topology, template_landmarks_m: np.ndarray, markers_m: np
 
 
 def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.ndarray,
-                  markers_m: np.ndarray, rate_hz: float) -> InitialGuess:
+                  markers_m: np.ndarray, rate_hz: float, *,
+                  rules: dict[int, tuple[np.ndarray, str]] | None = None,
+                  virtual: frozenset[int] = frozenset()) -> InitialGuess:
     """theta for `top` from the cleaned markers (model-marker order, NaN = missing).
 
     The steps: scale the template to the actor (`overall_scale`), frame the root, place each
@@ -402,10 +409,19 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
         template_landmarks_m: (M, 3) the template's landmark offsets of the model markers [m].
         markers_m: (T, M, 3) cleaned marker positions [m].
         rate_hz: frame rate [Hz] (how many frames make one independent error sample).
+        rules: per model segment, its joint centre from the marker set's `[joints]` rules:
+            (world positions per frame (T, 3) [m], NaN where none, a description). Such a
+            joint is placed there (in the ancestor's frame) instead of by the functional fit
+            or the template, and has no weak directions.
+        virtual: model markers that are not real markers (the rules' joint points): they are
+            left out of every cluster and fit here; their landmark offsets stay 0.
     """
     frames_per_sample = max(1.0, ERROR_CORRELATION_S * rate_hz)
-    k = overall_scale(top, template_landmarks_m, markers_m)
-    walk = _start_walk(top, template, template_landmarks_m * k, markers_m, frames_per_sample, k)
+    real = [m for m in range(top.n_markers) if m not in virtual]
+    k = overall_scale(top, template_landmarks_m, markers_m, real)
+    walk = _start_walk(top, template, template_landmarks_m * k, markers_m, frames_per_sample, k,
+                       virtual)
+    walk.rules = dict(rules or {})
     _frame_root(walk)
     done: set[int] = {0}
     for j in range(1, top.n_segments):
@@ -462,6 +478,7 @@ class _Walk:
     joint_world_of: dict[int, np.ndarray] = field(default_factory=dict)
     joint_ok_of: dict[int, np.ndarray] = field(default_factory=dict)
     hinge_notes: dict[str, str] = field(default_factory=dict)
+    rules: dict[int, tuple[np.ndarray, str]] = field(default_factory=dict)
 
     def framed_ancestor(self, j: int) -> int:
         """The nearest ancestor of segment j that has a frame (-1: none)."""
@@ -472,7 +489,8 @@ class _Walk:
 
 
 def _start_walk(top: Topology, template: Skeleton, tpl_lm: np.ndarray, markers_m: np.ndarray,
-                frames_per_sample: float, k: float) -> _Walk:
+                frames_per_sample: float, k: float, virtual: frozenset[int] = frozenset()
+                ) -> _Walk:
     """The walk's starting state: the template scaled by k, nothing placed yet."""
     tpl_off = np.array([template.segment(n).offset_m * k for n in top.segment_names])
     tpl_rest = np.zeros((top.n_segments, 3))  # the template's rest joints, scaled [m]
@@ -481,7 +499,8 @@ def _start_walk(top: Topology, template: Skeleton, tpl_lm: np.ndarray, markers_m
     tpl_rest_lm = tpl_rest[list(top.marker_segments)] + tpl_lm
     children = [[c for c in range(top.n_segments) if top.parents[c] == j]
                 for j in range(top.n_segments)]
-    seg_markers = [[m for m in range(top.n_markers) if top.marker_segments[m] == j]
+    seg_markers = [[m for m in range(top.n_markers)
+                    if top.marker_segments[m] == j and m not in virtual]
                    for j in range(top.n_segments)]
     hinge_axes = np.array([template.segment(top.segment_names[j]).axis
                            for j in range(top.n_segments) if top.kinds[j] == HINGE]
@@ -545,6 +564,8 @@ def _place_joint(w: _Walk, j: int) -> list[int]:
     parent_pos = w.joint_in[p][1] if p in w.joint_in else np.zeros(3)
     prior_eff = _centre_prior(w, j, a, parent_pos, span)
     fit = _fit_centre(w, chain, a, span, prior_eff)
+    if j in w.rules and len(chain) == 1 and a >= 0:
+        fit = _apply_rule(w, j, a, fit)
     _place_chain(w, chain, a, parent_pos, span, prior_eff, fit)
 
     owner_frame = fit.owner_frame
@@ -559,6 +580,38 @@ def _place_joint(w: _Walk, j: int) -> list[int]:
         w.frames[owner] = owner_frame
         w.joint_in[owner] = (owner, np.zeros(3))
     return chain
+
+
+def _apply_rule(w: _Walk, j: int, a: int, fit: _CentreFit) -> _CentreFit:
+    """Joint j placed at its `[joints]` rule centre (the median of its place in the framed
+    ancestor's frame), with no weak direction; the owner's frame and landmarks (from SCoRE)
+    are moved to the new centre. Unchanged when the rule and the frame never coincide."""
+    points, source = w.rules[j]
+    fa = w.frames[a]
+    ok = fa.ok & np.isfinite(points).all(axis=1)
+    if ok.sum() < 1:
+        return fit
+    centre_a = np.median(_to_frame(_Frame(fa.rot[ok], fa.origin[ok], fa.ok[ok]),
+                                   points[ok][:, None, :])[:, 0], axis=0)
+    owner_frame = fit.owner_frame
+    if owner_frame is not None:
+        ok_o = owner_frame.ok & np.isfinite(points).all(axis=1)
+        if ok_o.any():
+            local = np.median(np.einsum("tji,tj->ti", owner_frame.rot[ok_o],
+                                        points[ok_o] - owner_frame.origin[ok_o]), axis=0)
+            idx = w.seg_markers[j]
+            w.landmarks[idx] -= local
+            owner_frame = _Frame(owner_frame.rot, _from_frame(owner_frame, local),
+                                 owner_frame.ok)
+    w.weak_axes[j] = np.zeros((0, 3))
+    # The joint's world path is the rule's now (not the sphere fit's carrier), and a hinge
+    # keeps this centre rather than refitting it along its axis.
+    w.joint_world_of.pop(j, None)
+    w.joint_ok_of.pop(j, None)
+    method = JointMethod(ANATOMICAL, "rule",
+                         f"{source} (over {int(ok.sum())} frames); the fit weighs it against "
+                         "the motion by its uncertainty", 0, int(ok.sum()))
+    return _CentreFit(centre_a, method, owner_frame, None)
 
 
 def _centre_prior(w: _Walk, j: int, a: int, parent_pos: np.ndarray, span: np.ndarray

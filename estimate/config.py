@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
+from mocap._frozen import ReadOnlyDict
 from mocap.errors import ConfigError
+from mocap.markers import SUBJECT_LENGTHS, SUBJECT_MASSES
 
 __all__ = ["MARKERLESS_JOINTS", "EstimateConfig"]
 
@@ -52,6 +55,10 @@ class EstimateConfig:
             this [rad] (root position increments count alike, in metres), or when a step
             lowers the frame's cost by less than 0.1 %.
         seed: seed of the only random choice (the first frame of the fit-frame selection).
+        subject: subject measurements by their Vicon names, lengths in metres and the mass in
+            kilograms (`LKneeWidth = 0.102`, `LLegLength = 0.86`, `Bodymass = 77.6`; see
+            `mocap.markers.SUBJECT_LENGTHS`), for the marker set's `[joints]` rules. They
+            override those a C3D file carries in its PROCESSING group.
     """
 
     max_gap_s: float = 0.25
@@ -69,6 +76,7 @@ class EstimateConfig:
     ik_max_iterations: int = 20
     ik_step_tolerance_rad: float = 1e-6
     seed: int = 0
+    subject: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         def finite_positive(name: str) -> None:
@@ -110,3 +118,17 @@ class EstimateConfig:
                f"{self.markerless_joints!r}")
         _check(len(set(self.hinge_joints)) == len(self.hinge_joints),
                f"hinge_joints has duplicates: {list(self.hinge_joints)}")
+        _check(isinstance(self.subject, Mapping),
+               f"subject must be a table of measurements; got {self.subject!r}")
+        known = SUBJECT_LENGTHS + SUBJECT_MASSES
+        for name, value in self.subject.items():
+            _check(name in known, f"subject: unknown measurement {name!r}; known: "
+                                  f"{', '.join(known)}")
+            _check(isinstance(value, int | float) and not isinstance(value, bool)
+                   and math.isfinite(value) and value > 0,
+                   f"subject.{name} must be a number > 0 (metres, or kg for Bodymass); got "
+                   f"{value!r}")
+            _check(name in SUBJECT_MASSES or value < 3.0,
+                   f"subject.{name} = {value} looks like millimetres; give metres")
+        object.__setattr__(self, "subject",
+                           ReadOnlyDict({k: float(v) for k, v in self.subject.items()}))

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from estimate import _fit, _gaps, _ik, _joint_centres
+from estimate import _fit, _gaps, _ik, _joint_centres, _rules, _static
 from estimate._model import (
     HINGE,
     RELAY,
@@ -67,11 +67,15 @@ class EstimateInputs:
         marker_set: which segment each marker is on (its names must all be in the trial).
         template: a skeleton whose segment names, tree and rough proportions the actor's
             skeleton starts from (e.g. `mocap.human_template()`).
+        static: an optional standing trial of the same subject and marker layout: markers of
+            the set that only it has (medial condyles, malleoli) are carried into the motion
+            trial by their segment's cluster (`_static`) for the `[joints]` rules.
     """
 
     trial: MarkerTrial
     marker_set: MarkerSet
     template: Skeleton
+    static: MarkerTrial | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -217,7 +221,21 @@ def _check_inputs(inputs: EstimateInputs, config: EstimateConfig
     if not isinstance(config, EstimateConfig):
         raise EstimateError(f"estimate.run needs an EstimateConfig; got {type(config).__name__}")
     template = inputs.template
-    marker_set, trial = inputs.marker_set.fit_to_trial(inputs.trial)
+    static_names = inputs.static.names if inputs.static is not None else ()
+    if inputs.static is not None:
+        _static.check_layout(inputs.static, inputs.trial, inputs.marker_set)
+    marker_set, _ = inputs.marker_set.restricted_to(inputs.trial.names)
+    _, missing = inputs.marker_set.restricted_to((*inputs.trial.names, *static_names))
+    if missing:
+        where = inputs.trial.source or "the trial"
+        if inputs.static is not None:
+            where += f" and the static trial {inputs.static.source}"
+        log.warning("marker set %r names %d markers that %s lack(s) (%s): they are left out; "
+                    "their segments follow the template unless other markers frame them",
+                    marker_set.name, len(missing), where,
+                    ", ".join(missing[:10]) + (f" and {len(missing) - 10} more"
+                                                if len(missing) > 10 else ""))
+    trial = inputs.trial.select(marker_set.names)
     unknown = sorted({m.segment for m in marker_set.markers} - set(template.segment_names))
     if unknown:
         raise EstimateError(
@@ -342,6 +360,93 @@ def _assemble(template: Skeleton, top: Topology, theta: np.ndarray, scale: float
     return skeleton, factors, notes
 
 
+# --- anatomical joint centres ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _RuleCentres:
+    """The `[joints]` rules' centres, combined per joint.
+
+    Attributes:
+        centres: segment -> (world positions per frame (T, 3) [m], NaN where none; the
+            sources, for the report).
+        sigmas: segment -> the combined uncertainty per frame (T,) [m] (inf where none).
+        sources: segment -> [(source, sigma [m], detail)] of every rule that applied.
+        notes: rules that could not apply, and why.
+    """
+
+    centres: dict[str, tuple[np.ndarray, str]]
+    sigmas: dict[str, np.ndarray]
+    sources: dict[str, list[tuple[str, float, str]]]
+    notes: list[str]
+
+
+def _subject(trial: MarkerTrial, config: EstimateConfig) -> dict[str, float]:
+    """Subject measurements: the trial's (C3D PROCESSING), then the configuration's."""
+    found = trial.metadata.get("subject", {})
+    subject = {str(k): float(v) for k, v in found.items()} if isinstance(found, dict) or \
+        hasattr(found, "items") else {}
+    subject.update(config.subject)
+    return subject
+
+
+def _rule_markers(inputs: EstimateInputs, marker_set: MarkerSet, names: tuple[str, ...],
+                  cleaned: _gaps.Cleaned, config: EstimateConfig
+                  ) -> tuple[MarkerSet, tuple[str, ...], np.ndarray, list[str]]:
+    """What the `[joints]` rules read: the cleaned markers plus, with a static trial, the
+    set's static-only markers carried into the motion trial (`_static.carry`).
+
+    Returns (the marker set restricted to those markers, their names, positions (T, K, 3) [m],
+    notes on markers that could not be carried).
+    """
+    if inputs.static is None:
+        return marker_set, names, cleaned.positions_m, []
+    static_clean, _ = _preprocess(inputs.static, config)
+    static = MarkerTrial(inputs.static.names, static_clean.positions_m, inputs.static.rate_hz,
+                         inputs.static.source)
+    full_set, _ = inputs.marker_set.restricted_to((*names, *static.names))
+    carried = _static.carry(static, cleaned.positions_m, names, full_set)
+    log.info("static trial %s: carried %s into the motion trial", static.source,
+             ", ".join(f"{m} (by {'/'.join(c)})" for m, c in carried.clusters.items()) or "none")
+    rule_set, _ = full_set.restricted_to((*names, *carried.clusters))
+    kept = [i for i, n in enumerate(carried.names) if n in carried.clusters]
+    positions = np.concatenate([cleaned.positions_m, carried.positions_m[:, kept]], axis=1)
+    return (rule_set, (*names, *(carried.names[i] for i in kept)), positions,
+            list(carried.notes))
+
+
+def _joint_rules(marker_set: MarkerSet, names: tuple[str, ...], positions_m: np.ndarray,
+                 template: Skeleton, subject: dict[str, float]) -> _RuleCentres:
+    """Evaluate the marker set's `[joints]` rules on the cleaned markers (`_rules`)."""
+    points, notes = _rules.evaluate(marker_set, names, positions_m, template, subject)
+    n = positions_m.shape[0]
+    centres: dict[str, tuple[np.ndarray, str]] = {}
+    sigmas: dict[str, np.ndarray] = {}
+    sources: dict[str, list[tuple[str, float, str]]] = {}
+    for seg, rule_points in points.items():
+        mean, sigma = _rules.combined(rule_points, n)
+        label = " + ".join(p.source for p in rule_points)
+        centres[seg] = (mean, label)
+        sigmas[seg] = sigma
+        sources[seg] = [(p.source, p.sigma_m, p.detail) for p in rule_points]
+    return _RuleCentres(centres, sigmas, sources, notes)
+
+
+def _with_rule_points(top: Topology, markers: np.ndarray, weights: np.ndarray,
+                      rules: _RuleCentres) -> tuple[np.ndarray, np.ndarray]:
+    """The rules' joint centres appended as virtual markers (at their segment's origin, in
+    `top`'s order after the real ones), each weighted against a real marker by the inverse
+    ratio of the variances: (ASSUMED_MARKER_ERROR_M / sigma)^2."""
+    if not rules.centres:
+        return markers, weights
+    pts = np.stack([rules.centres[seg][0] for seg in rules.centres], axis=1)
+    sig = np.stack([rules.sigmas[seg] for seg in rules.centres], axis=1)
+    ok = np.isfinite(pts).all(axis=2) & np.isfinite(sig)
+    w = np.where(ok, (_joint_centres.ASSUMED_MARKER_ERROR_M / np.where(ok, sig, 1.0)) ** 2, 0.0)
+    assert top.n_markers == markers.shape[1] + pts.shape[1]
+    return (np.concatenate([markers, np.where(ok[..., None], pts, np.nan)], axis=1),
+            np.concatenate([weights, w], axis=1))
+
+
 # --- report helpers -------------------------------------------------------------------------------
 
 def _residuals(landmarks_m: np.ndarray, observed_m: np.ndarray, names: tuple[str, ...]
@@ -369,8 +474,8 @@ def _residuals(landmarks_m: np.ndarray, observed_m: np.ndarray, names: tuple[str
 
 
 def fit_on_frames(top: Topology, guess: Any, start: Any, markers: np.ndarray,
-                  weights: np.ndarray, frames: np.ndarray, config: EstimateConfig
-                  ) -> tuple[Any, Any]:
+                  weights: np.ndarray, frames: np.ndarray, config: EstimateConfig,
+                  virtual: tuple[int, ...] = ()) -> tuple[Any, Any]:
     """The skeleton fit on the chosen frames: warm-started poses, then the joint LM fit.
 
     Returns (warm-start result, fit result); shared by `run` and bench/estimate.py so the
@@ -387,7 +492,8 @@ def fit_on_frames(top: Topology, guess: Any, start: Any, markers: np.ndarray,
                             symmetry_weight=config.symmetry_weight,
                             weak_axes=guess.weak_axes,
                             max_iterations=config.fit_max_iterations,
-                            rel_tolerance=config.fit_rel_tolerance)
+                            rel_tolerance=config.fit_rel_tolerance,
+                            fixed_landmarks=virtual)
     return warm, fit
 
 
@@ -425,15 +531,29 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     cleaned, observed = _preprocess(trial, config)
     timings["preprocess"] = time.perf_counter() - t0
     model_names, never = _seen_markers(template, marker_set, trial, cleaned)
-    top = _topology(template, marker_set, model_names, config)
+    rule_set, rule_names, rule_positions, carried_notes = _rule_markers(
+        inputs, marker_set, names, cleaned, config)
+    rules = _joint_rules(rule_set, rule_names, rule_positions, template,
+                         _subject(trial, config))
+    top = _topology(template, marker_set, model_names, config, rules)
     markers, weights = _model_markers(marker_set, trial, cleaned, model_names, config)
+    markers, weights = _with_rule_points(top, markers, weights, rules)
+    virtual = tuple(range(len(model_names), top.n_markers))
     tpl_landmarks, notes = _template_landmarks(template, marker_set)
+    lacking = [n for n in inputs.marker_set.names if n not in rule_names]
+    if lacking:
+        notes.append(f"markers of the set not in the trial (left out): {lacking}")
+    notes.extend(carried_notes)
+    notes.extend(rules.notes)
 
     # 2. Initial guess.
     t0 = time.perf_counter()
-    guess = _joint_centres.initial_guess(top, template,
-                                         np.array([tpl_landmarks[n] for n in model_names]),
-                                         markers, trial.rate_hz)
+    tpl_model = np.array([tpl_landmarks[n] for n in model_names] + [np.zeros(3)] * len(virtual))
+    guess = _joint_centres.initial_guess(
+        top, template, tpl_model.reshape(-1, 3), markers, trial.rate_hz,
+        rules={top.segment_names.index(seg): (pts, src) for seg, (pts, src) in
+               rules.centres.items()},
+        virtual=frozenset(virtual))
     start = _ik.chain_init(top, guess.theta, markers, weights)
     timings["initial_guess"] = time.perf_counter() - t0
 
@@ -442,14 +562,17 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     frames = _fit.select_frames(top, start, weights, config.n_fit_frames, config.seed)
     timings["frame_selection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    warm, fit = fit_on_frames(top, guess, start, markers, weights, frames, config)
+    warm, fit = fit_on_frames(top, guess, start, markers, weights, frames, config, virtual)
     timings["fit"] = time.perf_counter() - t0
     log.info("skeleton fit on %d frames: %s after %d iterations, cost %.4g -> %.4g m^2",
              frames.size, fit.status.value, fit.iterations, fit.cost_initial, fit.cost_final)
 
     # 4. Pass one on every frame.
     t0 = time.perf_counter()
-    ik, _ = _ik.solve_trial(top, fit.theta, markers, weights,
+    # Pass one follows the markers alone: the rules' joint points only shaped the skeleton.
+    pass_weights = weights.copy()
+    pass_weights[:, list(virtual)] = 0.0
+    ik, _ = _ik.solve_trial(top, fit.theta, markers, pass_weights,
                             huber_delta_m=config.huber_delta_m,
                             max_iterations=config.ik_max_iterations,
                             step_tolerance=config.ik_step_tolerance_rad)
@@ -515,7 +638,7 @@ def _seen_markers(template: Skeleton, marker_set: MarkerSet, trial: MarkerTrial,
 
 
 def _topology(template: Skeleton, marker_set: MarkerSet, model_names: tuple[str, ...],
-              config: EstimateConfig) -> Topology:
+              config: EstimateConfig, rules: _RuleCentres | None = None) -> Topology:
     """The model: the template's segments that carry seen markers, hinges where asked.
 
     Raises:
@@ -528,7 +651,9 @@ def _topology(template: Skeleton, marker_set: MarkerSet, model_names: tuple[str,
         if h not in below and not any(_descends(template, s, h) for s in below):
             raise EstimateError(f"hinge_joints names {h!r}, which carries no seen marker on or "
                                 "below it; a hinge axis needs markers")
-    top = build_topology(template, model_names, [s.segment for s in model_specs],
+    rule_segments = list(rules.centres) if rules is not None else []
+    top = build_topology(template, (*model_names, *(f"@{seg}" for seg in rule_segments)),
+                         [s.segment for s in model_specs] + rule_segments,
                          config.hinge_joints,
                          RELAY if config.markerless_joints == "free" else TIED)
     for h in config.hinge_joints:

@@ -16,6 +16,10 @@ from mocap._frozen import frozen_mapping, readonly_array
 from mocap.errors import MarkerSetError, TrialError, format_choices
 
 __all__ = [
+    "JOINT_REGRESSIONS",
+    "SUBJECT_LENGTHS",
+    "SUBJECT_MASSES",
+    "JointRule",
     "MarkerSet",
     "MarkerSpec",
     "MarkerTrial",
@@ -144,21 +148,235 @@ class MarkerSpec:
         object.__setattr__(self, "weight", float(self.weight))
 
 
+# Subject measurements (Vicon Nexus names) that `[joints]` rules read: lengths [m] and masses
+# [kg]. C3D files written by Nexus carry them in the PROCESSING group (in millimetres there).
+SUBJECT_LENGTHS = tuple(
+    f"{side}{name}" for name in ("LegLength", "AsisTrocanterDistance", "KneeWidth",
+                                 "AnkleWidth", "ShoulderOffset", "ElbowWidth", "WristWidth",
+                                 "HandThickness")
+    for side in ("L", "R")) + ("InterAsisDistance", "Height", "MarkerDiameter")
+SUBJECT_MASSES = ("Bodymass",)
+
+# Published regressions a `[joints]` entry can name, with the pelvis markers they read.
+JOINT_REGRESSIONS = ("hara2016", "harrington2007", "davis1991")
+# Directions an `offset` rule can take, in the rest-aligned frame of the marker's segment
+# (x forward, y left, z up); medial and lateral depend on the side of the joint's segment.
+OFFSET_DIRECTIONS = ("medial", "lateral", "anterior", "posterior", "up", "down")
+_PELVIS_ROLES = ("lasi", "rasi", "lpsi", "rpsi", "sacr")
+_DEFAULT_PELVIS = {"lasi": "LASI", "rasi": "RASI", "lpsi": "LPSI", "rpsi": "RPSI",
+                   "sacr": "SACR"}
+_RULE_KINDS = ("midpoint", "chord", "offset", "regression")
+_RULE_KEYS = {
+    "midpoint": {"midpoint", "sigma_m"},
+    "chord": {"chord", "plane", "width", "distance_m", "fraction", "plus_m", "sigma_m"},
+    "offset": {"offset", "toward", "width", "distance_m", "fraction", "plus_m", "sigma_m"},
+    "regression": {"regression", "pelvis", "sigma_m"},
+}
+# Default uncertainty [m] of each kind of source (one standard deviation of the centre):
+# the midpoint of two palpated landmarks and a measured width are a few millimetres; the hip
+# regressions are validated to 1-2 cm against imaging (Harrington et al. 2007, Hara et al.
+# 2016; Davis' is the weakest of the three).
+DEFAULT_RULE_SIGMA_M = {"midpoint": 0.006, "chord": 0.008, "offset": 0.008,
+                        "hara2016": 0.013, "harrington2007": 0.015, "davis1991": 0.020}
+
+
+@dataclass(frozen=True)
+class JointRule:
+    """One anatomical source for a joint centre, from a marker set's `[joints]` table.
+
+    The entry is keyed by the segment whose (proximal) joint it places: `l_shank` is the
+    left knee, `l_foot` the left ankle, `l_thigh` the left hip.
+
+    Attributes:
+        segment: the segment whose joint the rule places.
+        kind: "midpoint" (of two markers), "chord" (Plug-in Gait's chord: at `distance` from
+            a marker, in the plane of the marker, a wand marker and the parent joint's centre,
+            at a right angle to the parent joint), "offset" (a marker moved by a distance
+            along a direction of its segment's rest-aligned frame) or "regression" (a
+            published hip regression from the pelvis markers).
+        markers: the markers it reads: midpoint (a, b); chord (marker, wand); offset (marker,);
+            regression: the pelvis markers in the order lasi, rasi, lpsi, rpsi, sacr ("" when
+            not named).
+        regression: for a regression, its name (`JOINT_REGRESSIONS`).
+        toward: for an offset, the direction (`OFFSET_DIRECTIONS`).
+        width: the subject measurement giving the distance (e.g. "KneeWidth": the side's
+            `LKneeWidth`/`RKneeWidth`, or the name as given), or "" when `distance_m` is.
+        distance_m: a fixed distance [m] (None when from `width`).
+        fraction: distance = fraction * width + plus_m [-].
+        plus_m: added to the distance [m] (e.g. the marker radius, the centre of a marker
+            being that far off the skin).
+        sigma_m: the uncertainty of the centre it gives [m].
+    """
+
+    segment: str
+    kind: str
+    markers: tuple[str, ...]
+    regression: str = ""
+    toward: str = ""
+    width: str = ""
+    distance_m: float | None = None
+    fraction: float = 0.5
+    plus_m: float = 0.0
+    sigma_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        where = f"[joints] {self.segment}"
+        if self.kind not in _RULE_KINDS:
+            raise MarkerSetError(f"{where}: unknown rule kind {self.kind!r}; valid: "
+                                 f"{format_choices(_RULE_KINDS)}")
+        for name in ("fraction", "plus_m", "sigma_m"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not np.isfinite(value):
+                raise MarkerSetError(f"{where}: {name} must be a finite number; got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.sigma_m <= 0:
+            raise MarkerSetError(f"{where}: sigma_m must be > 0 [m]; got {self.sigma_m}")
+        if self.distance_m is not None:
+            if not isinstance(self.distance_m, int | float) or not np.isfinite(self.distance_m) \
+                    or self.distance_m < 0:
+                raise MarkerSetError(f"{where}: distance_m must be a number >= 0 [m]; got "
+                                     f"{self.distance_m!r}")
+            object.__setattr__(self, "distance_m", float(self.distance_m))
+        if self.kind in ("chord", "offset") and (self.distance_m is None) == (not self.width):
+            raise MarkerSetError(f"{where}: a {self.kind} rule needs exactly one of width (a "
+                                 "subject measurement, e.g. \"KneeWidth\") or distance_m")
+        if self.kind == "offset" and self.toward not in OFFSET_DIRECTIONS:
+            raise MarkerSetError(f"{where}: toward must be one of "
+                                 f"{format_choices(OFFSET_DIRECTIONS)}; got {self.toward!r}")
+        if self.kind == "regression" and self.regression not in JOINT_REGRESSIONS:
+            raise MarkerSetError(f"{where}: unknown regression {self.regression!r}; valid: "
+                                 f"{format_choices(JOINT_REGRESSIONS)}")
+
+    @property
+    def source(self) -> str:
+        """A short name of the source for reports ("midpoint LKNE LKNM", "hara2016", ...)."""
+        if self.kind == "regression":
+            return self.regression
+        return f"{self.kind} {' '.join(m for m in self.markers if m)}"
+
+    def measurement_names(self) -> tuple[str, ...]:
+        """Subject measurements the rule may read, most specific first (side-prefixed name,
+        then the name as given); regressions read the leg length and pelvis widths."""
+        side = self.segment[:2]
+        prefix = {"l_": "L", "r_": "R"}.get(side, "")
+        if self.kind == "regression":
+            return tuple(n for n in (f"{prefix}LegLength", "LegLength", "InterAsisDistance",
+                                     f"{prefix}AsisTrocanterDistance") if n)
+        if not self.width:
+            return ()
+        return tuple(dict.fromkeys(n for n in (prefix + self.width, self.width) if n))
+
+
+def _rule_from_dict(segment: str, value: Mapping[str, Any], where: str) -> JointRule:
+    kinds = [k for k in _RULE_KINDS if k in value]
+    if len(kinds) != 1:
+        raise MarkerSetError(
+            f"{where}: [joints] {segment} needs exactly one of {format_choices(_RULE_KINDS)} "
+            f"(e.g. {segment} = {{ midpoint = [\"A\", \"B\"] }}); got keys {sorted(value)}")
+    kind = kinds[0]
+    bad = sorted(set(value) - _RULE_KEYS[kind])
+    if bad:
+        raise MarkerSetError(f"{where}: [joints] {segment}: unknown keys {bad} for a {kind} "
+                             f"rule; valid: {sorted(_RULE_KEYS[kind])}")
+    sigma = value.get("sigma_m")
+    common: dict[str, Any] = {}
+    for key in ("distance_m", "fraction", "plus_m"):
+        if key in value:
+            common[key] = value[key]
+    if "width" in value:
+        if not isinstance(value["width"], str) or not value["width"]:
+            raise MarkerSetError(f"{where}: [joints] {segment}: width must name a subject "
+                                 f"measurement (e.g. \"KneeWidth\"); got {value['width']!r}")
+        common["width"] = value["width"]
+    if kind == "midpoint":
+        pair = value["midpoint"]
+        if not isinstance(pair, list | tuple) or len(pair) != 2 or \
+                not all(isinstance(m, str) and m for m in pair) or pair[0] == pair[1]:
+            raise MarkerSetError(f"{where}: [joints] {segment}: midpoint takes two marker "
+                                 f"names; got {pair!r}")
+        markers: tuple[str, ...] = (pair[0], pair[1])
+        default_sigma = DEFAULT_RULE_SIGMA_M["midpoint"]
+    elif kind == "chord":
+        marker, wand = value["chord"], value.get("plane")
+        if not isinstance(marker, str) or not isinstance(wand, str) or not marker or not wand:
+            raise MarkerSetError(f"{where}: [joints] {segment}: a chord rule takes chord = "
+                                 "MARKER and plane = WAND_MARKER (two marker names)")
+        markers = (marker, wand)
+        default_sigma = DEFAULT_RULE_SIGMA_M["chord"]
+    elif kind == "offset":
+        marker = value["offset"]
+        if not isinstance(marker, str) or not marker:
+            raise MarkerSetError(f"{where}: [joints] {segment}: offset takes a marker name")
+        markers = (marker,)
+        common["toward"] = value.get("toward", "")
+        default_sigma = DEFAULT_RULE_SIGMA_M["offset"]
+    else:
+        name = value["regression"]
+        roles = dict(_DEFAULT_PELVIS)
+        given = value.get("pelvis", {})
+        if not isinstance(given, Mapping) or sorted(set(given) - set(_PELVIS_ROLES)):
+            raise MarkerSetError(f"{where}: [joints] {segment}: pelvis maps roles "
+                                 f"{list(_PELVIS_ROLES)} to marker names; got {given!r}")
+        roles.update({k: str(v) for k, v in given.items()})
+        markers = tuple(roles[r] for r in _PELVIS_ROLES)
+        common["regression"] = str(name)
+        default_sigma = DEFAULT_RULE_SIGMA_M.get(str(name), 0.02)
+    return JointRule(segment, kind, markers,
+                     sigma_m=default_sigma if sigma is None else sigma, **common)
+
+
+def _rules_from_table(table: Any, where: str) -> tuple[JointRule, ...]:
+    if not isinstance(table, Mapping):
+        raise MarkerSetError(f"{where}: [joints] must be a table keyed by segment")
+    rules = []
+    for segment, value in table.items():
+        entries = value if isinstance(value, list) else [value]
+        for entry in entries:
+            if not isinstance(entry, Mapping):
+                raise MarkerSetError(
+                    f"{where}: [joints] {segment} must be a table (or a list of tables), e.g. "
+                    f"{segment} = {{ midpoint = [\"A\", \"B\"] }}; got {entry!r}")
+            rules.append(_rule_from_dict(str(segment), entry, where))
+    return tuple(rules)
+
+
 @dataclass(frozen=True)
 class MarkerSet:
-    """Which segment each marker of a capture protocol is stuck to."""
+    """Which segment each marker of a capture protocol is stuck to, and the anatomical rules
+    that place joint centres from them.
+
+    Attributes:
+        name: the set's name.
+        markers: one spec per marker.
+        joints: rules from the `[joints]` table (several may place one joint: they are
+            combined by their uncertainty); every marker they read is one of `markers`.
+    """
 
     name: str
     markers: tuple[MarkerSpec, ...]
+    joints: tuple[JointRule, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "markers", tuple(self.markers))
+        object.__setattr__(self, "joints", tuple(self.joints))
         names = [m.name for m in self.markers]
         if len(set(names)) != len(names):
             dupes = sorted({n for n in names if names.count(n) > 1})
             raise MarkerSetError(f"marker set {self.name!r}: duplicate markers {dupes}")
         if not self.markers:
             raise MarkerSetError(f"marker set {self.name!r} has no markers")
+        known = set(names)
+        for rule in self.joints:
+            unknown = [m for m in rule.markers if m and m not in known]
+            # A regression's pelvis roles have defaults; only the ones the set has count.
+            if unknown and rule.kind != "regression":
+                raise MarkerSetError(
+                    f"marker set {self.name!r}: [joints] {rule.segment} reads markers "
+                    f"{unknown} that its [markers] table does not list")
+
+    def rules_for(self, segment: str) -> tuple[JointRule, ...]:
+        """The `[joints]` rules that place `segment`'s joint."""
+        return tuple(r for r in self.joints if r.segment == segment)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -194,12 +412,37 @@ class MarkerSet:
                      ", ".join(ignored))
         return self, trial.select(self.names)
 
+    def restricted_to(self, available: Sequence[str]) -> tuple[MarkerSet, tuple[str, ...]]:
+        """This set with only the markers in `available` (and the `[joints]` rules that can
+        still apply: those whose markers all remain; a regression's pelvis roles may be
+        partly absent), and the names it lost.
+
+        Raises:
+            MarkerSetError: none of the set's markers is available.
+        """
+        have = set(available)
+        kept = tuple(m for m in self.markers if m.name in have)
+        lost = tuple(m.name for m in self.markers if m.name not in have)
+        if not kept:
+            raise MarkerSetError(
+                f"marker set {self.name!r} names none of the markers available "
+                f"({_few(available)}); its markers: {_few(self.names)}")
+        names = {m.name for m in kept}
+        rules = tuple(r for r in self.joints
+                      if r.kind == "regression" or all(m in names for m in r.markers if m))
+        return MarkerSet(self.name, kept, rules), lost
+
     @classmethod
     def from_toml(cls, path: str | Path, name: str | None = None) -> MarkerSet:
         """Read a marker set file.
 
         Form: a `[markers]` table whose entries are `LFHD = "head"` or
-        `RKNE = { segment = "r_thigh", weight = 2.0, offset_m = [0.0, -0.05, 0.0] }`.
+        `RKNE = { segment = "r_thigh", weight = 2.0, offset_m = [0.0, -0.05, 0.0] }`, and an
+        optional `[joints]` table keyed by the segment whose joint an entry places:
+        `l_shank = { midpoint = ["LKNE", "LKNM"] }`,
+        `l_shank = { chord = "LKNE", plane = "LTHI", width = "KneeWidth", plus_m = 0.007 }`,
+        `l_upperarm = { offset = "LSHO", toward = "down", width = "ShoulderOffset" }`,
+        `l_thigh = { regression = "hara2016" }` (or a list of such tables); see `JointRule`.
         """
         path = Path(path)
         try:
@@ -215,9 +458,10 @@ class MarkerSet:
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any], name: str, source: str = "") -> MarkerSet:
         where = source or f"marker set {name!r}"
-        unknown = sorted(set(doc) - {"markers", "name"})
+        unknown = sorted(set(doc) - {"markers", "name", "joints"})
         if unknown:
-            raise MarkerSetError(f"{where}: unknown tables {unknown}; valid: ['markers', 'name']")
+            raise MarkerSetError(f"{where}: unknown tables {unknown}; valid: ['joints', "
+                                 "'markers', 'name']")
         table = doc.get("markers")
         if not isinstance(table, Mapping) or not table:
             raise MarkerSetError(f"{where}: needs a non-empty [markers] table")
@@ -237,7 +481,15 @@ class MarkerSet:
                 raise MarkerSetError(
                     f"{where}: marker {marker!r} must be a segment name or a table; "
                     f"got {value!r}")
-        return cls(str(doc.get("name", name)), tuple(specs))
+        rules = _rules_from_table(doc.get("joints", {}), where)
+        return cls(str(doc.get("name", name)), tuple(specs), rules)
+
+
+def _few(names: Sequence[str], most: int = 10) -> str:
+    """At most `most` names, then how many more."""
+    names = list(names)
+    shown = ", ".join(names[:most])
+    return shown + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
 def builtin_marker_set_names() -> tuple[str, ...]:

@@ -196,11 +196,24 @@ def test_outputs_round_trip_and_report_is_json(planted: SyntheticCase, solved) -
 
 # --- bad input ------------------------------------------------------------------------------
 
-def test_marker_set_names_missing_from_the_trial_are_listed(planted: SyntheticCase) -> None:
-    trial = planted.trial.select([n for n in planted.trial.names if n not in ("LKNE", "RFIN")])
-    with pytest.raises(mocap.MarkerSetError, match="LKNE.*RFIN|RFIN.*LKNE") as info:
+def test_marker_set_names_missing_from_the_trial_are_a_warning(
+        planted: SyntheticCase, caplog: pytest.LogCaptureFixture) -> None:
+    # Markers of the set that the trial lacks are left out (a lower-body capture with a
+    # full-body set): a warning names them, the report keeps them, the rest is estimated.
+    short = planted.trial.frames(0, 300)
+    trial = short.select([n for n in short.names if n not in ("LKNE", "RFIN")])
+    with caplog.at_level("WARNING", logger="estimate.stage"):
+        out, report = _run(planted, estimate.EstimateConfig(n_fit_frames=100), trial=trial)
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert "LKNE" in warned and "RFIN" in warned
+    assert any("LKNE" in line and "RFIN" in line for line in report.to_dict()["fell_back"])
+    assert "LKNE" not in out.marker_names and "LSHN" in out.marker_names
+
+
+def test_a_marker_set_the_trial_has_none_of_is_an_error(planted: SyntheticCase) -> None:
+    trial = mocap.MarkerTrial(("X1", "X2"), np.zeros((60, 2, 3)), 120.0, "other layout")
+    with pytest.raises(mocap.MarkerSetError, match="none of the markers.*X1"):
         _run(planted, trial=trial)
-    assert "LSHN" in str(info.value)  # and it says what the trial has
 
 
 def test_a_segment_never_seen_falls_back_and_says_so(planted: SyntheticCase) -> None:

@@ -33,7 +33,10 @@ Metadata of a read trial: `units_in_file`, `units_used`, `up_axis_in_file`,
 `up_axis_detected` (False only when `up=` was given), `up_axis_source`, `first_frame` (the
 header's first frame number, 1-based as stored), `reader` ("ezc3d" or "c3d"), `processor`
 ("intel", "dec" or "mips"), `analog_rate_hz` (when the file has analog channels),
-`non_marker_points_dropped` and the label counts of `assemble_trial`
+`non_marker_points_dropped`, `subject` (the subject measurements of Vicon's PROCESSING group
+that a model reads: leg lengths, knee/ankle/elbow/wrist widths, shoulder offsets, inter-ASIS
+distance, height [m] and body mass [kg], when the file has them) and the label counts of
+`assemble_trial`
 (`unlabelled_dropped`, ...).
 """
 
@@ -58,7 +61,7 @@ from mocap.io._trial_rules import (
     check_up_argument,
     parse_length_unit,
 )
-from mocap.markers import MarkerTrial
+from mocap.markers import SUBJECT_LENGTHS, SUBJECT_MASSES, MarkerTrial
 
 __all__ = ["read_c3d", "write_c3d"]
 
@@ -70,6 +73,11 @@ C3D_KEY = 0x50
 _PROCESSORS = {84: "intel", 85: "dec", 86: "mips"}
 _TYPE_BYTES = {-1: 1, 1: 1, 2: 2, 4: 4}
 _NON_MARKER_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
+# Subject measurements that Vicon Nexus stores in the PROCESSING group (millimetres, the mass
+# in kilograms), read into metadata["subject"] in metres. Only these inputs of a model are
+# read, never its results (joint centres, angles, calibrated offsets stored beside them).
+SUBJECT_LENGTHS_MM = SUBJECT_LENGTHS
+SUBJECT_MASSES_KG = SUBJECT_MASSES
 _MAX_DIMS = 7  # the C3D limit on a parameter's dimensions
 
 
@@ -484,11 +492,25 @@ def read_c3d(path: str | Path, *, units: str | None = None, up: str | None = Non
     analog_rate = layout.numbers("ANALOG:RATE")
     if analog_used.size and analog_used[0] > 0 and analog_rate.size and analog_rate[0] > 0:
         meta["analog_rate_hz"] = float(analog_rate[0])
+    subject = _subject_measurements(layout)
+    if subject:
+        meta["subject"] = subject
     return assemble_trial(
         path, [labels[i] for i in keep], xyz[:, keep], rate_hz,
         file_units=stated[0] if stated else None, units=units, up=up,
         up_in_file=tag if tag in UP_AXES else None,
         up_hint=screen if screen in UP_AXES else None, metadata=meta)
+
+
+def _subject_measurements(layout: _Layout) -> dict[str, float]:
+    """The PROCESSING group's subject measurements [m, kg]; zeros (Nexus' "not set") left out."""
+    out: dict[str, float] = {}
+    for name in SUBJECT_LENGTHS_MM + SUBJECT_MASSES_KG:
+        values = layout.numbers(f"PROCESSING:{name.upper()}")
+        if values.size and np.isfinite(values[0]) and values[0] > 0:
+            scale = 1.0 if name in SUBJECT_MASSES_KG else 1e-3
+            out[name] = float(values[0]) * scale
+    return out
 
 
 # --- writing ----------------------------------------------------------------------------------
