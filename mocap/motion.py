@@ -8,6 +8,7 @@ import numpy as np
 
 from mocap._frozen import readonly_array
 from mocap.errors import MotionError, format_choices
+from mocap.rigid import quat_hinge_angle_rad
 from mocap.skeleton import JointType, Skeleton
 from mocap.units import quat_identity, quat_normalize, quat_to_matrix
 
@@ -150,8 +151,7 @@ def hinge_angles_rad(skeleton: Skeleton, motion: Motion) -> dict[str, np.ndarray
     out: dict[str, np.ndarray] = {}
     for j, seg in enumerate(skeleton.segments):
         if seg.joint is JointType.HINGE:
-            q = motion.joint_rotations[:, j]
-            out[seg.name] = 2.0 * np.arctan2(q[:, 1:] @ seg.axis, q[:, 0])
+            out[seg.name] = quat_hinge_angle_rad(motion.joint_rotations[:, j], seg.axis)
     return out
 
 

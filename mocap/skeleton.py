@@ -251,6 +251,15 @@ class Skeleton:
         self.index(segment_name)
         return tuple(s.name for s in self.segments if s.parent == segment_name)
 
+    def subtree_names(self, segment_name: str) -> tuple[str, ...]:
+        """The segment and all its descendants, in the skeleton's order."""
+        inside = {segment_name}
+        self.index(segment_name)
+        for s in self.segments:
+            if s.parent in inside:
+                inside.add(s.name)
+        return tuple(s.name for s in self.segments if s.name in inside)
+
     # --- geometry -----------------------------------------------------------------------
     def offsets_m(self) -> np.ndarray:
         """(J, 3) rest offsets of each joint in its parent frame [m] (root: rest position)."""
@@ -274,15 +283,33 @@ class Skeleton:
         return np.array([joints[self.index(lm.segment)] + lm.offset_m
                          for lm in self.landmarks]).reshape(-1, 3)
 
+    def rest_bottoms_m(self) -> np.ndarray:
+        """(J,) height of the lowest point of each segment's capsule in the rest pose [m]."""
+        joints = self.rest_positions_m()
+        return np.array([(joints[j] + s.capsule_ends_m)[:, 2].min() - s.radius_m
+                         for j, s in enumerate(self.segments)]).reshape(-1)
+
+    def sole_height_m(self, segments: Iterable[str] | None = None) -> float:
+        """Rest height of the lowest capsule point of the named segments (all by default) [m]:
+        where the soles are when the skeleton stands in its rest pose.
+
+        Raises:
+            SkeletonError: a name is not a segment, or `segments` is empty.
+        """
+        bottoms = self.rest_bottoms_m()
+        if segments is None:
+            return float(bottoms.min())
+        picked = [self.index(name) for name in segments]
+        if not picked:
+            raise SkeletonError(f"skeleton {self.name!r}: sole_height_m of no segments")
+        return float(bottoms[picked].min())
+
     def height_m(self) -> float:
         """Rest-pose standing height: top of the highest capsule minus bottom of the lowest [m]."""
         joints = self.rest_positions_m()
-        zs_top, zs_bottom = [], []
-        for j, seg in enumerate(self.segments):
-            ends = joints[j] + seg.capsule_ends_m
-            zs_top.append(ends[:, 2].max() + seg.radius_m)
-            zs_bottom.append(ends[:, 2].min() - seg.radius_m)
-        return float(max(zs_top) - min(zs_bottom))
+        top = max((joints[j] + s.capsule_ends_m)[:, 2].max() + s.radius_m
+                  for j, s in enumerate(self.segments))
+        return float(top - self.sole_height_m())
 
     def total_mass_kg(self) -> float | None:
         masses = [s.mass_kg for s in self.segments if s.mass_kg is not None]

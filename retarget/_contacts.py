@@ -1,15 +1,9 @@
 """Contacts: found in the actor's motion, kept on the character, blended in and out smoothly.
 
-Detection (on the actor's fitted landmarks). A foot marker's *lift* is its height above its
-planted height, the 5th percentile of its height over the frames it is slow. A foot is in
-contact from a frame where one of its markers is low and slow (`contact_height_m`,
-`contact_speed_m_per_s`; speeds are central differences) until none is below the looser
-release thresholds (hysteresis); a contact starts as early as the speed *after* each frame says
-the foot had landed (a central difference smears the landing speed); short contacts are
-dropped and short breaks closed. The floor is the median over the markers on the feet of
-(planted height - the marker's rest height above the actor's sole), so a flat foot on the floor
-has its sole at the floor. A hand rests when all its markers stay still for
-`hand_min_contact_s`, near the floor or while the body moves relative to it.
+Detection (on the actor's fitted landmarks): the feet's contacts and the floor by
+`mocap.contacts.detect_feet_and_floor` (see there), whose shared rules this module re-exports
+for the stage. A hand rests when all its markers stay still for `hand_min_contact_s`, near the
+floor or while the body moves relative to it.
 
 Holding. The *held* markers are the contact markers on the contact segment (foot, hand) or
 below it; a marker above it (the ankle's, on the shank) turns about the planted foot and only
@@ -40,48 +34,46 @@ wrist), 0 elsewhere.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from mocap.errors import RetargetError, format_choices
+from mocap.contacts import (
+    ContactMarkers,
+    clean,
+    duration_frames,
+    feet,
+    hysteresis,
+    intervals,
+    speeds_m_per_s,
+    still_speeds_m_per_s,
+)
+from mocap.contacts import detect_feet_and_floor as detect_feet_and_floor
+from mocap.contacts import heights_above_sole_m as heights_above_sole_m
+from mocap.errors import RetargetError, SkeletonError, format_choices
 from mocap.skeleton import Skeleton
 
-# Percentile of a marker's height over its slow frames taken as its planted height.
-_PLANTED_PERCENTILE = 5.0
-# Fewer slow frames than this and the planted height comes from all frames.
-_MIN_SLOW_FRAMES = 10
 # Added to every hold weight before normalising, so a frame where no marker looks planted
 # shares the height goal among them equally.
 _WEIGHT_FLOOR = 1e-9
 
 
 @dataclass(frozen=True)
-class Limb:
-    """A foot or a hand that can be in contact.
+class Limb(ContactMarkers):
+    """A foot or a hand that can be in contact (its contact markers, see `ContactMarkers`).
 
     Attributes:
         name: "left_foot", "right_foot", "left_hand" or "right_hand".
-        is_foot: True for feet (height matters), False for hands.
         markers: indices of its contact markers in the actor's landmark order (detection).
         held: positions within `markers` of those on the contact segment or below it (the
             hold: a marker on the shank, like the ankle's, turns about the planted foot).
         end_segment: the actor segment the contact is on (the deepest of the markers').
+        is_foot: True for feet (height matters), False for hands.
         spatial_weight: (M,) how much of the correction each landmark takes.
     """
 
-    name: str
     is_foot: bool
-    markers: tuple[int, ...]
-    held: tuple[int, ...]
-    end_segment: str
     spatial_weight: np.ndarray
-
-    @property
-    def held_markers(self) -> tuple[int, ...]:
-        """Landmark indices of the held markers."""
-        return tuple(self.markers[k] for k in self.held)
 
 
 def _depth(skeleton: Skeleton, name: str) -> int:
@@ -91,13 +83,25 @@ def _depth(skeleton: Skeleton, name: str) -> int:
     return depth
 
 
-def _subtree(skeleton: Skeleton, name: str) -> set[str]:
-    out, todo = set(), [name]
-    while todo:
-        n = todo.pop()
-        out.add(n)
-        todo.extend(skeleton.children(n))
-    return out
+def _check_on_foot(actor: Skeleton, name: str, end: str, setting: str) -> None:
+    """Raise unless `end` is on the foot of the limb's side ("left..." or "right...") or on
+    its leg (an ancestor of the ankle segment below the root)."""
+    try:
+        left, right = feet(actor)
+    except SkeletonError as exc:
+        raise RetargetError(f"RetargetConfig.{setting}: actor {actor.name!r} has no feet to "
+                            f"hold: {exc}") from None
+    foot = left if name.startswith("left") else right
+    leg, seg = set(foot.segments), actor.segment(foot.ankle_segment)
+    while seg.parent is not None and actor.segment(seg.parent).parent is not None:
+        leg.add(seg.parent)
+        seg = actor.segment(seg.parent)
+    if end not in leg:
+        raise RetargetError(
+            f"RetargetConfig.{setting} puts the {foot.side} foot's contact on segment {end!r}, "
+            f"which is not on actor {actor.name!r}'s {foot.side} leg "
+            f"{format_choices(sorted(leg))} (the foot {foot.ankle_segment!r} found from its "
+            "tree)")
 
 
 def make_limb(actor: Skeleton, name: str, is_foot: bool, marker_names: tuple[str, ...],
@@ -105,7 +109,8 @@ def make_limb(actor: Skeleton, name: str, is_foot: bool, marker_names: tuple[str
     """The limb of some contact markers (None when none are configured).
 
     Raises:
-        RetargetError: a configured marker is not one of the actor's landmarks.
+        RetargetError: a configured marker is not one of the actor's landmarks, or a foot's
+            markers are not on that foot or its leg (`mocap.contacts.feet`).
     """
     if not marker_names:
         return None
@@ -119,6 +124,8 @@ def make_limb(actor: Skeleton, name: str, is_foot: bool, marker_names: tuple[str
     idx = tuple(names.index(m) for m in marker_names)
     segs = {actor.landmarks[i].segment for i in idx}
     end = max(sorted(segs), key=lambda s: _depth(actor, s))
+    if is_foot:
+        _check_on_foot(actor, name, end, setting)
     # The limb runs from the joint two segments above the contact segment (hip, shoulder).
     top = end
     for _ in range(2):
@@ -129,7 +136,7 @@ def make_limb(actor: Skeleton, name: str, is_foot: bool, marker_names: tuple[str
     rest = actor.rest_positions_m()
     p_top, p_end = rest[actor.index(top)], rest[actor.index(end)]
     axis = p_end - p_top
-    limb_segments, end_segments = _subtree(actor, top), _subtree(actor, end)
+    limb_segments, end_segments = set(actor.subtree_names(top)), set(actor.subtree_names(end))
     landmarks_rest = actor.rest_landmarks_m()
     weight = np.zeros(len(actor.landmarks))
     for i, lm in enumerate(actor.landmarks):
@@ -139,91 +146,8 @@ def make_limb(actor: Skeleton, name: str, is_foot: bool, marker_names: tuple[str
             weight[i] = float(np.clip((landmarks_rest[i] - p_top) @ axis / (axis @ axis), 0, 1))
     weight.setflags(write=False)
     held = tuple(k for k, i in enumerate(idx) if actor.landmarks[i].segment in end_segments)
-    return Limb(name, is_foot, idx, held or tuple(range(len(idx))), end, weight)
-
-
-def heights_above_sole_m(skeleton: Skeleton, segment: str, landmark_indices: tuple[int, ...]
-                         ) -> np.ndarray:
-    """Rest heights of landmarks above the lowest capsule point of a segment's subtree [m]."""
-    joints = skeleton.rest_positions_m()
-    below = _subtree(skeleton, segment)
-    sole = min(float((joints[j] + s.capsule_ends_m)[:, 2].min() - s.radius_m)
-               for j, s in enumerate(skeleton.segments) if s.name in below)
-    rest = skeleton.rest_landmarks_m()
-    return np.array([rest[i][2] - sole for i in landmark_indices])
-
-
-def speeds_m_per_s(positions_m: np.ndarray, rate_hz: float, window_s: float) -> np.ndarray:
-    """(T, K) speeds [m/s] of (T, K, 3) paths: central differences over `window_s` (narrower
-    at the ends)."""
-    n = positions_m.shape[0]
-    if n < 2:
-        return np.zeros(positions_m.shape[:2])
-    half = max(1, int(round(0.5 * window_s * rate_hz)))
-    idx = np.arange(n)
-    hi, lo = np.minimum(idx + half, n - 1), np.maximum(idx - half, 0)
-    dt = (hi - lo) / rate_hz
-    return np.linalg.norm(positions_m[hi] - positions_m[lo], axis=-1) / dt[:, None]
-
-
-def still_speeds_m_per_s(positions_m: np.ndarray, rate_hz: float, window_s: float
-                         ) -> np.ndarray:
-    """(T, K) the smaller of the backward and the forward speed over half `window_s` [m/s]:
-    a foot reads still from the frame it lands to the frame it lifts off (a central difference
-    would smear its landing speed over the first frames of the contact)."""
-    n = positions_m.shape[0]
-    if n < 2:
-        return np.zeros(positions_m.shape[:2])
-    half = max(1, int(round(0.5 * window_s * rate_hz)))
-    idx = np.arange(n)
-    ahead, behind = np.minimum(idx + half, n - 1), np.maximum(idx - half, 0)
-    forward = np.linalg.norm(positions_m[ahead] - positions_m, axis=-1)
-    backward = np.linalg.norm(positions_m - positions_m[behind], axis=-1)
-    speed_f = np.where((ahead > idx)[:, None],
-                       forward * rate_hz / np.maximum(ahead - idx, 1)[:, None], np.inf)
-    speed_b = np.where((behind < idx)[:, None],
-                       backward * rate_hz / np.maximum(idx - behind, 1)[:, None], np.inf)
-    return np.minimum(speed_f, speed_b)
-
-
-def hysteresis(enter: np.ndarray, stay: np.ndarray) -> np.ndarray:
-    """On where `enter` holds, and on after it for as long as `stay` holds."""
-    out = np.zeros(enter.shape, dtype=bool)
-    on = False
-    for t in range(enter.shape[0]):
-        on = bool(enter[t]) or (on and bool(stay[t]))
-        out[t] = on
-    return out
-
-
-def intervals(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, stop) frame intervals where a (T,) bool mask is on."""
-    padded = np.concatenate([[False], mask.astype(bool), [False]])
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2], strict=True)]
-
-
-def clean(mask: np.ndarray, min_frames: int, min_gap_frames: int) -> np.ndarray:
-    """Close breaks shorter than `min_gap_frames`, then drop runs shorter than `min_frames`."""
-    out = mask.astype(bool).copy()
-    runs = intervals(out)
-    for (_, e0), (s1, _) in zip(runs, runs[1:], strict=False):
-        if s1 - e0 < min_gap_frames:
-            out[e0:s1] = True
-    for s, e in intervals(out):
-        if e - s < min_frames:
-            out[s:e] = False
-    return out
-
-
-def planted_heights_m(z_m: np.ndarray, speed: np.ndarray, slow_m_per_s: float) -> np.ndarray:
-    """(K,) planted height of each marker: a low percentile of its height while slow [m]."""
-    out = np.empty(z_m.shape[1])
-    for k in range(z_m.shape[1]):
-        slow = speed[:, k] < slow_m_per_s
-        values = z_m[slow, k] if np.count_nonzero(slow) >= _MIN_SLOW_FRAMES else z_m[:, k]
-        out[k] = np.percentile(values, _PLANTED_PERCENTILE)
-    return out
+    return Limb(name=name, markers=idx, held=held or tuple(range(len(idx))), end_segment=end,
+                is_foot=is_foot, spatial_weight=weight)
 
 
 def smootherstep(u: np.ndarray) -> np.ndarray:
@@ -290,47 +214,6 @@ def blend(n_frames: int, runs: list[tuple[int, int]], inside: np.ndarray, blend_
     return out
 
 
-def detect_feet_and_floor(actor: Skeleton, fitted_m: np.ndarray, rate_hz: float,
-                          feet: list[Limb], *, contact_height_m: float, release_height_m: float,
-                          contact_speed_m_per_s: float, release_speed_m_per_s: float,
-                          speed_window_s: float, min_contact_s: float, min_gap_s: float,
-                          floor_height_m: float | None
-                          ) -> tuple[float, bool, dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Floor height, whether it was estimated, and per foot: contact mask and planted heights."""
-    masks: dict[str, np.ndarray] = {}
-    bases: dict[str, np.ndarray] = {}
-    floor_votes = []
-    for foot in feet:
-        pts = fitted_m[:, list(foot.markers)]
-        speed = speeds_m_per_s(pts, rate_hz, speed_window_s)
-        base = planted_heights_m(pts[..., 2], speed, contact_speed_m_per_s)
-        lift = pts[..., 2] - base
-        enter = np.any((lift < contact_height_m) & (speed < contact_speed_m_per_s), axis=1)
-        stay = np.any((lift < release_height_m) & (speed < release_speed_m_per_s), axis=1)
-        mask = hysteresis(enter, stay)
-        # A central difference smears the landing speed over the first frames on the floor;
-        # the speed after a frame tells when the foot really arrived.
-        after = still_speeds_m_per_s(pts, rate_hz, speed_window_s)
-        landed = np.any((lift < contact_height_m) & (after < contact_speed_m_per_s), axis=1)
-        reach = max(1, int(round(0.5 * speed_window_s * rate_hz)))
-        for s, _ in intervals(mask):
-            k = s
-            while k > 0 and s - k < reach and landed[k - 1]:
-                k -= 1
-            mask[k:s] = True
-        masks[foot.name] = clean(mask, _frames(min_contact_s, rate_hz),
-                                 _frames(min_gap_s, rate_hz))
-        bases[foot.name] = base
-        held = list(foot.held)
-        floor_votes.extend(base[held] - heights_above_sole_m(actor, foot.end_segment,
-                                                             foot.held_markers))
-    if floor_height_m is not None:
-        return float(floor_height_m), False, masks, bases
-    if not floor_votes:
-        return 0.0, False, masks, bases
-    return float(np.median(floor_votes)), True, masks, bases
-
-
 def detect_hand(fitted_m: np.ndarray, root_m: np.ndarray, rate_hz: float, hand: Limb,
                 floor_height_m: float, *, contact_speed_m_per_s: float,
                 release_speed_m_per_s: float, speed_window_s: float, min_gap_s: float,
@@ -340,7 +223,7 @@ def detect_hand(fitted_m: np.ndarray, root_m: np.ndarray, rate_hz: float, hand: 
     pts = fitted_m[:, list(hand.markers)]
     fastest = speeds_m_per_s(pts, rate_hz, speed_window_s).max(axis=1)
     still = clean(hysteresis(fastest < contact_speed_m_per_s, fastest < release_speed_m_per_s),
-                  _frames(hand_min_contact_s, rate_hz), _frames(min_gap_s, rate_hz))
+                  duration_frames(hand_min_contact_s, rate_hz), duration_frames(min_gap_s, rate_hz))
     centre = pts.mean(axis=1)
     out = np.zeros_like(still)
     for s, e in intervals(still):
@@ -350,10 +233,6 @@ def detect_hand(fitted_m: np.ndarray, root_m: np.ndarray, rate_hz: float, hand: 
         if near_floor or moved:
             out[s:e] = True
     return out
-
-
-def _frames(seconds: float, rate_hz: float) -> int:
-    return int(math.ceil(seconds * rate_hz - 1e-9))
 
 
 def hold_weights(fitted_m: np.ndarray, limb: Limb, base_m: np.ndarray | None, rate_hz: float,

@@ -39,13 +39,12 @@ import numpy as np
 
 from mocap.errors import RetargetError, format_choices
 from mocap.motion import Motion, SegmentPoses
+from mocap.rigid import min_rotation
 from mocap.skeleton import Landmark, Segment, Skeleton
 from mocap.units import matrix_to_quat
 
 # Bones shorter than this [m] have no direction or length to compare.
 _MIN_BONE_M = 1e-9
-# Directions closer than this [rad] are taken as equal (alignment = identity exactly).
-_SAME_DIRECTION_RAD = 1e-9
 
 
 @dataclass(frozen=True)
@@ -148,23 +147,6 @@ def _far_end(segment: Segment) -> np.ndarray:
     return ends[int(np.argmax(np.linalg.norm(ends, axis=1)))]
 
 
-def _rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """The smallest rotation A with A u = v (u, v unit vectors)."""
-    axis = np.cross(u, v)
-    s = float(np.linalg.norm(axis))
-    c = float(np.clip(np.dot(u, v), -1.0, 1.0))
-    angle = float(np.arctan2(s, c))
-    if angle < _SAME_DIRECTION_RAD:
-        return np.eye(3)
-    if s < 1e-12:  # opposite: half a turn about any axis perpendicular to u
-        perp = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
-        axis = perp / np.linalg.norm(perp)
-    else:
-        axis = axis / s
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
-
-
 def _subtree_ratio(actor: Skeleton, character: Skeleton, seg_of: Mapping[str, str], name: str,
                    a_rest: np.ndarray, c_rest: np.ndarray) -> float:
     """Size ratio of a segment's mapped descendants about its joint (RMS distance, character
@@ -187,9 +169,7 @@ def _subtree_ratio(actor: Skeleton, character: Skeleton, seg_of: Mapping[str, st
 def leg_length_m(skeleton: Skeleton, root_segment: str) -> float:
     """Rest height of a segment's joint above the skeleton's lowest point (capsules) [m]."""
     joints = skeleton.rest_positions_m()
-    lowest = min(float((joints[j] + s.capsule_ends_m)[:, 2].min() - s.radius_m)
-                 for j, s in enumerate(skeleton.segments))
-    return float(joints[skeleton.index(root_segment)][2] - lowest)
+    return float(joints[skeleton.index(root_segment)][2] - skeleton.sole_height_m())
 
 
 def build_mapping(actor: Skeleton, character: Skeleton,
@@ -224,7 +204,7 @@ def build_mapping(actor: Skeleton, character: Skeleton,
         len_a, len_c = float(np.linalg.norm(bone_a)), float(np.linalg.norm(bone_c))
         if len_a > _MIN_BONE_M and len_c > _MIN_BONE_M:
             ratio[a] = len_c / len_a
-            alignment[a] = _rotation_between(bone_c / len_c, bone_a / len_a)
+            alignment[a] = min_rotation(bone_c, bone_a)
         else:
             ratio[a] = float("nan")  # filled from the parent below
             alignment[a] = np.eye(3)

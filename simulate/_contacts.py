@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocap.rigid import kabsch
 from mocap.skeleton import Skeleton
 from mocap.units import matrix_to_quat, quat_to_matrix
 from simulate._model import Foot, Sole
@@ -168,17 +169,10 @@ _SOLE_BOTH_EDGES_M = 0.002
 
 def _rigid_fits(points_m: np.ndarray, targets_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(F, 3, 3) rotations R and (F, 3) origins o with targets ~ o + R points (Kabsch, per
-    frame), for (K, 3) points in a segment frame and (F, K, 3) targets [m]."""
-    p_mean = points_m.mean(axis=0)
-    x_mean = targets_m.mean(axis=1)
-    cov = np.einsum("ki,fkj->fij", points_m - p_mean, targets_m - x_mean[:, None])
-    u, _, vt = np.linalg.svd(cov)
-    v = np.swapaxes(vt, -1, -2)
-    sign = np.sign(np.linalg.det(v @ np.swapaxes(u, -1, -2)))
-    fix = np.ones((targets_m.shape[0], 3))
-    fix[:, 2] = sign
-    rot = (v * fix[:, None, :]) @ np.swapaxes(u, -1, -2)
-    return rot, x_mean - np.einsum("fij,j->fi", rot, p_mean)
+    frame, every point weighing alike), for (K, 3) points in a segment frame and (F, K, 3)
+    finite targets [m]."""
+    rot, origin, _ = kabsch(points_m, targets_m, np.ones(targets_m.shape[:2]))
+    return rot, origin
 
 
 def fit_soles(character: Skeleton, feet: tuple[Foot, Foot], targets_m: np.ndarray,

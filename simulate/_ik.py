@@ -15,6 +15,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from mocap.rigid import kabsch_rotation
 from mocap.units import matrix_to_quat
 
 
@@ -89,7 +90,5 @@ def rigid_fit_root(rest_points_m: np.ndarray, targets_m: np.ndarray, root_rest_m
     a = rest_points_m[ok]
     b = targets_m[ok]
     ca, cb = a.mean(axis=0), b.mean(axis=0)
-    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-    sign = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, 1.0, sign]) @ u.T
+    rot = kabsch_rotation((a - ca).T @ (b - cb))
     return cb + rot @ (root_rest_m - ca), matrix_to_quat(rot)

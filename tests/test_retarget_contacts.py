@@ -77,50 +77,6 @@ def test_detection_survives_marker_noise(make: object) -> None:
     assert_same_runs(masks["right_foot"], scene.planted[:, 1])
 
 
-def test_hysteresis_does_not_chatter() -> None:
-    rng = np.random.default_rng(0)
-    speed = np.concatenate([np.full(50, 0.05), np.linspace(0.05, 0.6, 50), np.full(50, 0.6)])
-    noisy = speed + rng.normal(0.0, 0.03, speed.size)
-    plain = contacts.intervals(noisy < 0.2)
-    held = contacts.intervals(contacts.hysteresis(noisy < 0.2, noisy < 0.4))
-    assert len(plain) > 1  # a single threshold flickers where the speed crosses it
-    assert len(held) == 1 and held[0][0] == 0
-    assert 50 + 50 * (0.4 - 0.05) / 0.55 - 10 < held[0][1] < 50 + 50 * (0.4 - 0.05) / 0.55 + 10
-
-
-def test_intervals_and_clean() -> None:
-    mask = np.array([1, 1, 0, 1, 1, 1, 0, 0, 0, 1, 0, 0, 0, 1, 1, 1, 1], dtype=bool)
-    assert contacts.intervals(mask) == [(0, 2), (3, 6), (9, 10), (13, 17)]
-    assert contacts.intervals(np.zeros(4, dtype=bool)) == []
-    # The 1-frame break closes; the lone frame 9 is too short a contact.
-    cleaned = contacts.clean(mask, min_frames=3, min_gap_frames=2)
-    assert contacts.intervals(cleaned) == [(0, 6), (13, 17)]
-
-
-def test_speeds() -> None:
-    t = np.arange(40) / RATE_HZ
-    moving = np.stack([0.5 * t, np.zeros_like(t), np.zeros_like(t)], axis=1)[:, None, :]
-    np.testing.assert_allclose(contacts.speeds_m_per_s(moving, RATE_HZ, 0.05), 0.5, rtol=1e-12)
-    np.testing.assert_allclose(contacts.still_speeds_m_per_s(moving, RATE_HZ, 0.05), 0.5,
-                               rtol=1e-12)
-    # At rest, then moving from frame 20: the central speed smears the start, the smaller of
-    # the one-sided speeds does not.
-    start = np.where(np.arange(40)[:, None] < 20, 0.0, moving[:, 0] - moving[20, 0])[:, None]
-    central = contacts.speeds_m_per_s(start, RATE_HZ, 0.05)[:, 0]
-    still = contacts.still_speeds_m_per_s(start, RATE_HZ, 0.05)[:, 0]
-    assert central[18] > 0 and central[20] > 0
-    assert np.all(still[:21] == 0.0) and still[24] == pytest.approx(0.5)
-
-
-def test_planted_height_is_a_low_percentile_of_the_slow_frames() -> None:
-    z = np.concatenate([np.full(100, 0.05), np.linspace(0.05, 0.30, 50)])[:, None]
-    speed = np.concatenate([np.zeros(100), np.full(50, 1.0)])[:, None]
-    assert contacts.planted_heights_m(z, speed, 0.2)[0] == pytest.approx(0.05)
-    # Too few slow frames: all frames count.
-    few = np.concatenate([np.zeros(5), np.full(145, 1.0)])[:, None]
-    assert contacts.planted_heights_m(z, few, 0.2)[0] == pytest.approx(np.percentile(z, 5))
-
-
 def test_blend_is_smooth_and_bridges() -> None:
     n, nb = 200, 18
     inside = np.zeros((n, 3))
