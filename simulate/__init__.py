@@ -66,8 +66,8 @@ bench/simulate.py; ../shared/MEASUREMENTS.md for the formulations):
   log while the stage runs instead of MUJOCO_LOG.TXT.
 """
 
-from simulate._config import SimulateConfig
-from simulate._stage import SimulateInputs, SimulateOutput, SimulateReport, Status, run
+from simulate.config import SimulateConfig
+from simulate.stage import SimulateInputs, SimulateOutput, SimulateReport, Status, run
 
 # Bumped by hand whenever the stage's results change.
 STAGE_VERSION = 2

@@ -22,8 +22,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mocap.errors import SimulateError
+from mocap.contacts import Foot, feet
+from mocap.errors import SimulateError, SkeletonError
 from mocap.motion import Motion
+from mocap.rigid import quat_hinge_angle_rad
 from mocap.skeleton import JointType, Segment, Skeleton
 from mocap.units import GRAVITY_M_PER_S2, axis_angle_to_quat, quat_normalize
 
@@ -92,30 +94,6 @@ class ModelParams:
 
 
 @dataclass(frozen=True)
-class Foot:
-    """One foot of the character, found from the skeleton's geometry.
-
-    Attributes:
-        side: "left" or "right".
-        segments: the foot's segments (ankle segment first, then toes if any).
-        ankle_segment: the segment whose joint is the ankle.
-        toe_segment: the segment whose joint is the toe point (the toes' joint, or the ankle
-            segment itself when the foot has no toes; see `toe_offset_m`).
-        toe_offset_m: the toe point in `toe_segment`'s frame [m].
-        heel_marker: the foot landmark furthest back at rest, or None.
-        toe_marker: the foot landmark furthest forward at rest, or None.
-    """
-
-    side: str
-    segments: tuple[str, ...]
-    ankle_segment: str
-    toe_segment: str
-    toe_offset_m: tuple[float, float, float]
-    heel_marker: str | None
-    toe_marker: str | None
-
-
-@dataclass(frozen=True)
 class Sole:
     """A foot's contact box, fitted to the trial (see `simulate._contacts.fit_soles`).
 
@@ -145,50 +123,15 @@ class Limb:
 
 
 def find_feet(character: Skeleton) -> tuple[Foot, Foot]:
-    """The left and right feet: on each side, the leaf segment reaching lowest at rest.
+    """The character's left and right feet (`mocap.contacts.feet`).
 
-    A leaf whose joint sits within 2.5% of the standing height above the sole is a toe segment
-    (its parent's joint is the ankle; toe joints sit at ~1%, ankles at ~4.5% of the height);
-    otherwise the leaf is the whole foot and its far end is the toe point.
+    Raises:
+        SimulateError: the character has no two feet to stand on.
     """
-    joints = character.rest_positions_m()
-    parents = character.parent_indices()
-    height = character.height_m()
-    has_child = np.zeros(len(character.segments), dtype=bool)
-    has_child[parents[parents >= 0]] = True
-    lows = np.array([
-        float((joints[j] + s.capsule_ends_m)[:, 2].min() - s.radius_m)
-        for j, s in enumerate(character.segments)])
-    sole_z = float(lows.min())
-    feet = []
-    for side, sign in (("left", 1.0), ("right", -1.0)):
-        leaves = [j for j in range(len(character.segments))
-                  if not has_child[j] and sign * joints[j, 1] > 1e-6]
-        if not leaves:
-            raise SimulateError(
-                f"character {character.name!r}: no leaf segment on the {side} side (+Y is left), "
-                "so no foot can be found; simulate needs two feet")
-        leaf = min(leaves, key=lambda j: lows[j])
-        if lows[leaf] - sole_z > 0.05 * height:
-            raise SimulateError(
-                f"character {character.name!r}: the lowest {side} leaf "
-                f"{character.segments[leaf].name!r} does not reach the ground at rest")
-        seg = character.segments[leaf]
-        if joints[leaf, 2] - sole_z < 0.025 * height and parents[leaf] > 0:
-            ankle = character.segments[parents[leaf]]
-            segments: tuple[str, ...] = (ankle.name, seg.name)
-            toe_segment, toe_offset = seg.name, (0.0, 0.0, 0.0)
-        else:
-            ankle = seg
-            segments = (seg.name,)
-            end = seg.end_m
-            toe_segment, toe_offset = seg.name, (float(end[0]), float(end[1]), float(end[2]))
-        on_foot = [(lm.marker, joints[character.index(lm.segment)] + lm.offset_m)
-                   for lm in character.landmarks if lm.segment in segments]
-        heel = min(on_foot, key=lambda m: m[1][0])[0] if on_foot else None
-        toe = max(on_foot, key=lambda m: m[1][0])[0] if on_foot else None
-        feet.append(Foot(side, segments, ankle.name, toe_segment, toe_offset, heel, toe))
-    return feet[0], feet[1]
+    try:
+        return feet(character)
+    except SkeletonError as exc:
+        raise SimulateError(f"{exc}; simulate needs two feet") from None
 
 
 def find_limbs(character: Skeleton, feet: tuple[Foot, Foot]) -> tuple[Limb, ...]:
@@ -315,7 +258,7 @@ class CharacterModel:
             elif seg.joint is JointType.BALL:
                 out[:, a:a + 4] = q
             else:
-                out[:, a] = 2.0 * np.arctan2(q[:, 1:] @ seg.axis, q[:, 0])
+                out[:, a] = quat_hinge_angle_rad(q, seg.axis)
         return out
 
     def motion_from_qpos(self, qpos: np.ndarray, rate_hz: float) -> Motion:

@@ -1,4 +1,5 @@
-"""Planted-foot tags and the floor height, from marker targets with planted truth."""
+"""Planted-foot tags and the floor height (the stage's use of `mocap.contacts`), soles fitted
+to the data and landing frames, from marker targets with planted truth."""
 
 from __future__ import annotations
 
@@ -7,16 +8,16 @@ import pytest
 import synthetic_scenes
 
 import mocap
-from simulate import _contacts, _model
+import simulate
+from simulate import _contacts, _model, stage
 
-# The floor is a median over hundreds of still foot-marker samples with 1 mm noise: its
-# error is a fraction of a mm; 2 mm leaves room for the rest-height convention.
+# The floor is the median over the foot markers of their planted heights (a low percentile of
+# hundreds of slow samples with 1 mm noise, which sits ~1.6 sigma low); 2 mm leaves room for
+# that and the rest-height convention.
 FLOOR_ATOL_M = 0.002
 # Tags are wrong only within a frame or three of each touchdown and lift-off (the speed is a
 # +-25 ms difference): at most 5% of a 2 s walk.
 PLANTED_AGREEMENT_MIN = 0.95
-THRESHOLDS = _contacts.PlantedThresholds(heel_height_m=0.03, toe_height_m=0.03,
-                                         speed_m_per_s=0.3, hysteresis_ratio=1.5)
 
 
 @pytest.fixture(scope="module", params=["walk", "stance", "jump"])
@@ -24,21 +25,29 @@ def scene(request: pytest.FixtureRequest) -> synthetic_scenes.Scene:
     return getattr(synthetic_scenes, request.param)()
 
 
+def _detect(character: mocap.Skeleton, trial: mocap.MarkerTrial,
+            floor_height_m: float | None = None, planted: np.ndarray | None = None
+            ) -> tuple[float, str, np.ndarray, str]:
+    """The stage's floor and planted tags (`mocap.contacts` on the feet's landmarks)."""
+    inputs = simulate.SimulateInputs(character, trial, planted=planted,
+                                     floor_height_m=floor_height_m)
+    targets, _, visible, _, _ = stage._targets_in_landmark_order(inputs)
+    return stage._floor_and_planted(inputs, np.where(visible[..., None], targets, np.nan),
+                                    visible)
+
+
 def test_floor_height_is_estimated_from_the_still_foot_markers(
         scene: synthetic_scenes.Scene) -> None:
-    feet = _model.find_feet(scene.character)
-    floor = _contacts.estimate_floor_height_m(
-        scene.character, feet, scene.targets.names, scene.targets.positions_m,
-        scene.targets.rate_hz, THRESHOLDS.speed_m_per_s)
+    floor, source, _, _ = _detect(scene.character, scene.targets, planted=scene.planted)
+    assert source == "estimated"
     assert floor == pytest.approx(scene.floor_height_m, abs=FLOOR_ATOL_M)
     assert scene.floor_height_m != 0.0 or scene.name == "stance"
 
 
 def test_planted_tags_match_the_true_contacts(scene: synthetic_scenes.Scene) -> None:
-    feet = _model.find_feet(scene.character)
-    planted = _contacts.detect_planted(
-        scene.character, feet, scene.targets.names, scene.targets.positions_m,
-        scene.targets.rate_hz, scene.floor_height_m, THRESHOLDS)
+    floor, floor_source, planted, source = _detect(scene.character, scene.targets,
+                                                   floor_height_m=scene.floor_height_m)
+    assert (floor, floor_source, source) == (scene.floor_height_m, "input", "detected")
     assert planted.shape == scene.planted.shape
     assert (planted == scene.planted).mean() >= PLANTED_AGREEMENT_MIN
     # Every true stance and flight phase is found (not just the majority class).
@@ -48,49 +57,25 @@ def test_planted_tags_match_the_true_contacts(scene: synthetic_scenes.Scene) -> 
             assert (~planted[~scene.planted[:, side], side]).mean() > 0.9
 
 
-def _one_foot_trial(lift_m: np.ndarray) -> tuple[mocap.Skeleton, mocap.MarkerTrial]:
-    """The template standing still, its left heel and toe markers lifted by `lift_m`."""
+def test_occluded_foot_keeps_its_tag() -> None:
     character = mocap.human_template()
     rest = character.rest_landmarks_m()
-    positions = np.repeat(rest[None], lift_m.size, axis=0)
-    for name in ("LHEE", "LTOE"):
-        positions[:, character.landmark_names.index(name), 2] += lift_m
-    return character, mocap.MarkerTrial(character.landmark_names, positions, 120.0)
-
-
-def test_hysteresis_keeps_a_foot_hovering_near_the_threshold_planted() -> None:
-    # Down, rising to hover at 25-35 mm (around the 30 mm threshold, below 1.5 x 30 mm), up
-    # to 10 cm, back to hovering, then down; slow enough (<= 0.1 m/s) to count as still.
-    n = 120
-    hover = 0.030 + 0.005 * np.sin(np.linspace(0.0, 6.0 * np.pi, n))
-    lift = np.concatenate([np.linspace(0.0, 0.03, n), hover, np.linspace(0.03, 0.10, n),
-                           np.full(n, 0.10), np.linspace(0.10, 0.03, n), hover,
-                           np.linspace(0.03, 0.0, n)])
-    character, trial = _one_foot_trial(lift)
-    feet = _model.find_feet(character)
-    floor = 0.0
-    planted = _contacts.detect_planted(character, feet, trial.names, trial.positions_m,
-                                       trial.rate_hz, floor, THRESHOLDS)[:, 0]
-    assert planted[:2 * n].all()  # planted, then held through the hovering
-    assert not planted[3 * n:4 * n].any()  # released when well up
-    # Coming back down to hover does not re-plant until below the 30 mm threshold.
-    assert not planted[5 * n - 5:5 * n + 5].any()
-    assert planted[-10:].all()
-    chatter = _contacts.detect_planted(
-        character, feet, trial.names, trial.positions_m, trial.rate_hz, floor,
-        _contacts.PlantedThresholds(0.03, 0.03, 0.3, hysteresis_ratio=1.0))[:, 0]
-    assert np.count_nonzero(np.diff(chatter[n:2 * n].astype(int))) >= 4  # the contrast
-    assert np.count_nonzero(np.diff(planted.astype(int))) == 2  # one release, one touchdown
-
-
-def test_occluded_foot_keeps_its_tag() -> None:
-    character, trial = _one_foot_trial(np.zeros(60))
-    positions = np.array(trial.positions_m)
+    positions = np.repeat(rest[None], 60, axis=0)
     for name in ("LHEE", "LTOE", "LMT5"):
         positions[20:40, character.landmark_names.index(name)] = np.nan
-    planted = _contacts.detect_planted(character, _model.find_feet(character), trial.names,
-                                       positions, 120.0, 0.0, THRESHOLDS)
+    trial = mocap.MarkerTrial(character.landmark_names, positions, 120.0)
+    _, _, planted, _ = _detect(character, trial, floor_height_m=0.0)
     assert planted[:, 0].all()
+
+
+def test_no_foot_landmark_no_floor() -> None:
+    character = mocap.human_template()
+    feet = {"l_foot", "l_toes", "r_foot", "r_toes"}
+    bare = character.with_landmarks(lm for lm in character.landmarks if lm.segment not in feet)
+    rest = bare.rest_landmarks_m()
+    trial = mocap.MarkerTrial(bare.landmark_names, np.repeat(rest[None], 10, axis=0), 120.0)
+    with pytest.raises(mocap.SimulateError, match="cannot estimate the floor"):
+        _detect(bare, trial)
 
 
 def test_speeds_are_exact_on_a_straight_line() -> None:

@@ -8,20 +8,26 @@ import logging
 import math
 import time
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import mujoco
 import numpy as np
 
+from mocap.contacts import (
+    ContactMarkers,
+    FootContactThresholds,
+    detect_feet_and_floor,
+    foot_contact_markers,
+)
 from mocap.errors import SimulateError, format_choices
 from mocap.io.artifact import motion_from_arrays, motion_to_arrays
 from mocap.markers import MarkerTrial
 from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.skeleton import Skeleton
 from simulate import _contacts, _metrics, _model, _physics
-from simulate._config import SimulateConfig
 from simulate._ik import IKSolver, rigid_fit_root
+from simulate.config import SimulateConfig
 
 log = logging.getLogger(__name__)
 
@@ -362,15 +368,69 @@ def run(inputs: SimulateInputs, config: SimulateConfig) -> tuple[SimulateOutput,
 def _run(inputs: SimulateInputs, config: SimulateConfig
          ) -> tuple[SimulateOutput, SimulateReport]:
     ch = inputs.character
-    trial = inputs.targets
-    rate = trial.rate_hz
+    rate = inputs.targets.rate_hz
     period = 1.0 / rate
-    n_frames = trial.n_frames
-    marker_names = ch.landmark_names
-    n_markers = len(marker_names)
+    targets, weights, visible, ignored, unpulled = _targets_in_landmark_order(inputs)
+    pulled = np.where(visible[..., None], targets, np.nan)
+    floor, floor_source, planted, planted_source = _floor_and_planted(inputs, pulled, visible)
+    steps = config.steps_for(rate) if config.method == "physics" else 1
+    soles = _contacts.fit_soles(ch, _model.find_feet(ch), pulled, planted, floor, rate,
+                                config.planted_speed_m_per_s, config.sole_fit_percentile)
+    cm, pins = _character_model(ch, config, floor, soles, weights, period, steps)
+    boxes = {k: v for k, v in soles.items() if v is not None}
+    sole_heights = _contacts.sole_heights_m(ch, cm.feet, boxes, pulled, floor)
+    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights),
+                            ch.rest_landmarks_m())
+    result, landing, elapsed = _map_frames(cm, config, filled, visible, planted, weights,
+                                           sole_heights, steps, rate, pins)
+    motion = cm.motion_from_qpos(result.qpos, rate)
+    poses = forward_kinematics(ch, motion)
+    metrics = _metrics.compute(cm, motion, pulled, planted, floor)
+    output = SimulateOutput(
+        motion=motion, qpos=result.qpos, mjcf_xml=cm.mjcf_xml,
+        joint_positions_m=poses.positions_m, landmarks_m=landmark_positions(ch, motion, poses),
+        targets_m=pulled, marker_names=ch.landmark_names, planted=planted,
+        floor_height_m=floor)
+    physics = config.method == "physics"
+    report = SimulateReport(
+        status=(Status.RECOVERED if result.retried_frames else Status.OK).value,
+        method=config.method,
+        physics_form=config.physics_form if physics else "",
+        n_frames=inputs.targets.n_frames, rate_hz=rate,
+        timestep_s=period / steps if physics else 0.0,
+        steps_per_frame=steps if physics else 0,
+        floor_height_m=floor, floor_source=floor_source, planted_source=planted_source,
+        planted_fraction=(float(planted[:, 0].mean()), float(planted[:, 1].mean())),
+        marker_error_mm=metrics.marker_error_mm,
+        skate_mm_per_frame=metrics.skate_mm_per_frame,
+        joint_skate_mm_per_frame=metrics.joint_skate_mm_per_frame,
+        skate_weighted_mm_per_frame=metrics.skate_weighted_mm_per_frame,
+        penetration_mm=metrics.penetration_mm, floating_mm=metrics.floating_mm,
+        jitter_m_per_s3=metrics.jitter_m_per_s3,
+        data_jitter_m_per_s3=metrics.data_jitter_m_per_s3,
+        limb_reach_deg=metrics.limb_reach_deg,
+        frames_per_s=inputs.targets.n_frames / elapsed if elapsed > 0 else float("inf"),
+        landing_frames=int(landing.sum()),
+        retried_frames=tuple(result.retried_frames),
+        ignored_markers=ignored, unpulled_landmarks=unpulled)
+    log.info("simulate %s: marker error %.2f mm mean, skate %.3f mm/frame, %.0f frames/s",
+             config.method, metrics.marker_error_mm.mean, metrics.skate_mm_per_frame.mean,
+             report.frames_per_s)
+    return output, report
 
-    # Targets in landmark order; markers the character has no landmark for are ignored.
-    targets = np.full((n_frames, n_markers, 3), np.nan)
+
+def _targets_in_landmark_order(inputs: SimulateInputs) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray, tuple[str, ...], tuple[str, ...]]:
+    """(T, M, 3) targets in landmark order (NaN where the trial has no such marker), (M,)
+    weights, (T, M) visible (seen and weighted), the ignored target markers and the unpulled
+    landmarks.
+
+    Raises:
+        SimulateError: a frame has no visible marker with weight > 0.
+    """
+    ch, trial = inputs.character, inputs.targets
+    marker_names = ch.landmark_names
+    targets = np.full((trial.n_frames, len(marker_names), 3), np.nan)
     col = {n: i for i, n in enumerate(trial.names)}
     for i, name in enumerate(marker_names):
         if name in col:
@@ -385,81 +445,123 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         bad = int(np.argmin(visible.sum(axis=1)))
         raise SimulateError(f"frame {bad} of {trial.source or 'the targets'} has no visible "
                             "marker with weight > 0; nothing pulls the character there")
+    return targets, weights, visible, ignored, unpulled
 
-    feet = _model.find_feet(ch)
-    thresholds = _contacts.PlantedThresholds(
-        config.planted_heel_height_m, config.planted_toe_height_m,
-        config.planted_speed_m_per_s, config.planted_hysteresis_ratio)
-    if inputs.floor_height_m is not None:
-        floor, floor_source = inputs.floor_height_m, "input"
-    else:
-        est = _contacts.estimate_floor_height_m(ch, feet, marker_names,
-                                                np.where(visible[..., None], targets, np.nan),
-                                                rate, config.planted_speed_m_per_s)
-        if est is None:
-            raise SimulateError(
-                f"cannot estimate the floor: character {ch.name!r} has no foot landmark with "
-                "targets; give SimulateInputs.floor_height_m")
-        floor, floor_source = est, "estimated"
+
+def _floor_and_planted(inputs: SimulateInputs, pulled: np.ndarray, visible: np.ndarray
+                       ) -> tuple[float, str, np.ndarray, str]:
+    """The floor [m] and the (T, 2) planted tags, each with where it came from ("input", or
+    "estimated" / "detected" by `mocap.contacts.detect_feet_and_floor` on the landmarks of
+    the character's feet, at the retarget stage's default thresholds).
+
+    Raises:
+        SimulateError: the floor is not given and no foot landmark has targets.
+    """
+    if inputs.floor_height_m is not None and inputs.planted is not None:
+        return inputs.floor_height_m, "input", np.array(inputs.planted), "input"
+    ch = inputs.character
+    seen: np.ndarray = np.any(visible, axis=0)
+    feet = []
+    for foot in _model.find_feet(ch):
+        markers = foot_contact_markers(ch, foot)
+        idx = () if markers is None else tuple(i for i in markers.markers if seen[i])
+        if idx:
+            feet.append(ContactMarkers(f"{foot.side}_foot", idx, tuple(range(len(idx))),
+                                       foot.ankle_segment))
+    filled = _fill_occluded(pulled, ch.rest_landmarks_m())
+    floor, estimated, masks, _ = detect_feet_and_floor(
+        ch, filled, inputs.targets.rate_hz, feet, **asdict(FootContactThresholds()),
+        floor_height_m=inputs.floor_height_m)
+    if inputs.floor_height_m is None and not estimated:
+        raise SimulateError(
+            f"cannot estimate the floor: character {ch.name!r} has no foot landmark with "
+            "targets; give SimulateInputs.floor_height_m")
+    floor_source = "input" if inputs.floor_height_m is not None else "estimated"
     if inputs.planted is not None:
-        planted, planted_source = np.array(inputs.planted), "input"
-    else:
-        planted = _contacts.detect_planted(ch, feet, marker_names,
-                                           np.where(visible[..., None], targets, np.nan),
-                                           rate, floor, thresholds)
-        planted_source = "detected"
+        return floor, floor_source, np.array(inputs.planted), "input"
+    n_frames = inputs.targets.n_frames
+    planted = np.stack([masks.get(f"{side}_foot", np.zeros(n_frames, dtype=bool))
+                        for side in ("left", "right")], axis=1)
+    return floor, floor_source, planted, "detected"
 
-    steps = config.steps_for(rate) if config.method == "physics" else 1
+
+def _character_model(ch: Skeleton, config: SimulateConfig, floor: float,
+                     soles: Mapping[str, _model.Sole | None], weights: np.ndarray,
+                     period_s: float, steps: int
+                     ) -> tuple[_model.CharacterModel, _physics.PinSettings | None]:
+    """The compiled character, stepped `steps` times per frame period [s], with what `config`
+    adds to it (marker springs, welds of the unobserved segments, foot pins) and the pins'
+    settings (None without pins)."""
     params = _model.ModelParams(
-        timestep_s=period / steps, servo_frequency_hz=config.servo_frequency_hz,
+        timestep_s=period_s / steps, servo_frequency_hz=config.servo_frequency_hz,
         servo_damping_ratio=config.servo_damping_ratio,
         body_damping_per_s=config.body_damping_per_s, total_mass_kg=config.total_mass_kg,
         contact_time_constant_s=config.contact_time_constant_s,
         contact_damping_ratio=config.contact_damping_ratio,
         friction_sliding=config.friction_sliding, joint_limits=config.joint_limits,
         gravity=config.gravity, contact_impedance=config.contact_impedance)
-    pulled = np.where(visible[..., None], targets, np.nan)
-    soles = _contacts.fit_soles(ch, feet, pulled, planted, floor, rate,
-                                config.planted_speed_m_per_s, config.sole_fit_percentile)
     cm = _model.build_character(ch, floor, params, soles)
-    w_norm = weights / max(float(weights.max()), 1e-12)
-    if config.method == "physics" and config.physics_form == "native":
+    physics = config.method == "physics"
+    native = physics and config.physics_form == "native"
+    if native:
         # Stiffness scales with the weight: time constant / sqrt(weight / largest weight).
+        w_norm = _normalised_weights(weights)
         tcs = config.marker_time_constant_s / np.sqrt(np.where(w_norm > 0, w_norm, 1.0))
         _model.add_marker_targets(cm, tcs, config.marker_damping_ratio, config.marker_impedance)
-    if config.method == "physics":
+    if physics:
         _model.weld_unobserved(cm)
-    native = config.method == "physics" and config.physics_form == "native"
     pins = None
     if native and config.pin_time_constant_s is not None:
         _model.add_foot_pins(cm, config.pin_time_constant_s, config.pin_damping_ratio,
                              config.pin_impedance)
         pins = _physics.PinSettings(floor, config.pin_touch_height_m,
                                     config.pin_touch_speed_m_per_s,
-                                    config.pin_release_height_m, period)
+                                    config.pin_release_height_m, period_s)
+    return cm, pins
 
-    boxes = {k: v for k, v in soles.items() if v is not None}
-    sole_heights = _contacts.sole_heights_m(ch, feet, boxes, pulled, floor)
-    drive = targets
-    if config.method == "physics" and config.floor_clamp:
-        # The physics is driven by targets that keep the fitted soles out of the floor (the
-        # metrics still compare against the targets as given, and IK runs on those).
-        depth = np.nan_to_num(np.maximum(0.0, -sole_heights), nan=0.0)
-        drive = np.array(targets)
-        for side, foot in enumerate(feet):
-            drive[:, :, 2] += _contacts.leg_weights(ch, foot)[None, :] * depth[:, side, None]
-    filled = _fill_occluded(drive, ch.rest_landmarks_m())
-    lead = config.lead_for(period / steps) if config.method == "physics" else 0.0
+
+def _normalised_weights(weights: np.ndarray) -> np.ndarray:
+    """Marker weights over the largest one [-]."""
+    return weights / max(float(weights.max()), 1e-12)
+
+
+def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: np.ndarray,
+                   sole_heights_m: np.ndarray) -> np.ndarray:
+    """The targets the physics follows: with `floor_clamp`, lifted where they put a fitted
+    sole below the floor (the foot's landmarks by the depth, the leg's by a share falling to 0
+    at the hip); the metrics still compare with the targets as given, and IK runs on those."""
+    if not (config.method == "physics" and config.floor_clamp):
+        return targets
+    depth = np.nan_to_num(np.maximum(0.0, -sole_heights_m), nan=0.0)
+    drive = np.array(targets)
+    for side, foot in enumerate(cm.feet):
+        drive[:, :, 2] += _contacts.leg_weights(cm.character, foot)[None, :] * depth[:, side, None]
+    return drive
+
+
+def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.ndarray,
+                visible: np.ndarray, planted: np.ndarray, weights: np.ndarray,
+                sole_heights_m: np.ndarray, steps: int, rate_hz: float,
+                pins: _physics.PinSettings | None
+                ) -> tuple[_physics.Result, np.ndarray, float]:
+    """Run the frame loop of `config.method` on the (T, M, 3) `filled` targets at `rate_hz`
+    [Hz], `steps` physics steps per frame: the result, the (T,) landing frames stepped finer
+    and the loop's wall time [s]."""
+    period_s = 1.0 / rate_hz
+    physics = config.method == "physics"
+    native = physics and config.physics_form == "native"
+    lead = config.lead_for(period_s / steps) if physics else 0.0
     step_lag = 1.0 if native and config.marker_lead_s is None else 0.0
-    schedule = _physics.Schedule(filled, visible, planted, period, lead, step_lag)
+    schedule = _physics.Schedule(filled, visible, planted, period_s, lead, step_lag)
+    w_norm = _normalised_weights(weights)
     solver = IKSolver(cm.model, cm.site_ids, w_norm, config.ik_damping)
     q0, qvel0 = _initial_state(cm, solver, filled, visible, config.initial_ik_iterations,
-                               period)
-
+                               period_s)
+    n_frames = filled.shape[0]
     substeps = np.full(n_frames, steps, dtype=int)
     landing = np.zeros(n_frames, dtype=bool)
     if native and config.landing_substeps > 1:
-        landing = _contacts.landing_frames(sole_heights, rate, config.landing_height_m,
+        landing = _contacts.landing_frames(sole_heights_m, rate_hz, config.landing_height_m,
                                            config.landing_speed_m_per_s)
         substeps[landing] = steps * config.landing_substeps
     start = time.perf_counter()
@@ -474,39 +576,4 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
                                        config.friction_sliding, config.max_retries, w_norm,
                                        config.marker_time_constant_s,
                                        config.marker_damping_ratio)
-    elapsed = time.perf_counter() - start
-
-    motion = cm.motion_from_qpos(result.qpos, rate)
-    poses = forward_kinematics(ch, motion)
-    landmarks = landmark_positions(ch, motion, poses)
-    metrics = _metrics.compute(cm, motion, pulled, planted, floor)
-
-    output = SimulateOutput(
-        motion=motion, qpos=result.qpos, mjcf_xml=cm.mjcf_xml,
-        joint_positions_m=poses.positions_m, landmarks_m=landmarks, targets_m=pulled,
-        marker_names=marker_names, planted=planted, floor_height_m=floor)
-    report = SimulateReport(
-        status=(Status.RECOVERED if result.retried_frames else Status.OK).value,
-        method=config.method,
-        physics_form=config.physics_form if config.method == "physics" else "",
-        n_frames=n_frames, rate_hz=rate,
-        timestep_s=period / steps if config.method == "physics" else 0.0,
-        steps_per_frame=steps if config.method == "physics" else 0,
-        floor_height_m=floor, floor_source=floor_source, planted_source=planted_source,
-        planted_fraction=(float(planted[:, 0].mean()), float(planted[:, 1].mean())),
-        marker_error_mm=metrics.marker_error_mm,
-        skate_mm_per_frame=metrics.skate_mm_per_frame,
-        joint_skate_mm_per_frame=metrics.joint_skate_mm_per_frame,
-        skate_weighted_mm_per_frame=metrics.skate_weighted_mm_per_frame,
-        penetration_mm=metrics.penetration_mm, floating_mm=metrics.floating_mm,
-        jitter_m_per_s3=metrics.jitter_m_per_s3,
-        data_jitter_m_per_s3=metrics.data_jitter_m_per_s3,
-        limb_reach_deg=metrics.limb_reach_deg,
-        frames_per_s=n_frames / elapsed if elapsed > 0 else float("inf"),
-        landing_frames=int(landing.sum()),
-        retried_frames=tuple(result.retried_frames),
-        ignored_markers=ignored, unpulled_landmarks=unpulled)
-    log.info("simulate %s: marker error %.2f mm mean, skate %.3f mm/frame, %.0f frames/s",
-             config.method, metrics.marker_error_mm.mean, metrics.skate_mm_per_frame.mean,
-             report.frames_per_s)
-    return output, report
+    return result, landing, time.perf_counter() - start

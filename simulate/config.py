@@ -7,6 +7,8 @@ from dataclasses import dataclass, fields
 
 from mocap.errors import ConfigError
 
+__all__ = ["METHODS", "PHYSICS_FORMS", "SimulateConfig"]
+
 METHODS = ("physics", "ik")
 PHYSICS_FORMS = ("native", "explicit")
 
