@@ -1,8 +1,11 @@
 """Marionette's shared vocabulary: marker trials, marker sets, skeletons, motions, units, errors.
 
-This package imports no stage. File formats live in `mocap.io`.
+This package imports no stage. File formats live in `mocap.io`. Shared geometry: rigid-body
+maths in `mocap.rigid`, feet, soles and foot contacts in `mocap.contacts`, the MuJoCo model of
+a skeleton and qpos <-> Motion in `mocap.mjspec` (not imported here: it needs mujoco).
 """
 
+from mocap.contacts import Foot, detect_feet_and_floor, feet
 from mocap.errors import (
     CacheError,
     ConfigError,
@@ -31,6 +34,7 @@ from mocap.motion import (
     hinge_angles_rad,
     landmark_positions,
 )
+from mocap.rigid import hinge_angle_rad, kabsch, min_rotation, so3_exp, so3_log
 from mocap.skeleton import JointType, Landmark, Segment, Skeleton, human_template
 
 __all__ = [
@@ -38,6 +42,7 @@ __all__ = [
     "ConfigError",
     "EstimateError",
     "FileFormatError",
+    "Foot",
     "JointType",
     "Landmark",
     "MarionetteError",
@@ -56,9 +61,16 @@ __all__ = [
     "SkeletonError",
     "TrialError",
     "builtin_marker_set_names",
+    "detect_feet_and_floor",
+    "feet",
     "forward_kinematics",
+    "hinge_angle_rad",
     "hinge_angles_rad",
     "human_template",
+    "kabsch",
     "landmark_positions",
     "load_marker_set",
+    "min_rotation",
+    "so3_exp",
+    "so3_log",
 ]

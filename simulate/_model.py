@@ -24,10 +24,10 @@ import numpy as np
 
 from mocap.contacts import Foot, feet
 from mocap.errors import SimulateError, SkeletonError
+from mocap.mjspec import geom_name, motion_from_qpos, qpos_from_motion, skeleton_to_mjspec
 from mocap.motion import Motion
-from mocap.rigid import quat_hinge_angle_rad
 from mocap.skeleton import JointType, Segment, Skeleton
-from mocap.units import GRAVITY_M_PER_S2, axis_angle_to_quat, quat_normalize
+from mocap.units import GRAVITY_M_PER_S2
 
 log = logging.getLogger(__name__)
 
@@ -247,35 +247,11 @@ class CharacterModel:
     # --- qpos <-> Motion ------------------------------------------------------------------
     def qpos_from_motion(self, motion: Motion) -> np.ndarray:
         """(T, nq) generalised positions of a motion of the character."""
-        motion.check_skeleton(self.character)
-        out = np.tile(self.model.qpos0, (motion.n_frames, 1))
-        for j, seg in enumerate(self.character.segments):
-            a = self.qpos_adr[j]
-            q = motion.joint_rotations[:, j]
-            if seg.joint is JointType.FREE:
-                out[:, a:a + 3] = motion.root_position_m
-                out[:, a + 3:a + 7] = q
-            elif seg.joint is JointType.BALL:
-                out[:, a:a + 4] = q
-            else:
-                out[:, a] = quat_hinge_angle_rad(q, seg.axis)
-        return out
+        return qpos_from_motion(self.character, motion, self.model, self.qpos_adr)
 
     def motion_from_qpos(self, qpos: np.ndarray, rate_hz: float) -> Motion:
         """The Motion of (T, nq) generalised positions."""
-        n_frames = qpos.shape[0]
-        rotations = np.empty((n_frames, len(self.character.segments), 4))
-        root = np.zeros((n_frames, 3))
-        for j, seg in enumerate(self.character.segments):
-            a = self.qpos_adr[j]
-            if seg.joint is JointType.FREE:
-                root = qpos[:, a:a + 3]
-                rotations[:, j] = qpos[:, a + 3:a + 7]
-            elif seg.joint is JointType.BALL:
-                rotations[:, j] = qpos[:, a:a + 4]
-            else:
-                rotations[:, j] = axis_angle_to_quat(qpos[:, a:a + 1] * seg.axis)
-        return Motion(rate_hz, self.character.segment_names, root, quat_normalize(rotations))
+        return motion_from_qpos(self.character, qpos, rate_hz, self.model, self.qpos_adr)
 
 
 def default_sole(segment: Segment) -> Sole:
@@ -289,44 +265,28 @@ def default_sole(segment: Segment) -> Sole:
                 (1.0, 0.0, 0.0, 0.0), (float(half[0]), float(half[1]), float(half[2])))
 
 
-def _add_segment(spec: mujoco.MjSpec, parent_body: mujoco.MjsBody, character: Skeleton,
-                 j: int, mass_kg: float, params: ModelParams, soles: Mapping[str, Sole | None],
-                 contact_solref: tuple[float, float]) -> mujoco.MjsBody:
-    seg = character.segments[j]
-    body = parent_body.add_body(name=seg.name, pos=seg.offset_m.tolist())
-    if seg.joint is JointType.FREE:
-        body.add_freejoint(name=seg.name)
-    elif seg.joint is JointType.BALL:
-        joint = body.add_joint(name=seg.name, type=mujoco.mjtJoint.mjJNT_BALL)
-        if params.joint_limits and seg.range_rad is not None:
-            joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-            joint.range = [0.0, float(seg.range_rad[1])]
-    else:
-        joint = body.add_joint(name=seg.name, type=mujoco.mjtJoint.mjJNT_HINGE,
-                               axis=seg.axis.tolist())
-        if params.joint_limits and seg.range_rad is not None:
-            joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-            joint.range = [float(seg.range_rad[0]), float(seg.range_rad[1])]
-    ends = seg.capsule_ends_m
-    shape = dict(name=f"{seg.name}_shape", mass=float(mass_kg), contype=0, conaffinity=0,
-                 size=[seg.radius_m, 0.0, 0.0], rgba=[0.7, 0.6, 0.5, 1.0])
-    if np.linalg.norm(ends[1] - ends[0]) > 1e-6:
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                      fromto=np.concatenate(ends).tolist(), **shape)
-    else:
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=ends[0].tolist(), **shape)
-    sole = soles.get(seg.name)
-    if sole is not None:
-        body.add_geom(name=f"{seg.name}_contact", type=mujoco.mjtGeom.mjGEOM_BOX,
-                      pos=list(sole.pos_m), quat=list(sole.quat), size=list(sole.half_size_m),
-                      density=0.0, contype=_FOOT_CONTYPE, conaffinity=0, condim=3, priority=1,
-                      friction=[params.friction_sliding, 0.0, 0.0],
-                      solref=list(contact_solref), solimp=[*params.contact_impedance, 0.5, 2.0],
-                      rgba=[0.3, 0.3, 0.8, 0.4])
-    for lm in character.landmarks:
-        if lm.segment == seg.name:
-            body.add_site(name=lm.marker, pos=lm.offset_m.tolist(), size=[0.01, 0, 0])
-    return body
+def _add_contacts(spec: mujoco.MjSpec, character: Skeleton, floor_height_m: float,
+                  params: ModelParams, soles: Mapping[str, Sole | None]) -> None:
+    """The floor plane, every foot segment's contact box, and capsules that touch nothing."""
+    contact_solref = [params.contact_time_constant_s, params.contact_damping_ratio]
+    solimp = [*params.contact_impedance, 0.5, 2.0]
+    spec.worldbody.add_geom(name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE,
+                            pos=[0.0, 0.0, floor_height_m], size=[0.0, 0.0, 0.05],
+                            contype=0, conaffinity=_FLOOR_CONAFFINITY, condim=3,
+                            friction=[0.0, 0.0, 0.0], solref=contact_solref, solimp=solimp,
+                            rgba=[0.8, 0.8, 0.8, 1.0])
+    for seg in character.segments:
+        shape = spec.geom(geom_name(seg.name))
+        shape.contype, shape.conaffinity = 0, 0
+        shape.rgba = [0.7, 0.6, 0.5, 1.0]
+        sole = soles.get(seg.name)
+        if sole is not None:
+            spec.body(seg.name).add_geom(
+                name=f"{seg.name}_contact", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(sole.pos_m),
+                quat=list(sole.quat), size=list(sole.half_size_m), density=0.0,
+                contype=_FOOT_CONTYPE, conaffinity=0, condim=3, priority=1,
+                friction=[params.friction_sliding, 0.0, 0.0], solref=contact_solref,
+                solimp=solimp, rgba=[0.3, 0.3, 0.8, 0.4])
 
 
 def build_character(character: Skeleton, floor_height_m: float, params: ModelParams,
@@ -353,25 +313,11 @@ def build_character(character: Skeleton, floor_height_m: float, params: ModelPar
                                      for f in feet for s in f.segments}
     if soles is not None:
         boxes.update({k: v for k, v in soles.items() if k in boxes})
-    contact_solref = (params.contact_time_constant_s, params.contact_damping_ratio)
-
-    spec = mujoco.MjSpec()
-    spec.modelname = character.name
-    spec.compiler.degree = False
+    spec = skeleton_to_mjspec(character, masses_kg=masses, joint_limits=params.joint_limits)
     spec.option.timestep = params.timestep_s
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.gravity = [0.0, 0.0, -GRAVITY_M_PER_S2 if params.gravity else 0.0]
-    spec.worldbody.add_geom(name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE,
-                            pos=[0.0, 0.0, floor_height_m], size=[0.0, 0.0, 0.05],
-                            contype=0, conaffinity=_FLOOR_CONAFFINITY, condim=3,
-                            friction=[0.0, 0.0, 0.0], solref=list(contact_solref),
-                            solimp=[*params.contact_impedance, 0.5, 2.0],
-                            rgba=[0.8, 0.8, 0.8, 1.0])
-    bodies: dict[str, mujoco.MjsBody] = {}
-    for j, seg in enumerate(character.segments):
-        parent = spec.worldbody if seg.parent is None else bodies[seg.parent]
-        bodies[seg.name] = _add_segment(spec, parent, character, j, masses[j], params,
-                                        boxes, contact_solref)
+    _add_contacts(spec, character, floor_height_m, params, boxes)
     model = _compile(spec, character)
 
     # Servo gains from the rest-pose mass matrix.

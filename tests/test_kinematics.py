@@ -22,7 +22,13 @@ from mocap.io.mjcf import (
     site_name,
     skeleton_to_mjspec,
 )
-from mocap.units import axis_angle_to_quat, matrix_to_quat, quat_multiply, quat_to_matrix
+from mocap.units import (
+    axis_angle_to_quat,
+    matrix_to_quat,
+    quat_multiply,
+    quat_normalize,
+    quat_to_matrix,
+)
 
 # float64 FK round-off over a 6-deep chain of ~1 m offsets is ~1e-15 m; 1e-10 leaves margin
 # while still catching any wrong offset, frame or joint order (errors of centimetres).
@@ -156,7 +162,10 @@ def test_hinge_qpos_is_the_angle(rng: np.random.Generator) -> None:
 @pytest.mark.parametrize("which", sorted(SKELETONS))
 def test_motion_qpos_round_trip(which: str, rng: np.random.Generator) -> None:
     skeleton = SKELETONS[which]()
-    motion = _random_motion(skeleton, rng)
+    drawn = _random_motion(skeleton, rng)
+    # Each rotation's quaternion with w >= 0, the sign motion_from_qpos gives back.
+    motion = mocap.Motion(RATE_HZ, drawn.segment_names, drawn.root_position_m,
+                          quat_normalize(drawn.joint_rotations))
     model = skeleton_to_mjspec(skeleton).compile()
     qpos = qpos_from_motion(skeleton, motion, model)
     assert qpos.shape == (N_FRAMES, model.nq)
@@ -165,8 +174,9 @@ def test_motion_qpos_round_trip(which: str, rng: np.random.Generator) -> None:
     assert back.rate_hz == RATE_HZ
     np.testing.assert_allclose(back.root_position_m, motion.root_position_m, rtol=0,
                                atol=ROUND_TRIP_ATOL)
-    np.testing.assert_allclose(back.joint_rotations, motion.joint_rotations, rtol=0,
-                               atol=ROUND_TRIP_ATOL)
+    # motion_from_qpos gives each rotation's quaternion with w >= 0 (`quat_normalize`).
+    np.testing.assert_allclose(back.joint_rotations, quat_normalize(motion.joint_rotations),
+                               rtol=0, atol=ROUND_TRIP_ATOL)
     np.testing.assert_allclose(qpos_from_motion(skeleton, back, model), qpos, rtol=0,
                                atol=ROUND_TRIP_ATOL)
     # Without a model argument the same model is compiled inside.
@@ -186,8 +196,9 @@ def test_motion_from_qpos_normalises_quaternions(rng: np.random.Generator) -> No
         elif model.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL:
             scaled[:, adr:adr + 4] *= 0.5
     back = motion_from_qpos(skeleton, scaled, RATE_HZ, model)
-    np.testing.assert_allclose(back.joint_rotations, motion.joint_rotations, rtol=0,
-                               atol=ROUND_TRIP_ATOL)
+    # motion_from_qpos gives each rotation's quaternion with w >= 0 (`quat_normalize`).
+    np.testing.assert_allclose(back.joint_rotations, quat_normalize(motion.joint_rotations),
+                               rtol=0, atol=ROUND_TRIP_ATOL)
 
 
 def test_edited_spec_keeps_the_mapping(rng: np.random.Generator) -> None:
@@ -209,8 +220,9 @@ def test_edited_spec_keeps_the_mapping(rng: np.random.Generator) -> None:
                                mocap.landmark_positions(skeleton, motion, poses), rtol=0,
                                atol=POSITION_ATOL_M)
     back = motion_from_qpos(skeleton, qpos, RATE_HZ, model)
-    np.testing.assert_allclose(back.joint_rotations, motion.joint_rotations, rtol=0,
-                               atol=ROUND_TRIP_ATOL)
+    # motion_from_qpos gives each rotation's quaternion with w >= 0 (`quat_normalize`).
+    np.testing.assert_allclose(back.joint_rotations, quat_normalize(motion.joint_rotations),
+                               rtol=0, atol=ROUND_TRIP_ATOL)
 
 
 def test_model_of_another_skeleton_is_refused() -> None:
@@ -220,7 +232,7 @@ def test_model_of_another_skeleton_is_refused() -> None:
     with pytest.raises(mocap.SkeletonError, match="lumbar"):
         qpos_from_motion(skeleton, rest, tall_model)
     hinge_model = skeleton_to_mjspec(_hinge_knee_skeleton()).compile()
-    with pytest.raises(mocap.SkeletonError, match="l_shank_joint"):
+    with pytest.raises(mocap.SkeletonError, match="joint 'l_shank'"):
         qpos_from_motion(skeleton, rest, hinge_model)
 
 
@@ -236,7 +248,7 @@ def test_bad_qpos_is_refused() -> None:
     adr = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT,
                                               joint_name("head"))]
     zeroed[1, adr:adr + 4] = 0.0
-    with pytest.raises(mocap.MotionError, match="frame 1.*head_joint"):
+    with pytest.raises(mocap.MotionError, match="frame 1.*joint 'head'"):
         motion_from_qpos(skeleton, zeroed, RATE_HZ, model)
     nan = qpos.copy()
     nan[2, 0] = np.nan
