@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from mocap import Skeleton, forward_kinematics
-from mocap.errors import ConfigError
+from mocap import Skeleton, feet, forward_kinematics
+from mocap.errors import ConfigError, PipelineError, SkeletonError
 from mocap.io.artifact import save_json, save_npz, skeleton_to_dict
 from mocap.io.bvh import LENGTH_UNITS_M, write_bvh
 from mocap.motion import Motion
@@ -86,6 +86,27 @@ def _bone_ends_m(skeleton: Skeleton, motion: Motion) -> tuple[np.ndarray, np.nda
     return poses.positions_m, poses.positions_m + np.einsum("tjab,jb->tja", poses.rotations, ends)
 
 
+def _foot_indices(character: Skeleton) -> tuple[int, int]:
+    """Index of each foot's ankle segment, (left, right), for the preview.
+
+    The segments named `l_foot` / `r_foot` where the character has them (the built-in
+    characters and estimated actors), else the feet found from the tree (`mocap.feet`).
+    (`mocap.feet` alone would differ where an estimated actor's foot stands above the sole at
+    rest: it then takes that side's toes for the whole foot.)
+
+    Raises:
+        PipelineError: the character has no two feet.
+    """
+    names = character.segment_names
+    if "l_foot" in names and "r_foot" in names:
+        return names.index("l_foot"), names.index("r_foot")
+    try:
+        left, right = feet(character)
+    except SkeletonError as exc:
+        raise PipelineError(f"export: no feet to mark in the preview: {exc}") from None
+    return names.index(left.ankle_segment), names.index(right.ankle_segment)
+
+
 def run_export_actor(inputs: Mapping[str, Any], config: ActorExportConfig, out_dir: Path
                      ) -> tuple[None, ExportReport]:
     """Write the actor's skeleton, motion (BVH) and fitted joint/landmark trajectories."""
@@ -132,8 +153,7 @@ def run_export(inputs: Mapping[str, Any], config: ExportConfig, out_dir: Path
             bone_ends_m=ends,
             targets_m=np.asarray(sim.targets_m),
             planted=np.asarray(sim.planted, dtype=bool),
-            foot_indices=(character.index("l_foot"), character.index("r_foot"))
-            if {"l_foot", "r_foot"} <= set(character.segment_names) else (0, 0),
+            foot_indices=_foot_indices(character),
             floor_height_m=float(sim.floor_height_m),
             rate_hz=motion.rate_hz,
             title=character.name,
