@@ -24,7 +24,13 @@ import numpy as np
 
 from mocap.contacts import Foot, feet
 from mocap.errors import SimulateError, SkeletonError
-from mocap.mjspec import geom_name, motion_from_qpos, qpos_from_motion, skeleton_to_mjspec
+from mocap.mjspec import (
+    compile_spec,
+    geom_name,
+    motion_from_qpos,
+    qpos_from_motion,
+    skeleton_to_mjspec,
+)
 from mocap.motion import Motion
 from mocap.skeleton import JointType, Segment, Skeleton
 from mocap.units import GRAVITY_M_PER_S2
@@ -498,8 +504,8 @@ def weld_unobserved(cm: CharacterModel) -> None:
 
 
 def _compile(spec: mujoco.MjSpec, character: Skeleton) -> mujoco.MjModel:
+    """`mocap.mjspec.compile_spec`, its refusal raised as the stage's error."""
     try:
-        return spec.compile()
-    except ValueError as exc:
-        raise SimulateError(
-            f"MuJoCo could not compile character {character.name!r}: {exc}") from None
+        return compile_spec(spec, character)
+    except SkeletonError as exc:
+        raise SimulateError(str(exc)) from None

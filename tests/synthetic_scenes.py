@@ -71,13 +71,10 @@ class _Template:
         self.thigh_m = float(np.linalg.norm(character.segment("l_thigh").end_m))
         self.shank_m = float(np.linalg.norm(character.segment("l_shank").end_m))
         rest = character.rest_positions_m()
-        foot = character.segment("l_foot")
-        sole = float(min((rest[self.index[s]] + character.segment(s).capsule_ends_m)[:, 2].min()
-                         - character.segment(s).radius_m for s in ("l_foot", "l_toes")))
+        sole = character.sole_height_m(("l_foot", "l_toes"))
         self.ankle_height_m = float(rest[self.index["l_foot"]][2] - sole)
         self.hip_height_m = float(rest[self.index["l_thigh"]][2] - sole)
         self.pelvis_to_hip_m = float(rest[self.index["pelvis"]][2] - rest[self.index["l_thigh"]][2])
-        del foot
 
 
 def _leg_ik(t: _Template, hip_xz: np.ndarray, ankle_xz: np.ndarray
