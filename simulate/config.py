@@ -102,12 +102,8 @@ class SimulateConfig:
             other, and where the targets dive 30-70 mm into the floor (a toon's short legs
             at take-off, a giant's toe-off) the foot sinks 10-20 mm for a frame or two.
             The metrics compare with the targets as given; the IK baseline runs on those.
-        planted_heel_height_m: heel marker lift (height above its standing height) below which
-            the heel counts as down [m].
-        planted_toe_height_m: the same for the toe marker [m].
-        planted_speed_m_per_s: foot marker speed below which it counts as still [m/s].
-        planted_hysteresis_ratio: a planted foot is released only when its markers exceed the
-            thresholds times this factor [-] (>= 1).
+        planted_speed_m_per_s: a foot marker slower than this counts as still where the soles
+            are fitted to the data (`sole_fit_percentile`) [m/s].
         joint_limits: apply the skeleton's joint ranges (off by default, as in the paper).
         gravity: simulate gravity (9.81 m/s^2 down).
         max_retries: how many times a diverged frame is retried with the step halved.
@@ -115,8 +111,6 @@ class SimulateConfig:
         ik_damping: Levenberg damping of those iterations [m^2 per unit step^2].
         initial_ik_iterations: iterations fitting the first frames, which the physics starts
             from.
-        seed: reserved for randomness; the stage draws no random numbers (runs are
-            bit-identical).
     """
 
     method: str = "physics"
@@ -147,17 +141,13 @@ class SimulateConfig:
     landing_height_m: float = 0.005
     landing_speed_m_per_s: float = 0.3
     floor_clamp: bool = True
-    planted_heel_height_m: float = 0.03
-    planted_toe_height_m: float = 0.03
     planted_speed_m_per_s: float = 0.3
-    planted_hysteresis_ratio: float = 1.5
     joint_limits: bool = False
     gravity: bool = True
     max_retries: int = 3
     ik_iterations: int = 2
     ik_damping: float = 1e-4
     initial_ik_iterations: int = 40
-    seed: int = 0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -185,7 +175,7 @@ class SimulateConfig:
             object.__setattr__(self, name, value)
         positive = ("servo_damping_ratio", "marker_time_constant_s", "marker_damping_ratio",
                     "contact_time_constant_s", "contact_damping_ratio",
-                    "planted_heel_height_m", "planted_toe_height_m", "planted_speed_m_per_s",
+                    "planted_speed_m_per_s",
                     "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s")
         non_negative = ("servo_frequency_hz", "body_damping_per_s", "friction_planted",
@@ -226,11 +216,6 @@ class SimulateConfig:
                 continue
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
                 raise ConfigError(f"[simulate] {name} must be an integer >= {lo}; got {v!r}")
-        if self.planted_hysteresis_ratio < 1.0:
-            raise ConfigError("[simulate] planted_hysteresis_ratio must be >= 1; got "
-                              f"{self.planted_hysteresis_ratio!r}")
-        if not isinstance(self.seed, int):
-            raise ConfigError(f"[simulate] seed must be an integer; got {self.seed!r}")
 
     def lead_for(self, timestep_s: float) -> float:
         """The marker lead [s] at a physics step [s] (see `marker_lead_s`)."""
