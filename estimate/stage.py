@@ -352,9 +352,7 @@ def _assemble(template: Skeleton, top: Topology, theta: np.ndarray, scale: float
         landmarks.append(Landmark(spec.name, spec.segment, off))
     skeleton = Skeleton(name, tuple(segments), tuple(landmarks))
     # Stand the rest pose on z = 0 (the lowest capsule point), for whoever simulates it.
-    joints = skeleton.rest_positions_m()
-    bottom = min(float((joints[k] + s.capsule_ends_m)[:, 2].min() - s.radius_m)
-                 for k, s in enumerate(skeleton.segments))
+    bottom = skeleton.sole_height_m()
     root = replace(skeleton.segments[0], offset_m=np.array([0.0, 0.0, -bottom]))
     skeleton = skeleton.with_segments((root, *skeleton.segments[1:]))
     return skeleton, factors, notes
