@@ -15,10 +15,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from mocap.rigid import kabsch
 
 from mocap.errors import EstimateError
 from mocap.markers import MarkerSet, MarkerTrial
+from mocap.rigid import kabsch
 
 # Fewest cluster markers a static-only marker can be carried by (a rigid frame needs three).
 MIN_CLUSTER_MARKERS = 3
@@ -68,7 +68,7 @@ def carry(static: MarkerTrial, trial_positions_m: np.ndarray, trial_names: Seque
         marker_set: which segment each marker is on.
     """
     names = list(trial_names)
-    seen_static = static.visible().any(axis=0)
+    seen_static = np.asarray(static.visible().any(axis=0)).tolist()
     in_static = {n for n, s in zip(static.names, seen_static, strict=True) if s}
     in_trial = {n for i, n in enumerate(names)
                 if np.isfinite(trial_positions_m[:, i]).all(axis=1).any()}

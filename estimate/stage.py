@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from estimate import _fit, _gaps, _ik, _joint_centres, _rules, _static
+from estimate import _fit, _gaps, _ik, _joint_centres, _rules, _static, _unknown
 from estimate._model import (
     HINGE,
     RELAY,
@@ -537,7 +537,9 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     markers, weights = _model_markers(marker_set, trial, cleaned, model_names, config)
     markers, weights = _with_rule_points(top, markers, weights, rules)
     virtual = tuple(range(len(model_names), top.n_markers))
-    tpl_landmarks, notes = _template_landmarks(template, marker_set)
+    tpl_landmarks, notes = _template_landmarks(
+        template, marker_set, _unknown_offsets(template, marker_set, names, cleaned,
+                                               inputs.static))
     lacking = [n for n in inputs.marker_set.names if n not in rule_names]
     if lacking:
         notes.append(f"markers of the set not in the trial (left out): {lacking}")
@@ -682,17 +684,40 @@ def _model_markers(marker_set: MarkerSet, trial: MarkerTrial, cleaned: _gaps.Cle
     return markers, weights
 
 
-def _template_landmarks(template: Skeleton, marker_set: MarkerSet
+def _template_landmarks(template: Skeleton, marker_set: MarkerSet,
+                        from_data: dict[str, np.ndarray] | None = None
                         ) -> tuple[dict[str, np.ndarray], list[str]]:
-    """Every marker's initial landmark offset [m], and notes where it is not the template's."""
+    """Every marker's initial landmark offset [m], and notes where it is not the template's.
+
+    A marker the template does not know (and the set gives no offset for) starts where the
+    data put it (`from_data`, see `_unknown`), else in the middle of its bone.
+    """
     tpl_landmarks: dict[str, np.ndarray] = {}
     notes: list[str] = []
+    from_data = from_data or {}
     for spec in marker_set.markers:
         off, note = _template_offset(template, spec.name, spec.segment, spec.offset_m)
+        if note and spec.name in from_data:
+            off, note = from_data[spec.name], None
         tpl_landmarks[spec.name] = off
         if note:
             notes.append(note)
     return tpl_landmarks, notes
+
+
+def _unknown_offsets(template: Skeleton, marker_set: MarkerSet, names: tuple[str, ...],
+                     cleaned: _gaps.Cleaned, static: MarkerTrial | None
+                     ) -> dict[str, np.ndarray]:
+    """Data-based starting offsets of the markers the template has no landmark for."""
+    known = {lm.marker for lm in template.landmarks}
+    unknown = [m.name for m in marker_set.markers
+               if m.name not in known and m.offset_m is None]
+    if not unknown:
+        return {}
+    return _unknown.data_offsets(
+        template, marker_set, unknown, names, cleaned.positions_m,
+        static.names if static is not None else (),
+        static.positions_m if static is not None else None)
 
 
 def _fit_summary(fit: _fit.FitResult, warm: _ik.IKResult, frames: np.ndarray

@@ -1,0 +1,136 @@
+"""Starting offsets for markers the template does not know, from where the data puts them.
+
+A marker set may name markers the template skeleton has no landmark for (another lab's
+names, a cluster on a thigh wand). Their landmark offsets must still start near the truth: a
+segment's cluster frame is fitted onto the layout of its markers, and markers that all start
+at one point give no frame. The data say where they are relative to each other; the template
+says where the segments are at rest. In one reference frame of the capture (the static trial
+when there is one: standing is the rest pose of the legs and trunk; else the frame that sees
+the most markers) the subject is taken to stand as the template does, turned by its heading:
+
+- the heading (which way the body faces) from the markers named as left/right pairs (LASI and
+  RASI, L.Knee and R.Knee, LeftHip and RightHip: the left one is +Y), preferring pairs on the
+  root segment; without pairs, from the direction the root travels over the trial;
+- the root placed so that its markers' centroid sits where the template's root landmarks
+  have theirs;
+- each marker's offset is then its place relative to its segment's rest joint.
+
+This is a start only: the cluster fits, the joint-centre fits and the skeleton fit move the
+offsets to where the motion puts them. Arms in a static trial hang down where the template
+holds them out (a T-pose), so arm markers unknown to the template start rotated; their
+segment frames and centres come from the fits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from mocap.markers import MarkerSet
+from mocap.skeleton import Skeleton
+
+
+def _mirror_name(name: str) -> str | None:
+    """The right-side name of a left-side marker name (None when it does not look left)."""
+    for left, right in (("Left", "Right"), ("left", "right"), ("LEFT", "RIGHT")):
+        if name.startswith(left):
+            return right + name[len(left):]
+        if name.endswith(left):
+            return name[: -len(left)] + right
+    for left, right in (("L_", "R_"), ("l_", "r_"), ("L.", "R."), ("l.", "r.")):
+        if name.startswith(left):
+            return right + name[len(left):]
+    for left, right in (("_L", "_R"), (".L", ".R"), ("_l", "_r"), (".l", ".r")):
+        if name.endswith(left):
+            return name[: -len(left)] + right
+    if len(name) > 1 and name[0] == "L" and (name[1].isupper() or name[1].isdigit()):
+        return "R" + name[1:]
+    return None
+
+
+def left_right_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
+    """Marker names that form (left, right) pairs by the usual naming conventions."""
+    have = set(names)
+    pairs = []
+    for n in names:
+        m = _mirror_name(n)
+        if m is not None and m in have and m != n:
+            pairs.append((n, m))
+    return pairs
+
+
+def _reference_frame(positions_m: np.ndarray) -> int:
+    seen = np.isfinite(positions_m).all(axis=2).sum(axis=1)
+    best = np.flatnonzero(seen == seen.max())
+    return int(best[len(best) // 2])
+
+
+def _heading(ref: Mapping[str, np.ndarray], root_markers: Sequence[str],
+             positions: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The rotation about z that turns the template (facing +X) to face like the subject."""
+    for pool in (list(root_markers), list(ref)):
+        pairs = [(a, b) for a, b in left_right_pairs(pool) if a in ref and b in ref]
+        if pairs:
+            left = np.mean([ref[a] - ref[b] for a, b in pairs], axis=0)
+            left[2] = 0.0
+            if np.linalg.norm(left) > 1e-6:
+                y = left / np.linalg.norm(left)
+                x = np.cross(y, [0.0, 0.0, 1.0])
+                return np.stack([x, y, [0.0, 0.0, 1.0]], axis=1)
+    # No pairs: face the way the root travels.
+    tracks = [positions[n] for n in root_markers if n in positions]
+    if tracks:
+        centre = np.nanmean(np.stack(tracks), axis=0)
+        ok = np.isfinite(centre).all(axis=1)
+        if ok.sum() >= 2:
+            travel = centre[ok][-1] - centre[ok][0]
+            travel[2] = 0.0
+            if np.linalg.norm(travel) > 0.2:
+                x = travel / np.linalg.norm(travel)
+                return np.stack([x, np.cross([0.0, 0.0, 1.0], x), [0.0, 0.0, 1.0]], axis=1)
+    return np.eye(3)
+
+
+def data_offsets(template: Skeleton, marker_set: MarkerSet, unknown: Sequence[str],
+                 names: Sequence[str], positions_m: np.ndarray,
+                 static_names: Sequence[str] = (), static_m: np.ndarray | None = None
+                 ) -> dict[str, np.ndarray]:
+    """Starting landmark offsets [m] of the `unknown` markers (see the module docstring).
+
+    Args:
+        template: the template skeleton (its rest pose and root landmarks).
+        marker_set: which segment each marker is on.
+        unknown: the markers to place (a subset of `names` and `static_names`).
+        names, positions_m: the motion trial's markers (T, M, 3) [m].
+        static_names, static_m: the static trial's, when there is one.
+    """
+    if static_m is not None and len(static_names):
+        ref_names, ref_frames = list(static_names), static_m
+    else:
+        ref_names, ref_frames = list(names), positions_m
+    t_ref = _reference_frame(ref_frames)
+    ref = {n: ref_frames[t_ref, i] for i, n in enumerate(ref_names)
+           if np.isfinite(ref_frames[t_ref, i]).all()}
+    # Markers the reference frame misses: their median over the frames that see them.
+    for i, n in enumerate(ref_names):
+        if n not in ref and np.isfinite(ref_frames[:, i]).all(axis=1).any():
+            ref[n] = np.nanmedian(ref_frames[:, i], axis=0)
+    root = template.segment_names[0]
+    root_markers = [m.name for m in marker_set.markers if m.segment == root and m.name in ref]
+    tracks = {n: positions_m[:, i] for i, n in enumerate(names)}
+    turn = _heading(ref, root_markers, tracks)
+    rest = template.rest_positions_m()
+    tpl_root = [lm.offset_m for lm in template.landmarks if lm.segment == root]
+    tpl_centroid = np.mean(tpl_root, axis=0) if tpl_root else np.zeros(3)
+    if root_markers:
+        root_world = np.mean([ref[n] for n in root_markers], axis=0) - turn @ tpl_centroid
+    else:
+        root_world = np.mean(list(ref.values()), axis=0) - turn @ tpl_centroid
+    out = {}
+    for name in unknown:
+        if name not in ref:
+            continue
+        j = template.index(marker_set[name].segment)
+        out[name] = turn.T @ (ref[name] - root_world) - (rest[j] - rest[0])
+    return out
