@@ -95,7 +95,7 @@ def test_set_and_config_file_override_and_status_says_why(capsys, numbers: Path,
      "cannot read config file absent.toml"),
     (["run", "--markers", "{n}", "--out", "o", "--until", "simulate"], "--until 'simulate'"),
     (["run", "--markers", "{n}", "--out", "o", "--marker-set", "nope"],
-     "--marker-set 'nope': not a built-in marker set (cmu)"),
+     "--marker-set 'nope': not a built-in marker set (cmu, plug_in_gait)"),
     (["show", "scale", "--out", "nowhere"], "no run.lock.json"),
     (["inspect", "absent.c3d"], "absent.c3d: no such file"),
 ])
