@@ -168,6 +168,38 @@ def foot_contact_markers(skeleton: Skeleton, foot: Foot) -> ContactMarkers | Non
     return ContactMarkers(f"{foot.side}_foot", idx, tuple(range(len(idx))), foot.ankle_segment)
 
 
+# A landmark of the segment above a foot (the shank) counts as an ankle marker when it sits
+# this close to the ankle joint at rest, as a fraction of that segment's bone length: the
+# lateral malleolus (ANK, 5-6 cm from the ankle centre on a 40 cm shank) is one, a shin
+# marker half-way down is not.
+ANKLE_MARKER_REACH = 0.3
+
+
+def foot_marker_names(skeleton: Skeleton, foot: Foot) -> tuple[str, ...]:
+    """The markers that tell whether a foot stands on the floor: the landmarks on the foot's
+    segments (in the skeleton's order), then those of the segment above it that sit at the
+    ankle (within `ANKLE_MARKER_REACH` of the foot segment's joint offset from the ankle joint
+    at rest); () when the foot and its leg carry none."""
+    # The segment that carries the foot's markers: the ankle segment, or the first segment
+    # above it that has landmarks (when `feet` took an unmarked toe segment for the foot).
+    carrier: str | None = foot.ankle_segment
+    while carrier is not None and not any(lm.segment == carrier for lm in skeleton.landmarks):
+        carrier = skeleton.segment(carrier).parent
+    if carrier is None:
+        return ()
+    below = set(skeleton.subtree_names(carrier))
+    on_foot = tuple(lm.marker for lm in skeleton.landmarks if lm.segment in below)
+    above = skeleton.segment(carrier).parent
+    if above is None:
+        return on_foot
+    ankle = skeleton.rest_positions_m()[skeleton.index(carrier)]
+    reach = ANKLE_MARKER_REACH * float(np.linalg.norm(skeleton.segment(carrier).offset_m))
+    rest = skeleton.rest_landmarks_m()
+    at_ankle = tuple(lm.marker for i, lm in enumerate(skeleton.landmarks)
+                     if lm.segment == above and float(np.linalg.norm(rest[i] - ankle)) <= reach)
+    return on_foot + at_ankle
+
+
 @dataclass(frozen=True)
 class FootContactThresholds:
     """Settings of `detect_feet_and_floor` (the retarget stage's defaults; see

@@ -9,9 +9,13 @@ from dataclasses import dataclass, field
 from typing import NoReturn
 
 from mocap._frozen import ReadOnlyDict
+from mocap.contacts import FootContactThresholds
 from mocap.errors import ConfigError
 
 __all__ = ["ContactAnchor", "RetargetConfig"]
+
+# The foot-contact detector's defaults, shared with `mocap.contacts`.
+_THRESHOLDS = FootContactThresholds()
 
 
 class ContactAnchor(enum.Enum):
@@ -49,7 +53,10 @@ class RetargetConfig:
         floor_height_m: the floor's height [m]; None estimates it from the actor's feet. The
             character stands on the same floor.
         left_foot_markers, right_foot_markers: the markers whose landmarks detect and hold each
-            foot's contacts (heel, toe, fifth metatarsal, ankle of the CMU set); () for none.
+            foot's contacts; None (the default) takes them from the actor: the landmarks on
+            each foot found by `mocap.contacts.feet`, then those at its ankle
+            (`mocap.contacts.foot_marker_names`; LHEE, LTOE, LMT5, LANK with the CMU set);
+            () for none.
         contact_height_m: a contact starts where a foot marker is lower than this above its
             planted height [m] ...
         contact_speed_m_per_s: ... and slower than this [m/s].
@@ -87,15 +94,15 @@ class RetargetConfig:
     contact_anchor: str = ContactAnchor.FOLLOW.value
     correct_contacts: bool = True
     floor_height_m: float | None = None
-    left_foot_markers: tuple[str, ...] = ("LHEE", "LTOE", "LMT5", "LANK")
-    right_foot_markers: tuple[str, ...] = ("RHEE", "RTOE", "RMT5", "RANK")
-    contact_height_m: float = 0.02
-    release_height_m: float = 0.04
-    contact_speed_m_per_s: float = 0.2
-    release_speed_m_per_s: float = 0.4
-    speed_window_s: float = 0.05
-    min_contact_s: float = 0.05
-    min_gap_s: float = 0.03
+    left_foot_markers: tuple[str, ...] | None = None
+    right_foot_markers: tuple[str, ...] | None = None
+    contact_height_m: float = _THRESHOLDS.contact_height_m
+    release_height_m: float = _THRESHOLDS.release_height_m
+    contact_speed_m_per_s: float = _THRESHOLDS.contact_speed_m_per_s
+    release_speed_m_per_s: float = _THRESHOLDS.release_speed_m_per_s
+    speed_window_s: float = _THRESHOLDS.speed_window_s
+    min_contact_s: float = _THRESHOLDS.min_contact_s
+    min_gap_s: float = _THRESHOLDS.min_gap_s
     plant_height_scale_m: float = 0.02
     plant_speed_scale_m_per_s: float = 0.1
     blend_s: float = 0.15
@@ -152,6 +159,8 @@ class RetargetConfig:
         for name in ("left_foot_markers", "right_foot_markers", "left_hand_markers",
                      "right_hand_markers"):
             value = getattr(self, name)
+            if value is None and name.endswith("foot_markers"):
+                continue
             if isinstance(value, str) or not isinstance(value, tuple | list) or not all(
                     isinstance(m, str) and m for m in value):
                 _fail(f"{name} must be a tuple of marker names; got {value!r}")

@@ -16,6 +16,8 @@ import numpy as np
 
 from mocap._frozen import frozen_mapping
 from mocap.character import CharacterSpec
+from mocap.contacts import feet as find_feet
+from mocap.contacts import foot_marker_names
 from mocap.errors import MotionError, RetargetError, SkeletonError
 from mocap.io.artifact import (
     motion_from_arrays,
@@ -310,8 +312,17 @@ class RetargetReport:
 def _limbs(actor: Skeleton, config: RetargetConfig
            ) -> tuple[list[_contacts.Limb], list[_contacts.Limb]]:
     """The configured feet and (when hand contacts are looked for) hands."""
+    derived: dict[str, tuple[str, ...]] = {}
+    if config.left_foot_markers is None or config.right_foot_markers is None:
+        left, right = find_feet(actor)
+        derived = {"left_foot_markers": foot_marker_names(actor, left),
+                   "right_foot_markers": foot_marker_names(actor, right)}
+
     def make(name: str, is_foot: bool, setting: str) -> _contacts.Limb | None:
-        return _contacts.make_limb(actor, name, is_foot, getattr(config, setting), setting)
+        markers = getattr(config, setting)
+        if markers is None:
+            markers = derived[setting]
+        return _contacts.make_limb(actor, name, is_foot, markers, setting)
 
     feet = [make("left_foot", True, "left_foot_markers"),
             make("right_foot", True, "right_foot_markers")]

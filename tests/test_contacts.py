@@ -95,3 +95,12 @@ def test_planted_height_is_a_low_percentile_of_the_slow_frames() -> None:
     # Too few slow frames: all frames count.
     few = np.concatenate([np.zeros(5), np.full(145, 1.0)])[:, None]
     assert contacts.planted_heights_m(z, few, 0.2)[0] == pytest.approx(np.percentile(z, 5))
+
+
+def test_foot_markers_come_from_the_skeleton() -> None:
+    # The CMU template's feet: the markers on each foot, then the ankle marker; the shin
+    # marker half-way up the shank is not one.
+    actor = mocap.human_template()
+    left, right = mocap.feet(actor)
+    assert mocap.contacts.foot_marker_names(actor, left) == ("LHEE", "LTOE", "LMT5", "LANK")
+    assert mocap.contacts.foot_marker_names(actor, right) == ("RHEE", "RTOE", "RMT5", "RANK")

@@ -35,8 +35,11 @@ def detect(scene: synthetic_scenes.Scene, positions_m: np.ndarray | None = None,
     config = config or RetargetConfig()
     actor = scene.character
     fitted = mocap.landmark_positions(actor, scene.motion) if positions_m is None else positions_m
-    feet = [contacts.make_limb(actor, "left_foot", True, config.left_foot_markers, "l"),
-            contacts.make_limb(actor, "right_foot", True, config.right_foot_markers, "r")]
+    left, right = mocap.feet(actor)
+    feet = [contacts.make_limb(actor, "left_foot", True, config.left_foot_markers
+                               or mocap.contacts.foot_marker_names(actor, left), "l"),
+            contacts.make_limb(actor, "right_foot", True, config.right_foot_markers
+                               or mocap.contacts.foot_marker_names(actor, right), "r")]
     floor, estimated, masks, _ = contacts.detect_feet_and_floor(
         actor, fitted, RATE_HZ, [f for f in feet if f is not None],
         contact_height_m=config.contact_height_m, release_height_m=config.release_height_m,
