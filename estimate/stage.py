@@ -10,7 +10,9 @@ Steps (each timed in the report):
    axes, template fallbacks where the motion does not fix them;
 3. frame selection and skeleton fit (`_fit`): bone and landmark offsets refined with the
    poses of frames spanning the range of motion, robust loss, Schur-complement LM;
-4. pass one (`_ik`): every frame's pose on the fitted skeleton.
+4. pass one (`_ik`): every frame's pose on the fitted skeleton;
+5. the held-out-marker error (`_held_out`), read-only: each marker left out of sampled frames'
+   poses in turn, how far the skeleton predicts it.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from estimate import _fit, _gaps, _ik, _joint_centres
+from estimate import _fit, _gaps, _held_out, _ik, _joint_centres
 from estimate._model import (
     HINGE,
     RELAY,
@@ -161,6 +163,10 @@ class EstimateReport:
         timings_s: time per step [s].
         scale: the actor's overall size relative to the template (marker distances).
         hinge_axes: per hinge segment, how its axis was found.
+        held_out: the held-out-marker error (`_held_out`): each seen marker left out of its
+            frame's pose on up to 100 sampled frames, the distance of its landmark from its
+            observed position [m] (`median_m`, `p95_m`, `per_marker_median_m`,
+            `fitted_median_m`), `samples`, `frames_used`, `seconds` and `share_of_stage`.
     """
 
     status: str
@@ -174,6 +180,7 @@ class EstimateReport:
     timings_s: dict[str, float]
     scale: float
     hinge_axes: dict[str, str] = field(default_factory=dict)
+    held_out: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (floats, ints, strings, bools, lists, dicts)."""
@@ -189,6 +196,7 @@ class EstimateReport:
             "timings_s": self.timings_s,
             "scale": self.scale,
             "hinge_axes": self.hinge_axes,
+            "held_out": self.held_out,
         })
 
 
@@ -455,6 +463,14 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
                             step_tolerance=config.ik_step_tolerance_rad)
     timings["pass_one"] = time.perf_counter() - t0
 
+    # The held-out-marker error (read-only: the skeleton and poses stay as they are).
+    held = _held_out.held_out_error(top, fit.theta, markers, weights,
+                                    observed[:, [names.index(n) for n in model_names]],
+                                    ik.state, huber_delta_m=config.huber_delta_m,
+                                    max_iterations=config.ik_max_iterations,
+                                    step_tolerance=config.ik_step_tolerance_rad)
+    timings["held_out"] = held.seconds
+
     # Outputs.
     skeleton, _, assemble_notes = _assemble(template, top, fit.theta, guess.scale, marker_set,
                                             tpl_landmarks, f"{template.name}_actor")
@@ -475,6 +491,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         timings_s=timings,
         scale=guess.scale,
         hinge_axes=dict(guess.hinge_axes),
+        held_out=held.to_report(model_names, timings["total"]),
     )
     return output, report
 
