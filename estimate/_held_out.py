@@ -2,20 +2,22 @@
 
 The residual cannot tell a right skeleton from a wrong one: with free landmark offsets the fit
 absorbs the error. Leaving a marker out can: on sampled frames, each seen marker in turn gets
-weight 0, the frame's pose is solved again on the fitted skeleton (pass one's per-frame solver,
-`_ik.solve_poses`, warm-started from pass one's pose of that frame), and the distance between
+weight 0, the frame's pose is solved again on the fitted skeleton (pass one's solver and
+stopping test, warm-started from pass one's pose of that frame), and the distance between
 that marker's landmark (forward kinematics of the new pose) and its observed position is the
 held-out error of that (frame, marker) sample. A marker whose landmark the other markers place
 well predicts it to about the noise and soft-tissue level; a mislabelled or sliding marker, or
 a landmark the fit bent to absorb an error elsewhere, shows a large one.
 
-Cost: every (frame, left-out marker) pair is one "frame" of a single batch through
-`solve_poses`. Each pair starts from pass one's pose moved by one Gauss-Newton step without its
-marker, which costs next to nothing: one Jacobian and one factorisation of the normal
-equations per sampled frame, and leaving a marker out is a rank-3 change of them (Woodbury).
-From there most pairs converge in one iteration (on CMU 01_01: 76 % in one, 94 % within two),
-so the whole step costs about as much as one iteration per pair. The stage reads nothing back
-from it: the fitted skeleton and the poses stay as they are.
+Cost. Each (frame, left-out marker) pair first takes one Gauss-Newton step without its marker
+from pass one's pose, which costs next to nothing: one Jacobian and one factorisation of the
+normal equations per sampled frame, and leaving a marker out is a rank-3 change of them
+(Woodbury). Where that step has converged by pass one's own test (the one `_ik.solve_trial`
+applies to every frame of pass one), the pair is done (on CMU 01_01, 72 % of them); the others
+go on, as one batch of "frames", through pass one's per-frame solver (`_ik.solve_poses`) from
+there. On CMU 01_01 this moves the median and p95 by under 0.15 mm and no marker's median by
+more than 0.5 mm against pushing every pair through `solve_poses`, at two thirds of its cost.
+The stage reads nothing back from the step: the fitted skeleton and the poses stay as they are.
 
 Where a marker alone fixes a direction of its segment (an upper-arm or thigh marker, the only
 one that fixes the bone's twist), the pose without it is held in that direction only by the
@@ -55,7 +57,8 @@ class HeldOut:
         error_m: (S,) distance of the left-out marker's landmark, on the pose solved without
             it, from its observed position [m].
         fitted_m: (S,) the same distance on pass one's pose (fitted with the marker) [m].
-        iterations: (S,) `solve_poses` iterations each pair took.
+        iterations: (S,) iterations each pair took: 1 (the Gauss-Newton step) plus those of
+            `solve_poses` where the step had not converged.
         seconds: time the step took [s].
     """
 
@@ -78,8 +81,9 @@ class HeldOut:
         Returns:
             `median_m`, `p95_m` (over samples), `fitted_median_m` (the residual of the same
             samples, fitted with the marker), `per_marker_median_m` (markers with samples),
-            `samples`, `frames_used`, `iterations_mean` (per pair, after the Gauss-Newton
-            start), `seconds`, `share_of_stage` (seconds over the stage's time).
+            `samples`, `frames_used`, `iterations_mean` (per pair, the Gauss-Newton step
+            counted as one), `solved_fraction` (pairs that went on through `solve_poses`),
+            `seconds`, `share_of_stage` (seconds over the stage's time).
         """
         e = self.error_m
         per_marker = {}
@@ -95,6 +99,7 @@ class HeldOut:
             "samples": int(e.size),
             "frames_used": int(self.frames.size),
             "iterations_mean": float(self.iterations.mean()) if e.size else None,
+            "solved_fraction": float((self.iterations > 1).mean()) if e.size else None,
             "seconds": float(self.seconds),
             "share_of_stage": float(self.seconds / stage_seconds) if stage_seconds > 0
             else None,
@@ -154,16 +159,21 @@ def held_out_error(top: Topology, theta: np.ndarray, markers_m: np.ndarray,
     pair_weights[np.arange(frame_of.size), marker_of] = 0.0
     pair_markers = markers_m[frame_of]
     fitted = poses.take(frame_of)
-    start = _apply_left_out_steps(top, model, theta, markers_m[frames], weights[frames],
-                                  poses.take(frames), pair_f, marker_of, fitted,
-                                  huber_delta_m)
-    solved = _ik.solve_poses(top, theta, pair_markers, pair_weights, start,
-                             huber_delta_m=huber_delta_m, max_iterations=max_iterations,
-                             step_tolerance=step_tolerance)
+    start, done = _left_out_steps(top, model, theta, markers_m[frames], weights[frames],
+                                  poses.take(frames), pair_f, marker_of, pair_weights,
+                                  huber_delta_m, step_tolerance)
+    iterations = np.ones(frame_of.size, dtype=int)  # the Gauss-Newton step
+    rest = np.flatnonzero(~done)
+    if rest.size:
+        solved = _ik.solve_poses(top, theta, pair_markers[rest], pair_weights[rest],
+                                 start.take(rest), huber_delta_m=huber_delta_m,
+                                 max_iterations=max_iterations, step_tolerance=step_tolerance)
+        start.put(rest, solved.state)
+        iterations[rest] += solved.iterations
     target = observed_m[frame_of, marker_of]
-    error = _distance(model, solved.state, theta, pair_markers, marker_of, target)
+    error = _distance(model, start, theta, pair_markers, marker_of, target)
     fitted_m = _distance(model, fitted, theta, pair_markers, marker_of, target)
-    return HeldOut(frames, frame_of, marker_of, error, fitted_m, solved.iterations,
+    return HeldOut(frames, frame_of, marker_of, error, fitted_m, iterations,
                    time.perf_counter() - t0)
 
 
@@ -177,24 +187,32 @@ def _distance(model: NumpyPoseJacobian, state: PoseState, theta: np.ndarray,
     return np.linalg.norm(landmark - target_m, axis=1)
 
 
-def _apply_left_out_steps(top: Topology, model: NumpyPoseJacobian, theta: np.ndarray,
-                          markers_m: np.ndarray, weights: np.ndarray, poses: PoseState,
-                          pair_f: np.ndarray, marker_of: np.ndarray, fitted: PoseState,
-                          delta_m: float) -> PoseState:
-    """Each pair's pose after one Gauss-Newton step without its marker, from pass one's pose.
+def _left_out_steps(top: Topology, model: NumpyPoseJacobian, theta: np.ndarray,
+                    markers_m: np.ndarray, weights: np.ndarray, poses: PoseState,
+                    pair_f: np.ndarray, marker_of: np.ndarray, pair_weights: np.ndarray,
+                    delta_m: float, step_tolerance: float) -> tuple[PoseState, np.ndarray]:
+    """Each pair's pose after one Gauss-Newton step without its marker, from pass one's pose,
+    and whether that step already converged.
 
     Per sampled frame, one Jacobian and one factorisation of pass one's normal equations
-    (IRLS-weighted, with the pose priors); leaving marker m out removes its three rows, a
-    rank-3 change that the Woodbury identity applies per pair in O(n_pose) work. The step
-    is exact for the linearised problem, so `solve_poses` from it mostly needs one iteration
-    to confirm convergence.
+    (IRLS-weighted, with the pose priors anchored at pass one's pose); leaving marker m out
+    removes its three rows, a rank-3 change that the Woodbury identity applies per pair in
+    O(n_pose) work. A step has converged by pass one's own test (`_ik._solve_chunk` with its
+    model check, as `solve_trial` uses it): the cost fell and the step was tiny, or the fall
+    was below `_ik.COST_REL_TOLERANCE` of the cost, or the quadratic model predicted it to
+    within that fraction.
 
     Args:
         markers_m, weights, poses: the sampled frames' markers [m], weights and pass one's
             poses.
         pair_f: (S,) each pair's index into the sampled frames.
         marker_of: (S,) each pair's left-out marker.
-        fitted: pass one's pose of each pair (modified in place into the result).
+        pair_weights: (S, M) each pair's marker weights (its marker's 0).
+        delta_m: the Huber threshold [m].
+        step_tolerance: pass one's step tolerance [rad].
+
+    Returns:
+        (the poses after the step (S pairs), (S,) bool: converged there).
     """
     r, jac = model(poses, theta, markers_m)
     _, roww = _ik.robust_weights(r, weights, delta_m)
@@ -207,12 +225,27 @@ def _apply_left_out_steps(top: Topology, model: NumpyPoseJacobian, theta: np.nda
     hg, hj = b[:, :, 0], b[:, :, 1:]  # (F, P), (F, P, 3M)
     rows = 3 * marker_of[:, None] + np.arange(3)  # (S, 3)
     j_m = jac[pair_f[:, None], rows]  # (S, 3, P)
-    w_m = roww[pair_f[:, None], rows]  # (S, 3)
-    r_m = r[pair_f[:, None], rows]  # (S, 3)
+    wr_m = roww[pair_f[:, None], rows] * r[pair_f[:, None], rows]  # (S, 3)
     hu = np.swapaxes(hj[pair_f[:, None], :, rows], 1, 2)  # (S, P, 3): H^-1 J_m^T
-    # H'^-1 g' with H' = H - U W U^T, g' = g - U W r_m, U = J_m^T (Woodbury).
-    hg_m = hg[pair_f] - np.einsum("spk,sk->sp", hu, w_m * r_m)
+    # d = -H'^-1 g' with H' = H - U W U^T, g' = g - U W r_m, U = J_m^T (Woodbury).
+    hg_m = hg[pair_f] - np.einsum("spk,sk->sp", hu, wr_m)
+    w_m = roww[pair_f[:, None], rows]
     k = np.eye(3) - w_m[:, :, None] * np.einsum("skp,spl->skl", j_m, hu)
     rhs = w_m * np.einsum("skp,sp->sk", j_m, hg_m)
     step = -(hg_m + np.einsum("spk,sk->sp", hu, np.linalg.solve(k, rhs[:, :, None])[:, :, 0]))
-    return _ik.apply_step(top, fitted, step)
+    # The decrease the quadratic model predicts, -(g'.d + d.H'.d / 2) = -g'.d / 2 at the
+    # minimum of the model.
+    g_m = g[pair_f] - np.einsum("skp,sk->sp", j_m, wr_m)
+    predicted = -0.5 * np.sum(g_m * step, axis=1)
+    before = poses.take(pair_f)
+    after = _ik.apply_step(top, before, step)
+    pair_markers = markers_m[pair_f]
+    cost = (_ik.robust_weights(model.residual(before, theta, pair_markers), pair_weights,
+                               delta_m)[0] + _ik.pose_prior(top, before, before)[1])
+    cost_t = (_ik.robust_weights(model.residual(after, theta, pair_markers), pair_weights,
+                                 delta_m)[0] + _ik.pose_prior(top, after, before)[1])
+    tol = _ik.COST_REL_TOLERANCE
+    ok = cost_t <= cost
+    done = (np.abs(step).max(axis=1) < step_tolerance) | (ok & (
+        (cost - cost_t <= tol * cost) | (np.abs(cost - cost_t - predicted) <= tol * cost_t)))
+    return after, done

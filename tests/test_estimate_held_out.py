@@ -30,8 +30,8 @@ CONFIG = estimate.EstimateConfig(n_fit_frames=100)
 # RMS leaves room for the latter (measured: 1.16x).
 NOISE_RATIO = 1.5
 # Fitted with the marker, the pose absorbs part of the marker's own error, so the residual is
-# well below the held-out error (measured: held-out median 1.97x the same samples' residual,
-# 1.73x the median frame RMS); 1.3x is what "larger" has to clear.
+# well below the held-out error (measured: held-out median 1.96x the same samples' residual,
+# 1.72x the median frame RMS); 1.3x is what "larger" has to clear.
 RESIDUAL_MARGIN = 1.3
 # The displaced marker: 30 mm along x in the world, on the left wrist (a segment that turns a
 # lot). Its held-out median must be at least half the offset (the fitted landmark takes up the
@@ -42,9 +42,9 @@ DISPLACEMENT_M = np.array([0.03, 0.0, 0.0])
 DISPLACED_FRACTION = 0.5
 DISPLACED_RATIO = 2.0
 # The step's share of the stage's time, on this short trial (the fit's cost does not shrink
-# with the trial, pass one's does; measured 0.09-0.12). Issue 10's 20 % is measured on CMU
-# 01_01 (see the report of the branch that added it); here only a generous sanity bound, as
-# wall-clock times on a shared machine drift.
+# with the trial, pass one's does; measured 0.09-0.18 on a shared machine). Issue 10's 20 % is
+# for CMU 01_01 (measured there: 0.10-0.17); here only a generous sanity bound, as wall-clock
+# times on a shared machine drift.
 SHARE_MAX = 0.35
 # The Woodbury start against a direct solve of the reduced normal equations: round-off only.
 WOODBURY_ATOL = 1e-9
@@ -171,9 +171,11 @@ def test_woodbury_start_is_the_gauss_newton_step_without_the_marker(solved) -> N
     pair_f = np.array([0, 0, 1, 2, 3])
     marker_of = np.array([0, 5, 17, 27, top.n_markers - 1])
     model = NumpyPoseJacobian(top)
-    got = _held_out._apply_left_out_steps(top, model, theta, markers[frames], weights[frames],
-                                          poses.take(frames), pair_f, marker_of,
-                                          poses.take(frames[pair_f]), delta)
+    pair_weights = weights[frames[pair_f]].copy()
+    pair_weights[np.arange(pair_f.size), marker_of] = 0.0
+    got, _ = _held_out._left_out_steps(top, model, theta, markers[frames], weights[frames],
+                                       poses.take(frames), pair_f, marker_of, pair_weights,
+                                       delta, recorder.kwargs["step_tolerance"])
     for i, (f, m) in enumerate(zip(pair_f, marker_of, strict=True)):
         one = poses.take(frames[[f]])
         r, jac = model(one, theta, markers[frames[[f]]])
