@@ -166,7 +166,8 @@ class EstimateReport:
         held_out: the held-out-marker error (`_held_out`): each seen marker left out of its
             frame's pose on up to 100 sampled frames, the distance of its landmark from its
             observed position [m] (`median_m`, `p95_m`, `per_marker_median_m`,
-            `fitted_median_m`), `samples`, `frames_used`, `seconds` and `share_of_stage`.
+            `fitted_median_m`), `samples`, `frames_used`, `seconds`, `share_of_stage` and
+            more (`_held_out.HeldOut.to_report`).
     """
 
     status: str
