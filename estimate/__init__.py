@@ -3,10 +3,19 @@ cloud, and the actor's motion on it (pass one).
 
 `run(EstimateInputs(trial, marker_set, template), EstimateConfig())` returns an
 `EstimateOutput` (skeleton with landmarks, motion for every frame, fitted landmark positions)
-and an `EstimateReport`.
+and an `EstimateReport`. `EstimateInputs(..., skeleton=S)` runs pass one only, on a given
+skeleton. `calibrate(CalibrateInputs(trials, marker_set, template), EstimateConfig())` fits one
+skeleton over several trials of one subject (`CalibrateOutput`, `CalibrateReport`).
 """
 
 from estimate._headline import headline
+from estimate.calibration import (
+    CalibrateInputs,
+    CalibrateOutput,
+    CalibrateReport,
+    calibrate,
+    calibrate_headline,
+)
 from estimate.config import EstimateConfig
 from estimate.stage import EstimateInputs, EstimateOutput, EstimateReport, Status, run
 
@@ -15,11 +24,16 @@ STAGE_VERSION = 2
 
 __all__ = [
     "STAGE_VERSION",
+    "CalibrateInputs",
+    "CalibrateOutput",
+    "CalibrateReport",
     "EstimateConfig",
     "EstimateInputs",
     "EstimateOutput",
     "EstimateReport",
     "Status",
+    "calibrate",
+    "calibrate_headline",
     "headline",
     "run",
 ]

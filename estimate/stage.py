@@ -11,18 +11,23 @@ Steps (each timed in the report):
 3. frame selection and skeleton fit (`_fit`): bone and landmark offsets refined with the
    poses of frames spanning the range of motion, robust loss, Schur-complement LM;
 4. pass one (`_ik`): every frame's pose on the fitted skeleton.
+
+Steps 2 and 3 are `fit_trials`, which takes one or several pre-processed trials (`prepare`):
+`run` calls it with one, `estimate.calibrate` with all of a subject's trials. With a given
+skeleton (`EstimateInputs.skeleton`), `run` does step 1 and pass one only (`_run_given`).
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from estimate import _fit, _gaps, _ik, _joint_centres
+from estimate import _fit, _gaps, _given, _ik, _joint_centres
 from estimate._model import (
     HINGE,
     RELAY,
@@ -30,6 +35,7 @@ from estimate._model import (
     Topology,
     build_topology,
     state_to_motion,
+    theta_from_skeleton,
 )
 from estimate.config import EstimateConfig
 from mocap.errors import EstimateError, format_choices
@@ -43,7 +49,8 @@ from mocap.markers import MarkerSet, MarkerTrial
 from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.skeleton import JointType, Landmark, Skeleton
 
-__all__ = ["EstimateInputs", "EstimateOutput", "EstimateReport", "Status", "run"]
+__all__ = ["EstimateInputs", "EstimateOutput", "EstimateReport", "Prepared", "SkeletonFit",
+           "Status", "fit_trials", "prepare", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -67,11 +74,18 @@ class EstimateInputs:
         marker_set: which segment each marker is on (its names must all be in the trial).
         template: a skeleton whose segment names, tree and rough proportions the actor's
             skeleton starts from (e.g. `mocap.human_template()`).
+        skeleton: the actor's skeleton, given (an `actor_skeleton.json` of a run or of
+            `estimate.calibrate`): no fit then, pass one only. Its segments must be the
+            template's tree and its landmarks must cover the marker set's markers seen in the
+            trial. None: fitted from the trial.
+        static: a standing trial of the same subject (static calibration); None without one.
     """
 
     trial: MarkerTrial
     marker_set: MarkerSet
     template: Skeleton
+    skeleton: Skeleton | None = None
+    static: MarkerTrial | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,8 +224,10 @@ def _jsonable(value: Any) -> Any:
 
 # --- checks ---------------------------------------------------------------------------------------
 
-def _check_inputs(inputs: EstimateInputs, config: EstimateConfig
+def _check_inputs(inputs: EstimateInputs, config: EstimateConfig, *, fit: bool = True
                   ) -> tuple[MarkerSet, MarkerTrial]:
+    """The marker set and the trial restricted to it, after the checks (`fit`: also the
+    frame count the skeleton fit needs)."""
     if not isinstance(inputs, EstimateInputs):
         raise EstimateError(f"estimate.run needs EstimateInputs; got {type(inputs).__name__}")
     if not isinstance(config, EstimateConfig):
@@ -235,7 +251,7 @@ def _check_inputs(inputs: EstimateInputs, config: EstimateConfig
         raise EstimateError(
             f"cutoff_hz = {config.cutoff_hz} Hz must be below half the trial's rate "
             f"({0.5 * trial.rate_hz} Hz)")
-    if trial.n_frames < config.min_fit_frames:
+    if fit and trial.n_frames < config.min_fit_frames:
         raise EstimateError(
             f"{trial.source or 'the trial'} has {trial.n_frames} frames; the skeleton fit needs "
             f"at least min_fit_frames = {config.min_fit_frames}")
@@ -398,32 +414,108 @@ def _worse(a: Status, b: Status) -> Status:
 
 # --- the stage ------------------------------------------------------------------------------------
 
-def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput, EstimateReport]:
-    """Estimate the actor's skeleton and motion from a marker trial.
+@dataclass(frozen=True)
+class Prepared:
+    """One trial, pre-processed for the fit (`prepare`).
+
+    Attributes:
+        trial: the trial, restricted to the marker set's markers in its order.
+        cleaned: spikes out, short gaps filled, optional low-pass (`_gaps.clean`).
+        observed: (T, M, 3) the positions actually observed [m]: NaN where filled or missing.
+    """
+
+    trial: MarkerTrial
+    cleaned: _gaps.Cleaned
+    observed: np.ndarray
+
+
+@dataclass(frozen=True)
+class SkeletonFit:
+    """The skeleton fit over one or several pre-processed trials (`fit_trials`). Frame indices
+    count through the trials in order, as if they were one (poses are per frame).
+
+    Attributes:
+        top: the model.
+        guess: the initial guess (joint centres, scale, hinge axes).
+        warm: the warm start of the fit frames' poses.
+        fit: the fit (theta, the fit frames' poses, solver outcome).
+        frames: (N,) the fit frames.
+        markers: (T, M_model, 3) the model markers' cleaned positions [m], all trials.
+        weights: (T, M_model) their weights (0 where missing).
+        model_names: the model's markers (those seen at least once).
+        never: the marker set's markers never seen.
+        template_landmarks: every marker's initial landmark offset [m].
+        notes: where an initial landmark offset is not the template's.
+        starts: the first frame of each trial.
+    """
+
+    top: Topology
+    guess: _joint_centres.InitialGuess
+    warm: _ik.IKResult
+    fit: _fit.FitResult
+    frames: np.ndarray
+    markers: np.ndarray
+    weights: np.ndarray
+    model_names: tuple[str, ...]
+    never: list[str]
+    template_landmarks: dict[str, np.ndarray]
+    notes: list[str]
+    starts: tuple[int, ...]
+
+
+def prepare(trial: MarkerTrial, config: EstimateConfig) -> Prepared:
+    """Step 1 on one trial (already restricted to the marker set)."""
+    cleaned, observed = _preprocess(trial, config)
+    return Prepared(trial, cleaned, observed)
+
+
+def _static_calibration(static: MarkerTrial | None) -> None:
+    """THE ONE PLACE where a static trial (`--static`) enters the estimate (issue 10 item 3).
+
+    The static calibration replaces this function; until it lands, a static trial is refused.
+    """
+    if static is not None:
+        raise EstimateError("--static is not supported yet")
+
+
+def _joined(prepared: Sequence[Prepared]) -> Prepared:
+    """Several pre-processed trials as one (frames concatenated; the highest rate)."""
+    if len(prepared) == 1:
+        return prepared[0]
+    first = prepared[0].trial
+    trial = MarkerTrial(first.names, np.concatenate([p.trial.positions_m for p in prepared]),
+                        max(p.trial.rate_hz for p in prepared),
+                        " + ".join(p.trial.source or f"trial {i + 1}"
+                                   for i, p in enumerate(prepared)))
+    cleaned = _gaps.Cleaned(*(np.concatenate([getattr(p.cleaned, f) for p in prepared])
+                              for f in ("positions_m", "spikes", "filled", "missing")))
+    return Prepared(trial, cleaned, np.concatenate([p.observed for p in prepared]))
+
+
+def fit_trials(template: Skeleton, marker_set: MarkerSet, prepared: Sequence[Prepared],
+               config: EstimateConfig, *, static: MarkerTrial | None = None,
+               timings: dict[str, float] | None = None) -> SkeletonFit:
+    """Steps 2 and 3: the initial guess and the skeleton fit over pre-processed trials.
+
+    The trials' frames are joined for the initial guess and the frame selection (so the fit
+    frames span the range of motion of all of them); the trials share the marker set.
 
     Args:
-        inputs: the trial, its marker set and the template skeleton.
+        template: the template skeleton.
+        marker_set: the marker set (every trial restricted to it, in its order).
+        prepared: the trials, each pre-processed on its own (`prepare`).
         config: the stage's settings.
-
-    Returns:
-        (output, report).
+        static: a standing trial (see `_static_calibration`).
+        timings: where each step's time goes [s] (initial_guess, frame_selection, fit).
 
     Raises:
-        MarkerSetError: marker set names missing from the trial (listing them and what the
-            trial has).
-        EstimateError: the input cannot be estimated (unknown segments, the root segment never
-            seen, too few frames, a bad hinge or filter setting).
+        EstimateError: the root is never seen, too few usable frames, a bad hinge.
     """
-    t_start = time.perf_counter()
-    timings: dict[str, float] = {}
-    marker_set, trial = _check_inputs(inputs, config)
-    template = inputs.template
-    names = marker_set.names
-
-    # 1. Pre-processing.
-    t0 = time.perf_counter()
-    cleaned, observed = _preprocess(trial, config)
-    timings["preprocess"] = time.perf_counter() - t0
+    timings = {} if timings is None else timings
+    _static_calibration(static)
+    starts = tuple(int(v) for v in np.cumsum([0] + [p.trial.n_frames for p in prepared[:-1]]))
+    joined = _joined(prepared)
+    trial, cleaned = joined.trial, joined.cleaned
     model_names, never = _seen_markers(template, marker_set, trial, cleaned)
     top = _topology(template, marker_set, model_names, config)
     markers, weights = _model_markers(marker_set, trial, cleaned, model_names, config)
@@ -446,18 +538,72 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     timings["fit"] = time.perf_counter() - t0
     log.info("skeleton fit on %d frames: %s after %d iterations, cost %.4g -> %.4g m^2",
              frames.size, fit.status.value, fit.iterations, fit.cost_initial, fit.cost_final)
+    return SkeletonFit(top, guess, warm, fit, frames, markers, weights, model_names, never,
+                       tpl_landmarks, notes, starts)
+
+
+def assemble(template: Skeleton, marker_set: MarkerSet, sf: SkeletonFit) -> tuple[
+        Skeleton, list[str]]:
+    """The actor's skeleton of a fit (`fit_trials`), and the notes where the template decided."""
+    skeleton, _, notes = _assemble(template, sf.top, sf.fit.theta, sf.guess.scale, marker_set,
+                                   sf.template_landmarks, f"{template.name}_actor")
+    return skeleton, notes
+
+
+def fell_back(template: Skeleton, sf: SkeletonFit, assemble_notes: list[str]) -> list[str]:
+    """The report's `fell_back` of a fit: every place where the template, not the data,
+    decided."""
+    return _fell_back(template, sf.top, sf.guess, sf.notes, assemble_notes)
+
+
+def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput, EstimateReport]:
+    """Estimate the actor's skeleton and motion from a marker trial.
+
+    With `inputs.skeleton` given, the skeleton is not fitted: pass one only, on it.
+
+    Args:
+        inputs: the trial, its marker set and the template skeleton (and optionally the
+            actor's skeleton, or a static trial).
+        config: the stage's settings.
+
+    Returns:
+        (output, report).
+
+    Raises:
+        MarkerSetError: marker set names missing from the trial (listing them and what the
+            trial has); a given skeleton without landmarks for markers seen in the trial.
+        EstimateError: the input cannot be estimated (unknown segments, the root segment never
+            seen, too few frames, a bad hinge or filter setting, a given skeleton whose
+            segments are not the template's).
+    """
+    if isinstance(inputs, EstimateInputs) and inputs.skeleton is not None:
+        return _run_given(inputs, config)
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    marker_set, trial = _check_inputs(inputs, config)
+    template = inputs.template
+    names = marker_set.names
+
+    # 1. Pre-processing.
+    t0 = time.perf_counter()
+    prepared = prepare(trial, config)
+    timings["preprocess"] = time.perf_counter() - t0
+
+    # 2 and 3. Initial guess and skeleton fit.
+    sf = fit_trials(template, marker_set, [prepared], config, static=inputs.static,
+                    timings=timings)
+    top, guess, fit = sf.top, sf.guess, sf.fit
 
     # 4. Pass one on every frame.
     t0 = time.perf_counter()
-    ik, _ = _ik.solve_trial(top, fit.theta, markers, weights,
+    ik, _ = _ik.solve_trial(top, fit.theta, sf.markers, sf.weights,
                             huber_delta_m=config.huber_delta_m,
                             max_iterations=config.ik_max_iterations,
                             step_tolerance=config.ik_step_tolerance_rad)
     timings["pass_one"] = time.perf_counter() - t0
 
     # Outputs.
-    skeleton, _, assemble_notes = _assemble(template, top, fit.theta, guess.scale, marker_set,
-                                            tpl_landmarks, f"{template.name}_actor")
+    skeleton, assemble_notes = assemble(template, marker_set, sf)
     motion = state_to_motion(top, skeleton, ik.state, fit.theta, trial.rate_hz)
     landmarks = landmark_positions(skeleton, motion)  # skeleton.landmarks == marker set order
     output = EstimateOutput(skeleton, motion, landmarks, names)
@@ -465,16 +611,67 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
 
     report = EstimateReport(
         status=_worse(fit.status, ik.status).value,
-        fit=_fit_summary(fit, warm, frames),
+        fit=_fit_summary(fit, sf.warm, sf.frames),
         pass_one=_pass_one_summary(ik, trial.n_frames, timings["pass_one"]),
-        residuals=_residuals(landmarks, observed, names),
+        residuals=_residuals(landmarks, prepared.observed, names),
         bone_lengths_m=skeleton.bone_lengths_m(),
         joint_centres=_joint_report(template, guess),
-        fell_back=tuple(_fell_back(template, top, guess, notes, assemble_notes)),
-        preprocessing=_preprocessing_summary(cleaned, names, never, config),
+        fell_back=tuple(fell_back(template, sf, assemble_notes)),
+        preprocessing=_preprocessing_summary(prepared.cleaned, names, sf.never, config),
         timings_s=timings,
         scale=guess.scale,
         hinge_axes=dict(guess.hinge_axes),
+    )
+    return output, report
+
+
+def _run_given(inputs: EstimateInputs, config: EstimateConfig
+               ) -> tuple[EstimateOutput, EstimateReport]:
+    """`run` with the actor's skeleton given: pre-processing and pass one on it, no fit."""
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    marker_set, trial = _check_inputs(inputs, config, fit=False)
+    _static_calibration(inputs.static)
+    template, names = inputs.template, marker_set.names
+    assert inputs.skeleton is not None
+
+    t0 = time.perf_counter()
+    prepared = prepare(trial, config)
+    timings["preprocess"] = time.perf_counter() - t0
+    model_names, never = _seen_markers(template, marker_set, trial, prepared.cleaned)
+    tpl_landmarks, _ = _template_landmarks(template, marker_set)
+    skeleton, notes = _given.actor_skeleton(inputs.skeleton, template, marker_set, model_names,
+                                            tpl_landmarks, trial.source)
+    top = _given.topology(skeleton, marker_set, model_names, config)
+    theta = theta_from_skeleton(top, skeleton)
+    markers, weights = _model_markers(marker_set, trial, prepared.cleaned, model_names, config,
+                                      fit=False)
+
+    t0 = time.perf_counter()
+    ik, _ = _ik.solve_trial(top, theta, markers, weights, huber_delta_m=config.huber_delta_m,
+                            max_iterations=config.ik_max_iterations,
+                            step_tolerance=config.ik_step_tolerance_rad)
+    timings["pass_one"] = time.perf_counter() - t0
+
+    motion = state_to_motion(top, skeleton, ik.state, theta, trial.rate_hz)
+    landmarks = landmark_positions(skeleton, motion)
+    output = EstimateOutput(skeleton, motion, landmarks, names)
+    timings["total"] = time.perf_counter() - t_start
+    scale = _joint_centres.overall_scale(
+        top, np.array([tpl_landmarks[n] for n in model_names]), markers)
+    report = EstimateReport(
+        status=ik.status.value,
+        fit=_given.fit_summary(skeleton),
+        pass_one=_pass_one_summary(ik, trial.n_frames, timings["pass_one"]),
+        residuals=_residuals(landmarks, prepared.observed, names),
+        bone_lengths_m=skeleton.bone_lengths_m(),
+        joint_centres=_given.joint_report(skeleton),
+        fell_back=tuple(notes),
+        preprocessing=_preprocessing_summary(prepared.cleaned, names, never, config),
+        timings_s=timings,
+        scale=scale,
+        hinge_axes={n: "given" for j, n in enumerate(top.segment_names)
+                    if top.kinds[j] == HINGE},
     )
     return output, report
 
@@ -538,12 +735,13 @@ def _topology(template: Skeleton, marker_set: MarkerSet, model_names: tuple[str,
 
 
 def _model_markers(marker_set: MarkerSet, trial: MarkerTrial, cleaned: _gaps.Cleaned,
-                   model_names: tuple[str, ...], config: EstimateConfig
+                   model_names: tuple[str, ...], config: EstimateConfig, *, fit: bool = True
                    ) -> tuple[np.ndarray, np.ndarray]:
     """The model markers' cleaned positions (T, M, 3) [m] and weights (T, M) (0 where missing).
 
     Raises:
-        EstimateError: fewer than `min_fit_frames` frames see enough of the markers.
+        EstimateError: fewer than `min_fit_frames` frames see enough of the markers (checked
+            only for a fit, `fit`).
     """
     names = marker_set.names
     col = [names.index(n) for n in model_names]
@@ -551,7 +749,7 @@ def _model_markers(marker_set: MarkerSet, trial: MarkerTrial, cleaned: _gaps.Cle
     spec_w = np.array([marker_set[n].weight for n in model_names])
     weights = np.where(np.isfinite(markers).all(axis=2), spec_w, 0.0)
     usable = ((weights > 0).mean(axis=1) >= _USABLE_FRAME_FRACTION).sum()
-    if usable < config.min_fit_frames:
+    if fit and usable < config.min_fit_frames:
         raise EstimateError(
             f"{trial.source or 'the trial'} has {int(usable)} frames with at least "
             f"{_USABLE_FRAME_FRACTION:.0%} of its markers seen; the skeleton fit needs "
