@@ -1,12 +1,16 @@
 """The `marionette` command (argparse only). It parses arguments and calls the pipeline.
 
     marionette run --markers FILE [--marker-set NAME|FILE] [--character NAME|FILE]
+                   [--skeleton FILE.json] [--static FILE]
                    [--config FILE.toml] [--units mm|m] [--up x|y|z] --out DIR
                    [--until STAGE] [--force STAGE] [--set SECTION.KEY=VALUE ...] [--cache DIR]
     marionette run --demo
     marionette status ...          (the options of run; says which stages are stale and why)
     marionette batch --markers GLOB [GLOB ...] [the options of run] --out DIR
-                     [--workers N | --scheduler tcp://HOST:PORT]
+                     [--subject REGEX] [--workers N | --scheduler tcp://HOST:PORT]
+    marionette calibrate --markers FILE [FILE ...] [--static FILE] [--marker-set NAME|FILE]
+                         [--config FILE.toml] [--set ...] [--units mm|m] [--up x|y|z]
+                         [--force STAGE] [--cache DIR] --out DIR
     marionette show STAGE --out DIR [--cache DIR]
     marionette inspect FILE [--units mm|m] [--up x|y|z]
     marionette clean [--cache DIR] [--stage STAGE]
@@ -53,18 +57,31 @@ EXIT_USER_ERROR = 2
 
 # --- arguments ------------------------------------------------------------------------------
 
-def _add_input_options(p: argparse.ArgumentParser, *, batch: bool = False) -> None:
+def _add_input_options(p: argparse.ArgumentParser, *, batch: bool = False,
+                       calibrate: bool = False) -> None:
     """--markers and the options that say how to read it and what to run it with."""
     if batch:
         p.add_argument("--markers", metavar="GLOB", nargs="+", required=True,
                        help="marker files (.c3d or .trc): glob patterns (quote them; '**' "
                             "recurses) or file names; one trial per file")
+    elif calibrate:
+        p.add_argument("--markers", metavar="FILE", nargs="+", required=True,
+                       help="trials of one subject (.c3d or .trc): file names or glob "
+                            "patterns")
     else:
         p.add_argument("--markers", metavar="FILE", help="marker trajectories (.c3d or .trc)")
     p.add_argument("--marker-set", metavar="NAME|FILE",
                    help=f"built-in marker set or a marker-set TOML (default: "
                         f"{setup.DEFAULT_MARKER_SET})")
-    p.add_argument("--character", metavar="NAME|FILE", help="built-in character or a file")
+    if not calibrate:
+        p.add_argument("--character", metavar="NAME|FILE", help="built-in character or a file")
+        p.add_argument("--skeleton", metavar="FILE.json",
+                       help="the actor's skeleton, given (an actor_skeleton.json of a run or "
+                            "of `marionette calibrate`): the estimate fits none and runs "
+                            "pass one on it")
+    p.add_argument("--static", metavar="FILE",
+                   help="a static (standing) trial of the subject" +
+                        ("; may contain {subject} (with --subject)" if batch else ""))
     p.add_argument("--config", metavar="FILE.toml",
                    help="settings, one [section] per stage")
     p.add_argument("--units", choices=("mm", "m"),
@@ -114,12 +131,31 @@ def build_parser() -> argparse.ArgumentParser:
                        help="output folder: DIR/<trial>/ per trial, DIR/summary.csv and "
                             "DIR/summary.json")
     _add_engine_options(batch)
+    batch.add_argument("--subject", metavar="REGEX",
+                       help="the subject of each trial: the first group of REGEX matched on "
+                            r"the file name (CMU: '(\d+)_\d+', HDM05: 'HDM_([a-z]+)_'); each "
+                            "subject is calibrated once over its trials, and its trials run "
+                            "with that skeleton (as with --skeleton)")
     where = batch.add_mutually_exclusive_group()
     where.add_argument("--workers", metavar="N", type=int,
                        help="local worker processes (default: the number of cores)")
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="a dask.distributed scheduler, e.g. tcp://10.0.0.5:8786; the cache "
                             "and DIR must be on a filesystem every worker sees")
+    cal = sub.add_parser(
+        "calibrate", help="fit one actor skeleton over several trials of one subject (cached); "
+                          "use it with run/batch --skeleton")
+    _add_input_options(cal, calibrate=True)
+    cal.add_argument("--out", metavar="DIR", required=True,
+                     help="output folder: DIR/actor_skeleton.json, DIR/report.json, "
+                          "DIR/run.lock.json")
+    cal.add_argument("--force", metavar="STAGE", action="append", default=[],
+                     help="recompute this stage even if cached (calibrate, "
+                          "export_calibration, or 'all')")
+    cal.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
+                     dest="overrides", help="override one setting, e.g. estimate.n_fit_frames=300")
+    cal.add_argument("--cache", metavar="DIR",
+                     help="cache folder (default: $MARIONETTE_CACHE or ./.marionette/cache)")
     show = sub.add_parser("show", help="summary of one stage's result, and its debug pictures")
     show.add_argument("stage", metavar="STAGE")
     show.add_argument("--out", metavar="DIR", required=True,
@@ -143,7 +179,8 @@ def _registry() -> ModuleType:
 
 def _run_inputs(args: argparse.Namespace, registry: ModuleType) -> list[RunInput]:
     return setup.run_inputs(args.markers, marker_set=args.marker_set, character=args.character,
-                            units=args.units, up=args.up, registry=registry)
+                            units=args.units, up=args.up, registry=registry,
+                            skeleton=args.skeleton, static=args.static)
 
 
 def _apply_demo(args: argparse.Namespace) -> None:
@@ -164,7 +201,8 @@ def _prepare(args: argparse.Namespace) -> tuple[tuple[StageDef, ...], list[RunIn
     registry = _registry()
     stages = setup.registry_stages(registry)
     config = setup.load_run_config(args.config, args.overrides, stages)
-    return stages, _run_inputs(args, registry), config
+    inputs = _run_inputs(args, registry)
+    return setup.registry_stages(registry, inputs), inputs, config
 
 
 # --- commands -------------------------------------------------------------------------------
@@ -289,19 +327,56 @@ def _cmd_batch(args: argparse.Namespace) -> int:
 
     registry = _registry()
     stages = setup.registry_stages(registry)
-    config = setup.load_run_config(args.config, args.overrides, stages)
+    config = setup.load_run_config(
+        args.config, args.overrides,
+        setup.config_stages(registry) if args.subject else stages)
     paths = batch.find_trials(args.markers)
-    tasks = batch.make_tasks(paths, args.out, registry=setup.registry_name(registry),
-                             stages=stages, config=config, cache_dir=args.cache,
-                             marker_set=args.marker_set, character=args.character,
-                             units=args.units, up=args.up, until=args.until, force=args.force)
-    result = batch.run_batch(tasks, args.out, workers=args.workers, scheduler=args.scheduler)
+    options = dict(registry=setup.registry_name(registry), config=config,
+                   cache_dir=args.cache, marker_set=args.marker_set, units=args.units,
+                   up=args.up, force=args.force)
+    calibrations = batch.make_calibrations(paths, args.out, subject=args.subject,
+                                           static=args.static, **options) \
+        if args.subject else []
+    if args.subject and args.skeleton:
+        raise PipelineError("--subject calibrates each subject's skeleton; --skeleton gives "
+                            "one skeleton to every trial: give one of them")
+    tasks = batch.make_tasks(paths, args.out, stages=stages, character=args.character,
+                             until=args.until, skeleton=args.skeleton,
+                             static=None if args.subject else args.static,
+                             calibrations=calibrations, **options)
+    result = batch.run_batch(tasks, args.out, workers=args.workers, scheduler=args.scheduler,
+                             calibrations=calibrations)
     print(batch.format_result(result))
     return batch.exit_status(result)
 
 
-COMMANDS = {"run": _cmd_run, "status": _cmd_status, "batch": _cmd_batch, "show": _cmd_show,
-            "inspect": _cmd_inspect, "clean": _cmd_clean}
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from pipeline import batch
+
+    registry = _registry()
+    config = setup.load_run_config(args.config, args.overrides, setup.config_stages(registry))
+    inputs = setup.calibrate_inputs(batch.find_trials(args.markers), marker_set=args.marker_set,
+                                    units=args.units, up=args.up, registry=registry,
+                                    static=args.static)
+    stages = setup.calibrate_stages(registry, inputs)
+    result = run_pipeline(inputs, config, out_dir=args.out, stages=stages,
+                          cache_dir=args.cache, force=args.force, progress=stage_progress)
+    heads = headlines(stages, {s.name: s.report for s in result.stages})
+    print(format_run_summary([(s.name, s.cache_hit, s.seconds) for s in result.stages], heads))
+    report = result.stages[0].report
+    for row in report.get("trials", []) or []:
+        rms = row.get("median_frame_rms_m")
+        print(f"  {row.get('source')}: {row.get('frames')} frames, {row.get('fit_frames')} "
+              f"fitted, residual {'?' if rms is None else f'{rms * 1e3:.1f}'} mm "
+              "(median frame RMS of its fitted frames)")
+    print(f"\nwrote {result.out_dir}/ (actor_skeleton.json, report.json, run.lock.json); use "
+          f"it with `marionette run --skeleton {Path(result.out_dir) / 'actor_skeleton.json'}`")
+    return 0
+
+
+COMMANDS = {"run": _cmd_run, "status": _cmd_status, "batch": _cmd_batch,
+            "calibrate": _cmd_calibrate, "show": _cmd_show, "inspect": _cmd_inspect,
+            "clean": _cmd_clean}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

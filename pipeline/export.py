@@ -2,6 +2,7 @@
 
 `export_actor` (after estimate): `actor_skeleton.json`, `actor.bvh`, `actor_motion.npz`.
 `export` (after simulate): `character.bvh`, `character.xml`, `motion.npz`, `preview.mp4`.
+`export_calibration` (after calibrate, `marionette calibrate`): `actor_skeleton.json`.
 They write into the engine's staging folder; the engine moves each file into OUT atomically.
 """
 
@@ -23,13 +24,16 @@ from pipeline.preview import PreviewScene, render_preview
 
 __all__ = [
     "ActorExportConfig",
+    "CalibrationExportConfig",
     "ExportConfig",
     "run_export",
     "run_export_actor",
+    "run_export_calibration",
 ]
 
 EXPORT_ACTOR_VERSION = 1
 EXPORT_VERSION = 1
+EXPORT_CALIBRATION_VERSION = 1
 
 
 def _check_units(units: str, key: str) -> None:
@@ -69,6 +73,11 @@ class ExportConfig:
         _check_units(self.bvh_units, "export.bvh_units")
         if not 1.0 <= self.preview_fps <= 240.0:
             raise ConfigError(f"export.preview_fps must be in [1, 240] Hz; got {self.preview_fps}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CalibrationExportConfig:
+    """Settings of the calibration's file (none yet: `actor_skeleton.json` has one form)."""
 
 
 @dataclass(frozen=True)
@@ -141,3 +150,10 @@ def run_export(inputs: Mapping[str, Any], config: ExportConfig, out_dir: Path
         frames = render_preview(out_dir / "preview.mp4", scene, fps=config.preview_fps)
         files.append("preview.mp4")
     return None, ExportReport(tuple(files), frames)
+
+
+def run_export_calibration(inputs: Mapping[str, Any], config: CalibrationExportConfig,
+                           out_dir: Path) -> tuple[None, ExportReport]:
+    """Write the calibrated skeleton: `actor_skeleton.json`, the schema of a run's."""
+    save_json(out_dir / "actor_skeleton.json", skeleton_to_dict(inputs["calibrate"].skeleton))
+    return None, ExportReport(("actor_skeleton.json",))

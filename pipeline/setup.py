@@ -8,8 +8,13 @@ The stage registry is a module, by default `pipeline.stages`, imported only when
 needs it. It provides `STAGES` (StageDef sequence in dependency order) and may provide
 `load_trial(path, *, units, up)` (default `mocap.io.trial.read_trial`),
 `load_marker_set(name_or_path)` (default `mocap.load_marker_set`),
-`character_input(name_or_path) -> RunInput` (needed when a stage reads "character") and
-`DEFAULT_CHARACTER` (used when no character is given).
+`character_input(name_or_path) -> RunInput` (needed when a stage reads "character"),
+`DEFAULT_CHARACTER` (used when no character is given), `load_skeleton(path)` (default: an
+`actor_skeleton.json` read by `mocap.io.artifact`), `OPTIONAL_INPUTS` (stage name -> the run
+inputs it reads only when a run is given them: "skeleton" for `--skeleton`, "static" for
+`--static`; they join its `depends_on`, and so its key, only then, so a run without them keeps
+its keys) and `CALIBRATE_STAGES` (the stage list of `marionette calibrate`, which reads the run
+inputs "trials", "marker_set" and optionally "static"; see `calibrate_inputs`).
 
 The demo (`marionette run --demo`) runs the CMU sample that a source checkout carries in
 `examples/data/`. The sample is not installed with the package (it is 1.8 MB of data the
@@ -19,6 +24,7 @@ instead.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import importlib
 from collections.abc import Sequence
@@ -37,10 +43,14 @@ __all__ = [
     "DEFAULT_MARKER_SET",
     "REGISTRY",
     "Demo",
+    "calibrate_inputs",
+    "calibrate_stages",
+    "config_stages",
     "demo",
     "demo_markers",
     "load_registry",
     "load_run_config",
+    "load_skeleton_file",
     "registry_name",
     "registry_stages",
     "run_inputs",
@@ -77,9 +87,51 @@ def load_registry(name: str = REGISTRY) -> ModuleType:
     return registry
 
 
-def registry_stages(registry: ModuleType) -> tuple[StageDef, ...]:
-    """The registry's stage list (`STAGES`), in dependency order."""
-    return tuple(registry.STAGES)
+def registry_stages(registry: ModuleType, inputs: Sequence[RunInput] | None = None
+                    ) -> tuple[StageDef, ...]:
+    """The registry's stage list (`STAGES`), in dependency order; with the run's `inputs`,
+    each stage also reads the optional inputs (`OPTIONAL_INPUTS`) the run was given."""
+    stages = tuple(registry.STAGES)
+    return stages if inputs is None else _with_optional(stages, inputs, registry)
+
+
+def calibrate_stages(registry: ModuleType, inputs: Sequence[RunInput] | None = None
+                     ) -> tuple[StageDef, ...]:
+    """The registry's `marionette calibrate` stage list (`CALIBRATE_STAGES`), with the
+    optional inputs the run was given (as `registry_stages`).
+
+    Raises:
+        PipelineError: the registry has no calibrate stages.
+    """
+    stages = getattr(registry, "CALIBRATE_STAGES", None)
+    if not stages:
+        raise PipelineError(f"stage registry {getattr(registry, '__name__', registry)!r} has "
+                            "no CALIBRATE_STAGES: it cannot calibrate a subject")
+    stages = tuple(stages)
+    return stages if inputs is None else _with_optional(stages, inputs, registry)
+
+
+# The command-line option of each optional run input (for messages).
+_OPTION = {"skeleton": "--skeleton", "static": "--static"}
+
+
+def _with_optional(stages: tuple[StageDef, ...], inputs: Sequence[RunInput],
+                   registry: ModuleType) -> tuple[StageDef, ...]:
+    optional = getattr(registry, "OPTIONAL_INPUTS", {})
+    given = {i.name for i in inputs}
+    out = []
+    for stage in stages:
+        extra = tuple(n for n in optional.get(stage.name, ())
+                      if n in given and n not in stage.depends_on)
+        out.append(dataclasses.replace(stage, depends_on=stage.depends_on + extra)
+                   if extra else stage)
+    read = {n for s in out for n in s.depends_on}
+    unread = sorted(n for n in given & set(_OPTION) if n not in read)
+    if unread:
+        raise PipelineError(
+            f"{', '.join(_OPTION[n] for n in unread)}: no stage of this run reads it "
+            f"(stages: {', '.join(s.name for s in out)})")
+    return tuple(out)
 
 
 def registry_name(registry: Any) -> str:
@@ -113,9 +165,54 @@ def _builtin_marker_set_file(name: str) -> Path:
     return Path(str(resources.files("mocap") / "data" / f"{name}.markers.toml"))
 
 
+def load_skeleton_file(path: str | Path) -> Any:
+    """An actor skeleton from an `actor_skeleton.json` (as a run or `calibrate` writes it).
+
+    Raises:
+        FileFormatError: not a readable skeleton description.
+    """
+    from mocap.io.artifact import load_json, skeleton_from_dict
+
+    path = Path(path)
+    try:
+        doc = load_json(path)
+    except ValueError as exc:
+        raise FileFormatError(f"--skeleton {path}: not JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise FileFormatError(f"--skeleton {path}: not a skeleton description (an "
+                              "actor_skeleton.json)")
+    return skeleton_from_dict(doc, str(path))
+
+
+def _marker_set_input(marker_set: str | None, registry: ModuleType) -> RunInput:
+    spec = marker_set or DEFAULT_MARKER_SET
+    load_set = functools.partial(getattr(registry, "load_marker_set", load_marker_set), spec)
+    if spec in builtin_marker_set_names():
+        return RunInput("marker_set", load_set, (_builtin_marker_set_file(spec),),
+                        {"builtin": spec})
+    if Path(spec).is_file():
+        return RunInput("marker_set", load_set, (Path(spec),), {})
+    raise MarkerSetError(
+        f"--marker-set {spec!r}: not a built-in marker set ("
+        f"{format_choices(builtin_marker_set_names())}) and no such file")
+
+
+def _static_input(static: str | Path, units: str | None, up: str | None,
+                  registry: ModuleType) -> RunInput:
+    static = Path(static)
+    if not static.is_file():
+        raise FileFormatError(f"--static {static}: no such file")
+    load_trial = getattr(registry, "load_trial", _default_load_trial)
+    return RunInput("static", functools.partial(load_trial, static, units=units, up=up),
+                    (static,), {"units": units, "up": up})
+
+
 def run_inputs(markers: str | Path, *, marker_set: str | None, character: str | None,
-               units: str | None, up: str | None, registry: ModuleType) -> list[RunInput]:
-    """The run inputs of one trial: "trial", "marker_set" and (when needed) "character".
+               units: str | None, up: str | None, registry: ModuleType,
+               skeleton: str | Path | None = None, static: str | Path | None = None
+               ) -> list[RunInput]:
+    """The run inputs of one trial: "trial", "marker_set", (when needed) "character", and
+    "skeleton" / "static" when given.
 
     Nothing is loaded here; the engine calls each input's `load` only when a stage that reads
     it must run. `marionette run` and every `marionette batch` worker build them this way.
@@ -125,11 +222,14 @@ def run_inputs(markers: str | Path, *, marker_set: str | None, character: str | 
         marker_set: a built-in marker set name or a marker-set TOML (None: the default).
         character: a character name or file (None: the registry's DEFAULT_CHARACTER, if any).
         units, up: how to read the marker file (None: from the file / detected).
-        registry: the stage registry module (its load_trial, load_marker_set and
-            character_input hooks are used when it has them).
+        registry: the stage registry module (its load_trial, load_marker_set,
+            character_input and load_skeleton hooks are used when it has them).
+        skeleton: an actor skeleton file (`--skeleton`: the estimate fits none, pass one on
+            it); its content enters the estimate's key.
+        static: a static trial (`--static`); its content enters the estimate's key.
 
     Raises:
-        FileFormatError: the marker file does not exist.
+        FileFormatError: the marker, skeleton or static file does not exist.
         MarkerSetError: the marker set is neither built in nor a file.
         PipelineError: a character was asked for and the registry cannot load characters.
     """
@@ -140,17 +240,15 @@ def run_inputs(markers: str | Path, *, marker_set: str | None, character: str | 
     inputs = [RunInput("trial", functools.partial(load_trial, markers, units=units, up=up),
                        (markers,), {"units": units, "up": up})]
 
-    spec = marker_set or DEFAULT_MARKER_SET
-    load_set = functools.partial(getattr(registry, "load_marker_set", load_marker_set), spec)
-    if spec in builtin_marker_set_names():
-        inputs.append(RunInput("marker_set", load_set, (_builtin_marker_set_file(spec),),
-                               {"builtin": spec}))
-    elif Path(spec).is_file():
-        inputs.append(RunInput("marker_set", load_set, (Path(spec),), {}))
-    else:
-        raise MarkerSetError(
-            f"--marker-set {spec!r}: not a built-in marker set ("
-            f"{format_choices(builtin_marker_set_names())}) and no such file")
+    inputs.append(_marker_set_input(marker_set, registry))
+    if skeleton is not None:
+        skeleton = Path(skeleton)
+        if not skeleton.is_file():
+            raise FileFormatError(f"--skeleton {skeleton}: no such file")
+        load = getattr(registry, "load_skeleton", load_skeleton_file)
+        inputs.append(RunInput("skeleton", functools.partial(load, skeleton), (skeleton,), {}))
+    if static is not None:
+        inputs.append(_static_input(static, units, up, registry))
 
     character = character or getattr(registry, "DEFAULT_CHARACTER", None)
     if character:
@@ -162,12 +260,58 @@ def run_inputs(markers: str | Path, *, marker_set: str | None, character: str | 
     return inputs
 
 
+def calibrate_inputs(markers: Sequence[str | Path], *, marker_set: str | None,
+                     units: str | None, up: str | None, registry: ModuleType,
+                     static: str | Path | None = None) -> list[RunInput]:
+    """The run inputs of `marionette calibrate`: "trials" (every marker file, each once, in
+    the order of their absolute paths, so the same set of files has the same key however it
+    was listed), "marker_set" and "static" when given.
+
+    Raises:
+        FileFormatError: a marker or static file does not exist.
+        PipelineError: no marker file.
+        MarkerSetError: the marker set is neither built in nor a file.
+    """
+    if not markers:
+        raise PipelineError("calibrate needs at least one marker file (--markers)")
+    paths = []
+    for m in markers:
+        path = Path(m)
+        if not path.is_file():
+            raise FileFormatError(f"--markers {path}: no such file")
+        paths.append(path.absolute())
+    paths = sorted(set(paths), key=str)
+    load_trial = getattr(registry, "load_trial", _default_load_trial)
+    inputs = [RunInput("trials", functools.partial(_load_trials, load_trial, tuple(paths),
+                                                   units, up),
+                       tuple(paths), {"units": units, "up": up}),
+              _marker_set_input(marker_set, registry)]
+    if static is not None:
+        inputs.append(_static_input(static, units, up, registry))
+    return inputs
+
+
+def _load_trials(load_trial: Any, paths: tuple[Path, ...], units: str | None, up: str | None
+                 ) -> tuple[Any, ...]:
+    return tuple(load_trial(p, units=units, up=up) for p in paths)
+
+
 def load_run_config(source: str | Path | Any, overrides: Sequence[str],
                     stages: Sequence[StageDef]) -> Any:
     """The run configuration (section -> config instance) for these stages: `--config`
     (a TOML path, a parsed mapping, or None) with the `--set` overrides on top."""
     sections = {s.config_section: s.config_type for s in stages}
     return load_config(source, sections, overrides)
+
+
+def config_stages(registry: ModuleType) -> tuple[StageDef, ...]:
+    """Every stage whose config section a `--config` file may hold: the run's and those of
+    `marionette calibrate` (one file serves both commands)."""
+    stages = registry_stages(registry)
+    sections = {s.config_section for s in stages}
+    extra = tuple(s for s in getattr(registry, "CALIBRATE_STAGES", ())
+                  if s.config_section not in sections)
+    return stages + extra
 
 
 # --- the demo -------------------------------------------------------------------------------

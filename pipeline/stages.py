@@ -1,7 +1,10 @@
 """The registry of the real stages: estimate -> retarget -> simulate, with their exports.
 
 Run setup (`pipeline.setup`, for the CLI and `marionette batch`) imports this module lazily and
-reads `STAGES` (in dependency order), `character_input` and `DEFAULT_CHARACTER`.
+reads `STAGES` (in dependency order), `character_input`, `DEFAULT_CHARACTER`,
+`OPTIONAL_INPUTS` (estimate reads "skeleton" with `--skeleton`, "static" with `--static`) and
+`CALIBRATE_STAGES` (`marionette calibrate`: calibrate -> export_calibration, which writes
+`actor_skeleton.json`).
 """
 
 from __future__ import annotations
@@ -18,14 +21,21 @@ from mocap.io import character
 from pipeline import debug_images, export
 from pipeline.engine import RunInput, StageDef
 
-__all__ = ["DEFAULT_CHARACTER", "STAGES", "character_input", "load_character"]
+__all__ = ["CALIBRATE_STAGES", "DEFAULT_CHARACTER", "OPTIONAL_INPUTS", "STAGES",
+           "character_input", "load_character"]
 
 DEFAULT_CHARACTER = "actor"
 
 
 def _estimate_inputs(deps: Mapping[str, Any]) -> estimate.EstimateInputs:
     return estimate.EstimateInputs(trial=deps["trial"], marker_set=deps["marker_set"],
-                                   template=human_template())
+                                   template=human_template(), skeleton=deps.get("skeleton"),
+                                   static=deps.get("static"))
+
+
+def _calibrate_inputs(deps: Mapping[str, Any]) -> estimate.CalibrateInputs:
+    return estimate.CalibrateInputs(trials=deps["trials"], marker_set=deps["marker_set"],
+                                    template=human_template(), static=deps.get("static"))
 
 
 def _retarget_inputs(deps: Mapping[str, Any]) -> retarget.RetargetInputs:
@@ -76,6 +86,28 @@ STAGES: tuple[StageDef, ...] = (
         name="export", version=export.EXPORT_VERSION, config_section="export",
         config_type=export.ExportConfig, depends_on=("retarget", "simulate"),
         build_inputs=_pass_through, run=export.run_export, writes_files=True,
+    ),
+)
+
+
+# Run inputs a stage reads only when the run is given them (`pipeline.setup`).
+OPTIONAL_INPUTS: Mapping[str, tuple[str, ...]] = {"estimate": ("skeleton", "static"),
+                                                  "calibrate": ("static",)}
+
+# `marionette calibrate`: one skeleton over a subject's trials, and its file. The calibrate
+# stage reads the estimate's settings ([estimate]) and changes with the estimate's version.
+CALIBRATE_STAGES: tuple[StageDef, ...] = (
+    StageDef(
+        name="calibrate", version=estimate.STAGE_VERSION, config_section="estimate",
+        config_type=estimate.EstimateConfig, depends_on=("trials", "marker_set"),
+        build_inputs=_calibrate_inputs, run=estimate.calibrate,
+        output_type=estimate.CalibrateOutput, headline=estimate.calibrate_headline,
+    ),
+    StageDef(
+        name="export_calibration", version=export.EXPORT_CALIBRATION_VERSION,
+        config_section="export_calibration", config_type=export.CalibrationExportConfig,
+        depends_on=("calibrate",), build_inputs=_pass_through,
+        run=export.run_export_calibration, writes_files=True,
     ),
 )
 

@@ -21,6 +21,9 @@ One module per idea:
 
 - `naming`: finding the trials and naming their folders (`find_trials`, `trial_names`);
 - `worker`: the task and the row a worker returns (`TrialTask`, `make_tasks`, `run_trial`);
+- `subjects`: `--subject`, the trials' subjects and one calibration per subject
+  (`subjects_of`, `CalibrateTask`, `make_calibrations`, `run_calibration`), run before the
+  trials, which then use the subject's skeleton;
 - `executors`: the local pool and the Dask cluster (`default_workers`);
 - `summary`: the outcome, its files and what the command prints (`BatchResult`,
   `write_summary`, `format_result`, `exit_status`);
@@ -37,6 +40,12 @@ from pipeline.batch.executors import (
 )
 from pipeline.batch.naming import find_trials, trial_names
 from pipeline.batch.run import SUMMARY_EVERY_S, run_batch
+from pipeline.batch.subjects import (
+    CalibrateTask,
+    make_calibrations,
+    run_calibration,
+    subjects_of,
+)
 from pipeline.batch.summary import (
     EXIT_TRIALS_FAILED,
     BatchResult,
@@ -64,6 +73,7 @@ __all__ = [
     "WORKER_ENVIRON",
     "BatchDependencyError",
     "BatchResult",
+    "CalibrateTask",
     "TrialProgress",
     "TrialTask",
     "content_hash",
@@ -73,10 +83,13 @@ __all__ = [
     "find_trials",
     "flatten_report",
     "format_result",
+    "make_calibrations",
     "make_tasks",
     "registry_name",
     "run_batch",
+    "run_calibration",
     "run_trial",
+    "subjects_of",
     "summary_csv_text",
     "trial_names",
     "write_summary",

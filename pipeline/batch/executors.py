@@ -1,10 +1,11 @@
 """Where a batch's tasks run: a local pool of spawned processes, or a Dask cluster.
 
 Both take the tasks and an `on_row(row)` callback called in this process as each trial
-finishes; neither is a scheduler of our own. A local worker that dies breaks its pool: the
-unfinished trials are then rerun each in a process of its own, so only the trial that kills
-its process fails (`WorkerDied`). On Dask the scheduler retries a task whose worker died and
-gives up with `KilledWorker`, recorded as `WorkerDied` too.
+finishes; neither is a scheduler of our own. The tasks are `TrialTask`s (`run_trial`) or the
+subjects' `CalibrateTask`s (`run_calibration`, `batch --subject`). A local worker that dies
+breaks its pool: the unfinished trials are then rerun each in a process of its own, so only
+the trial that kills its process fails (`WorkerDied`). On Dask the scheduler retries a task
+whose worker died and gives up with `KilledWorker`, recorded as `WorkerDied` too.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 
 from mocap.errors import PipelineError
 from pipeline._blas import THREAD_VARIABLES
+from pipeline.batch.subjects import CalibrateTask, calibration_failed_row, run_calibration
 from pipeline.batch.worker import WORKER_DIED, TrialTask, failed_row, run_trial
 
 __all__ = [
@@ -46,6 +48,20 @@ class BatchDependencyError(PipelineError, ImportError):
 
 
 OnRow = Callable[[dict[str, Any]], None]
+Task = TrialTask | CalibrateTask
+
+
+def _work(task: Task) -> dict[str, Any]:
+    """What a worker runs for a task (a top-level function: it is pickled by name)."""
+    if isinstance(task, CalibrateTask):
+        return run_calibration(task)
+    return run_trial(task)
+
+
+def _failed(task: Task, error_type: str, message: str) -> dict[str, Any]:
+    if isinstance(task, CalibrateTask):
+        return calibration_failed_row(task, error_type, message)
+    return failed_row(task, error_type, message)
 
 
 def default_workers() -> int:
@@ -75,7 +91,7 @@ def _worker_environ() -> Iterator[None]:
             os.environ.pop(k, None)
 
 
-def run_local(tasks: Sequence[TrialTask], workers: int, on_row: OnRow) -> None:
+def run_local(tasks: Sequence[Task], workers: int, on_row: OnRow) -> None:
     """Run on a pool of `workers` processes. When a worker dies (native crash, killed for
     memory), the pool breaks and every unfinished trial comes back: those are rerun each in a
     process of its own, so only the trial that kills its process fails."""
@@ -94,12 +110,12 @@ def _stop(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _run_pool(tasks: Sequence[TrialTask], workers: int, on_row: OnRow) -> None:
+def _run_pool(tasks: Sequence[Task], workers: int, on_row: OnRow) -> None:
     ctx = _mp_context()
-    lost: list[TrialTask] = []
+    lost: list[Task] = []
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
     try:
-        futures = {pool.submit(run_trial, t): t for t in tasks}
+        futures = {pool.submit(_work, t): t for t in tasks}
         for fut in as_completed(futures):
             task = futures[fut]
             try:
@@ -108,7 +124,7 @@ def _run_pool(tasks: Sequence[TrialTask], workers: int, on_row: OnRow) -> None:
                 lost.append(task)
                 continue
             except Exception as exc:  # e.g. the task could not be sent
-                row = failed_row(task, type(exc).__name__, str(exc))
+                row = _failed(task, type(exc).__name__, str(exc))
             on_row(row)
     except BaseException:  # Ctrl-C (or a failure in on_row): stop now, not after the queue
         _stop(pool)
@@ -120,26 +136,26 @@ def _run_pool(tasks: Sequence[TrialTask], workers: int, on_row: OnRow) -> None:
         _run_isolated(sorted(lost, key=lambda t: t.name), workers, ctx, on_row)
 
 
-def _run_isolated(tasks: Sequence[TrialTask], workers: int,
+def _run_isolated(tasks: Sequence[Task], workers: int,
                   ctx: multiprocessing.context.BaseContext, on_row: OnRow) -> None:
     queue = deque(tasks)
-    running: dict[Future[dict[str, Any]], tuple[TrialTask, ProcessPoolExecutor]] = {}
+    running: dict[Future[dict[str, Any]], tuple[Task, ProcessPoolExecutor]] = {}
     try:
         while queue or running:
             while queue and len(running) < workers:
                 task = queue.popleft()
                 pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
-                running[pool.submit(run_trial, task)] = (task, pool)
+                running[pool.submit(_work, task)] = (task, pool)
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in done:
                 task, pool = running.pop(fut)
                 try:
                     row = fut.result()
                 except BrokenProcessPool:
-                    row = failed_row(task, WORKER_DIED, "the worker process died while running "
+                    row = _failed(task, WORKER_DIED, "the worker process died while running "
                                      "this trial (a crash in native code, or killed for memory)")
                 except Exception as exc:
-                    row = failed_row(task, type(exc).__name__, str(exc))
+                    row = _failed(task, type(exc).__name__, str(exc))
                 pool.shutdown(wait=True)
                 on_row(row)
     finally:
@@ -157,7 +173,7 @@ def _import_dask() -> tuple[Any, Any]:
     return Client, as_completed
 
 
-def run_dask(tasks: Sequence[TrialTask], address: str, on_row: OnRow,
+def run_dask(tasks: Sequence[Task], address: str, on_row: OnRow,
               connect_timeout_s: float) -> None:
     client_type, dask_as_completed = _import_dask()
     # The client logs connection chatter at INFO; show it only when our log level asks.
@@ -170,7 +186,7 @@ def run_dask(tasks: Sequence[TrialTask], address: str, on_row: OnRow,
         dask_log.setLevel(saved_level)
 
 
-def _submit_all(client_type: Any, dask_as_completed: Any, tasks: Sequence[TrialTask],
+def _submit_all(client_type: Any, dask_as_completed: Any, tasks: Sequence[Task],
                 address: str, on_row: OnRow, connect_timeout_s: float) -> None:
     try:
         client = client_type(address, timeout=connect_timeout_s, set_as_default=False)
@@ -180,7 +196,7 @@ def _submit_all(client_type: Any, dask_as_completed: Any, tasks: Sequence[TrialT
                             f"{address}`") from None
     with client:
         batch_id = uuid.uuid4().hex[:8]
-        futures = [client.submit(run_trial, t, key=f"marionette-{t.name}-{batch_id}",
+        futures = [client.submit(_work, t, key=f"marionette-{t.name}-{batch_id}",
                                  pure=False) for t in tasks]
         by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
         try:
@@ -190,7 +206,7 @@ def _submit_all(client_type: Any, dask_as_completed: Any, tasks: Sequence[TrialT
                     row = fut.result()
                 except Exception as exc:  # KilledWorker (it died), a lost scheduler, ...
                     kind = type(exc).__name__
-                    row = failed_row(task, WORKER_DIED if kind == "KilledWorker" else kind,
+                    row = _failed(task, WORKER_DIED if kind == "KilledWorker" else kind,
                                      str(exc) or kind)
                 fut.release()
                 on_row(row)

@@ -1,5 +1,7 @@
 """`run_batch`: every task of a batch, on the local pool or a Dask cluster, with a progress
-line, and the summary written while it runs and at the end."""
+line, and the summary written while it runs and at the end. With the subjects' calibrations
+(`batch --subject`), those run first (all of them at once, on the same pool or cluster), then
+the trials; a trial whose subject's calibration failed fails without running."""
 
 from __future__ import annotations
 
@@ -12,8 +14,9 @@ from typing import Any, TextIO
 
 from mocap.errors import PipelineError
 from pipeline.batch.executors import default_workers, run_dask, run_local
+from pipeline.batch.subjects import CalibrateTask, calibration_base_row
 from pipeline.batch.summary import BatchResult, write_summary
-from pipeline.batch.worker import TrialTask, base_row
+from pipeline.batch.worker import OK, TrialTask, base_row, failed_row
 from pipeline.progress import TrialProgress
 
 __all__ = ["SUMMARY_EVERY_S", "SUMMARY_SLOWDOWN", "run_batch"]
@@ -27,11 +30,14 @@ SUMMARY_SLOWDOWN = 10.0
 
 def run_batch(tasks: Sequence[TrialTask], out_dir: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, progress: bool | None = None,
-              stream: TextIO | None = None, connect_timeout_s: float = 10.0) -> BatchResult:
+              stream: TextIO | None = None, connect_timeout_s: float = 10.0,
+              calibrations: Sequence[CalibrateTask] = ()) -> BatchResult:
     """Run every task, locally or on a Dask cluster, and write DIR/summary.csv and .json.
 
     Args:
         tasks: from `make_tasks`.
+        calibrations: the subjects' calibrations (`make_calibrations`), run before the
+            trials; the summary holds their rows under "calibrations".
         out_dir: DIR (where the summary goes; the tasks name their own folders in it).
         workers: local processes (default: the cores this process may use, at most one per
             trial). Not allowed with `scheduler`.
@@ -59,10 +65,12 @@ def run_batch(tasks: Sequence[TrialTask], out_dir: str | Path, *, workers: int |
     names = [t.name for t in tasks]
     if len(set(names)) != len(names):
         raise PipelineError("two tasks have the same trial name; build them with make_tasks")
-    n_workers = None if scheduler else min(workers or default_workers(), max(len(tasks), 1))
+    n_workers = None if scheduler else min(workers or default_workers(),
+                                           max(len(tasks), len(calibrations), 1))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict[str, Any]] = {}
+    cal_rows: dict[str, dict[str, Any]] = {}
     t0 = time.perf_counter()
     next_write = [t0 + SUMMARY_EVERY_S]
 
@@ -70,11 +78,22 @@ def run_batch(tasks: Sequence[TrialTask], out_dir: str | Path, *, workers: int |
         return [rows.get(t.name) or base_row(t) for t in sorted(tasks, key=lambda t: t.name)]
 
     def meta() -> dict[str, Any]:
-        return {"wall_s": time.perf_counter() - t0, "workers": n_workers,
-                "scheduler": scheduler,
-                "cache_dir": tasks[0].cache_dir if tasks else None}
+        info: dict[str, Any] = {"wall_s": time.perf_counter() - t0, "workers": n_workers,
+                                "scheduler": scheduler,
+                                "cache_dir": tasks[0].cache_dir if tasks else None}
+        if calibrations:
+            info["calibrations"] = [cal_rows.get(c.subject) or calibration_base_row(c)
+                                    for c in calibrations]
+        return info
 
-    with TrialProgress(len(tasks), stream, progress) as bar:
+    def execute(todo: Sequence[Any], on_row: Any) -> None:
+        if scheduler is not None:
+            run_dask(todo, scheduler, on_row, connect_timeout_s)
+        elif todo:
+            assert n_workers is not None
+            run_local(todo, n_workers, on_row)
+
+    with TrialProgress(len(tasks) + len(calibrations), stream, progress) as bar:
         def on_row(row: dict[str, Any]) -> None:
             # Report names repeat in every row: one string object each (a large batch holds
             # hundreds of them per row).
@@ -87,12 +106,24 @@ def run_batch(tasks: Sequence[TrialTask], out_dir: str | Path, *, workers: int |
                 took = time.perf_counter() - now
                 next_write[0] = now + max(SUMMARY_EVERY_S, SUMMARY_SLOWDOWN * took)
 
+        def on_calibration(row: dict[str, Any]) -> None:
+            cal_rows[row["subject"]] = row
+            bar.advance(row)
+
         try:
-            if scheduler is not None:
-                run_dask(tasks, scheduler, on_row, connect_timeout_s)
-            elif tasks:
-                assert n_workers is not None
-                run_local(tasks, n_workers, on_row)
+            execute(calibrations, on_calibration)
+            todo = []
+            for t in tasks:
+                cal = cal_rows.get(t.subject) if t.subject is not None else None
+                if cal is not None and cal["status"] != OK:
+                    err = cal.get("error") or {}
+                    on_row(failed_row(t, "CalibrationFailed",
+                                      f"the calibration of subject {t.subject!r} failed "
+                                      f"({err.get('type')}: {err.get('message')}); see "
+                                      f"{cal['out']}", stage="calibrate"))
+                else:
+                    todo.append(t)
+            execute(todo, on_row)
         except BaseException:
             with contextlib.suppress(Exception):
                 write_summary(out, snapshot(), meta())
@@ -100,4 +131,5 @@ def run_batch(tasks: Sequence[TrialTask], out_dir: str | Path, *, workers: int |
     final = snapshot()
     info = meta()
     csv_path, json_path = write_summary(out, final, info)
-    return BatchResult(tuple(final), csv_path, json_path, info["wall_s"], n_workers, scheduler)
+    return BatchResult(tuple(final), csv_path, json_path, info["wall_s"], n_workers, scheduler,
+                       tuple(info.get("calibrations", ())))

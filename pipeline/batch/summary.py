@@ -46,6 +46,8 @@ class BatchResult:
         wall_s: wall time of the batch [s].
         workers: local worker processes used (None on a cluster).
         scheduler: the scheduler address (None for the local pool).
+        calibrations: one row per subject calibrated (`batch --subject`, see
+            `run_calibration`), in subject order; empty without --subject.
     """
 
     rows: tuple[Mapping[str, Any], ...]
@@ -54,6 +56,7 @@ class BatchResult:
     wall_s: float
     workers: int | None
     scheduler: str | None
+    calibrations: tuple[Mapping[str, Any], ...] = ()
 
     @property
     def failed(self) -> tuple[Mapping[str, Any], ...]:
@@ -151,6 +154,18 @@ def format_result(result: BatchResult) -> str:
     lines = [f"{len(rows)} trials {where} in {result.wall_s:.1f} s: {len(ok)} ok "
              f"({cached} entirely from the cache), {len(result.failed)} failed; "
              f"{result.trials_per_min:.1f} trials/min, {result.frames_per_s:,.0f} frames/s"]
+    if result.calibrations:
+        cals = result.calibrations
+        cal_ok = [c for c in cals if c["status"] == OK]
+        lines.append(f"{len(cals)} subjects calibrated: {len(cal_ok)} ok "
+                     f"({sum(1 for c in cal_ok if not c['executed'])} from the cache), "
+                     f"{len(cals) - len(cal_ok)} failed")
+        for c in cals:
+            if c["status"] != OK:
+                err = c.get("error") or {}
+                lines.append(f"  failed  subject {c['subject']}  ({c['out']})  "
+                             f"{err.get('stage') or 'before any stage'}: "
+                             f"{err.get('type', '')}: {err.get('message', '')}")
     for r in result.failed:
         err = r.get("error") or {}
         stage = err.get("stage") or ("not run" if r["status"] == NOT_RUN else "before any stage")

@@ -37,6 +37,7 @@ __all__ = [
     "FAILED",
     "NOT_RUN",
     "OK",
+    "SUBJECTS_DIR",
     "WORKER_DIED",
     "TrialTask",
     "base_row",
@@ -45,6 +46,7 @@ __all__ = [
     "flatten_report",
     "make_tasks",
     "run_trial",
+    "split_force",
 ]
 
 # Row status values.
@@ -70,6 +72,8 @@ class TrialTask:
             registry's config classes.
         marker_set, character, units, up: as for `marionette run` (None: its defaults).
         until, force: as for `marionette run`.
+        skeleton, static: as `--skeleton` and `--static` of `marionette run` (absolute).
+        subject: the trial's subject (`batch --subject`), whose calibration wrote `skeleton`.
     """
 
     name: str
@@ -84,6 +88,9 @@ class TrialTask:
     up: str | None = None
     until: str | None = None
     force: tuple[str, ...] = ()
+    skeleton: str | None = None
+    static: str | None = None
+    subject: str | None = None
 
 
 def _plain_config(config: Mapping[str, Any] | None) -> dict[str, dict[str, Any]]:
@@ -104,7 +111,9 @@ def make_tasks(paths: Sequence[str | Path], out_dir: str | Path, *,
                config: Mapping[str, Any] | None = None, cache_dir: str | Path | None = None,
                marker_set: str | None = None, character: str | None = None,
                units: str | None = None, up: str | None = None, until: str | None = None,
-               force: Sequence[str] = ()) -> list[TrialTask]:
+               force: Sequence[str] = (), skeleton: str | Path | None = None,
+               static: str | Path | None = None, calibrations: Sequence[Any] = ()
+               ) -> list[TrialTask]:
     """One TrialTask per marker file, checking once here what would fail every trial.
 
     Args:
@@ -116,7 +125,11 @@ def make_tasks(paths: Sequence[str | Path], out_dir: str | Path, *,
         config: section -> config instance (`load_config`) or plain table; checked here.
         cache_dir: the shared cache (default: $MARIONETTE_CACHE, else ./.marionette/cache),
             resolved to an absolute path here so every worker uses the same one.
-        marker_set, character, units, up, until, force: as for `marionette run`.
+        marker_set, character, units, up, until, force, skeleton, static: as for
+            `marionette run` (the same for every trial).
+        calibrations: the subjects' `CalibrateTask`s (`make_calibrations`, `batch
+            --subject`): each trial runs with its subject's skeleton; `force` names of the
+            calibrate stages are theirs.
 
     Raises:
         PipelineError, ConfigError, MarkerSetError: a bad option (nothing is run then).
@@ -126,19 +139,63 @@ def make_tasks(paths: Sequence[str | Path], out_dir: str | Path, *,
     module = setup.load_registry(registry)
     all_stages = tuple(stages) if stages is not None else setup.registry_stages(module)
     _select(all_stages, until)
+    if calibrations:
+        calibrate_names = [s.name for s in setup.calibrate_stages(module)]
+        force, _ = split_force(force, [s.name for s in all_stages], calibrate_names)
     _check_force(all_stages, force)
     plain = _plain_config(config)
-    setup.load_run_config(plain, (), all_stages)  # unknown sections and bad values fail here
-    # Marker set and character are the same for every trial: a bad one fails here, once.
-    setup.run_inputs(paths[0], marker_set=marker_set, character=character, units=units, up=up,
-                   registry=module)
+    config_stages = setup.config_stages(module) if calibrations else all_stages
+    setup.load_run_config(plain, (), config_stages)  # unknown sections and bad values fail
+    # Marker set, character, skeleton and static are the same for every trial: a bad one
+    # fails here, once (and so does a registry whose stages read no --skeleton/--static).
+    checked = setup.run_inputs(paths[0], marker_set=marker_set, character=character,
+                               units=units, up=up, registry=module, skeleton=skeleton,
+                               static=static)
+    if calibrations:
+        checked.append(RunInput("skeleton", lambda: None))
+    setup.registry_stages(module, checked)
+    subject_of = {Path(m): c for c in calibrations for m in c.markers}
     root = Path(out_dir).absolute()
     cache = str(resolve_cache_dir(cache_dir))
-    return [TrialTask(name=name, markers=str(Path(p).absolute()), out_dir=str(root / name),
-                      cache_dir=cache, registry=registry, config=plain, marker_set=marker_set,
-                      character=character, units=units, up=up, until=until,
-                      force=tuple(force))
-            for p, name in zip(paths, trial_names(paths), strict=True)]
+    names = trial_names(paths)
+    if calibrations and SUBJECTS_DIR.casefold() in {n.casefold() for n in names}:
+        raise PipelineError(f"a trial is named {SUBJECTS_DIR!r}, the folder of the "
+                            "subjects' calibrations: rename its file")
+    tasks = []
+    for p, name in zip(paths, names, strict=True):
+        cal = subject_of.get(Path(p).absolute())
+        if calibrations and cal is None:
+            raise PipelineError(f"{p}: no subject's calibration includes it")
+        tasks.append(TrialTask(
+            name=name, markers=str(Path(p).absolute()), out_dir=str(root / name),
+            cache_dir=cache, registry=registry, config=plain, marker_set=marker_set,
+            character=character, units=units, up=up, until=until, force=tuple(force),
+            skeleton=cal.skeleton if cal is not None else
+            (str(Path(skeleton).absolute()) if skeleton is not None else None),
+            static=str(Path(static).absolute()) if static is not None else None,
+            subject=cal.subject if cal is not None else None))
+    return tasks
+
+
+# The folder of `batch --subject`'s calibrations: DIR/subjects/<subject>/.
+SUBJECTS_DIR = "subjects"
+
+
+def split_force(force: Sequence[str], run_names: Sequence[str], calibrate_names: Sequence[str]
+                ) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """`--force` of a batch with --subject, split into the run's and the calibration's stages
+    ("all" goes to both).
+
+    Raises:
+        PipelineError: a name that is neither.
+    """
+    known = set(run_names) | set(calibrate_names)
+    unknown = sorted(set(force) - known - {"all"})
+    if unknown:
+        raise PipelineError(f"--force {unknown[0]!r}: no such stage; stages: "
+                            f"{', '.join([*run_names, *calibrate_names])} (or 'all')")
+    return (tuple(f for f in force if f == "all" or f in run_names),
+            tuple(f for f in force if f == "all" or f in calibrate_names))
 
 
 def _frames_of(trial: Any) -> int | None:
@@ -198,7 +255,8 @@ def _error(stage: str | None, exc: BaseException, with_traceback: bool) -> dict[
 
 def base_row(task: TrialTask) -> dict[str, Any]:
     """The row of a trial that has not run (yet)."""
-    return {"trial": task.name, "file": task.markers, "out": task.out_dir, "status": NOT_RUN,
+    return {"trial": task.name, "file": task.markers, "out": task.out_dir,
+            "subject": task.subject, "status": NOT_RUN,
             "frames": None, "seconds": None, "executed": [], "stages": {},
             "headline": {}, "reports": {}, "error": None,
             "worker": None}
@@ -239,10 +297,13 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
     try:
         registry = setup.load_registry(task.registry)
         stages = setup.registry_stages(registry)
-        config = setup.load_run_config(task.config, (), stages)
+        config = setup.load_run_config(
+            task.config, (), setup.config_stages(registry) if task.subject else stages)
         inputs = setup.run_inputs(task.markers, marker_set=task.marker_set,
                                   character=task.character, units=task.units, up=task.up,
-                                  registry=registry)
+                                  registry=registry, skeleton=task.skeleton,
+                                  static=task.static)
+        stages = setup.registry_stages(registry, inputs)
         trial_input = next(i for i in inputs if i.name == "trial")
 
         def load_and_keep() -> Any:
