@@ -325,6 +325,9 @@ def _cmd_clean(args: argparse.Namespace) -> int:
 def _cmd_batch(args: argparse.Namespace) -> int:
     from pipeline import batch
 
+    if args.subject and args.skeleton:
+        raise PipelineError("--subject calibrates each subject's skeleton; --skeleton gives "
+                            "one skeleton to every trial: give one of them")
     registry = _registry()
     stages = setup.registry_stages(registry)
     config = setup.load_run_config(
@@ -337,9 +340,6 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     calibrations = batch.make_calibrations(paths, args.out, subject=args.subject,
                                            static=args.static, **options) \
         if args.subject else []
-    if args.subject and args.skeleton:
-        raise PipelineError("--subject calibrates each subject's skeleton; --skeleton gives "
-                            "one skeleton to every trial: give one of them")
     tasks = batch.make_tasks(paths, args.out, stages=stages, character=args.character,
                              until=args.until, skeleton=args.skeleton,
                              static=None if args.subject else args.static,
