@@ -417,6 +417,9 @@ def test_find_trials(tmp_path: Path) -> None:
     (["--markers", "{g}", "--force", "nope"], "--force 'nope'"),
     (["--markers", "{g}", "--set", "offset.offst=1"], "unknown key offset.offst"),
     (["--markers", "{g}", "--workers", "0"], "--workers 0: give a number >= 1"),
+    (["--markers", "{g}", "--subject", r"(\d+)_x"], "matches none of the files"),
+    (["--markers", "{g}", "--subject", r"(\w+)"], "it cannot calibrate a subject"),
+    (["--markers", "{g}", "--skeleton", "{g}"], "--skeleton"),
 ])
 def test_bad_options_exit_2_before_running_anything(capsys, trials: list[Path], argv,
                                                     message: str) -> None:

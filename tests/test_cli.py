@@ -98,6 +98,15 @@ def test_set_and_config_file_override_and_status_says_why(capsys, numbers: Path,
      "--marker-set 'nope': not a built-in marker set (cmu)"),
     (["show", "scale", "--out", "nowhere"], "no run.lock.json"),
     (["inspect", "absent.c3d"], "absent.c3d: no such file"),
+    # --skeleton/--static on a registry whose stages read neither; calibrate without stages.
+    (["run", "--markers", "{n}", "--out", "o", "--skeleton", "{n}"],
+     "--skeleton: no stage of this run reads it"),
+    (["status", "--markers", "{n}", "--out", "o", "--static", "{n}"],
+     "--static: no stage of this run reads it"),
+    (["run", "--markers", "{n}", "--out", "o", "--skeleton", "absent.json"],
+     "--skeleton absent.json: no such file"),
+    (["calibrate", "--markers", "{n}", "--out", "o"], "it cannot calibrate a subject"),
+    (["calibrate", "--markers", "absent*.c3d", "--out", "o"], "no files match"),
 ])
 def test_user_errors_exit_2_with_one_line_and_no_traceback(capsys, numbers: Path, argv,
                                                            message: str) -> None:
