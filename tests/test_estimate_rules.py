@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gait_references import SHARED_DATA, hip_knee_ankle_flexion_deg, load_case
 
 import estimate
 import mocap
 from estimate import _rules, _static
 from mocap.io.c3d import read_c3d
-from gait_references import SHARED_DATA, hip_knee_ankle_flexion_deg, load_case
 
 PYCGM2 = SHARED_DATA / "c3d_org_samples/sample_00/pyCGM2_lower_limb_CGM24_Walking01.c3d"
 SAMPLE00 = SHARED_DATA / "c3d_org_samples/sample_00"
