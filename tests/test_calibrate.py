@@ -148,10 +148,12 @@ def test_calibrate_checks_its_trials(trial) -> None:
     with pytest.raises(EstimateError, match="40 frames together"):
         estimate.calibrate(estimate.CalibrateInputs(short, marker_set, template),
                            estimate.EstimateConfig())
-    lacking = trial.frames(0, 100).select([n for n in trial.names if n != "LFHD"])
-    with pytest.raises(MarkerSetError, match="LFHD"):
-        estimate.calibrate(estimate.CalibrateInputs((trial.frames(0, 100), lacking), marker_set,
-                                                    template), estimate.EstimateConfig())
+    # A marker one trial lacks is left out of the calibration (a warning, as in `run`).
+    lacking = trial.frames(100, 200).select([n for n in trial.names if n != "LFHD"])
+    out, _ = estimate.calibrate(estimate.CalibrateInputs((trial.frames(0, 100), lacking),
+                                                         marker_set, template),
+                                estimate.EstimateConfig(n_fit_frames=100))
+    assert "LFHD" not in out.skeleton.landmark_names and "RFHD" in out.skeleton.landmark_names
 
 
 def test_a_single_trial_calibration_is_the_run_s_skeleton(trial) -> None:
