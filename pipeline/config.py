@@ -198,6 +198,10 @@ def parse_override(text: str) -> tuple[str, tuple[str, ...], Any]:
     return parts[0], parts[1:], value
 
 
+# A run configuration's table of subject measurements, read into `[estimate] subject`.
+SUBJECT_SECTION = "subject"
+
+
 def load_config(source: str | Path | Mapping[str, Any] | None,
                 sections: Mapping[str, type],
                 overrides: Iterable[str] = ()) -> Mapping[str, Any]:
@@ -235,11 +239,22 @@ def load_config(source: str | Path | Mapping[str, Any] | None,
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    if SUBJECT_SECTION in doc and "estimate" in sections:
+        # The subject's measurements are the estimate's: [subject] is [estimate.subject].
+        subject = doc.pop(SUBJECT_SECTION)
+        estimate = doc.setdefault("estimate", {})
+        if not isinstance(subject, Mapping) or not isinstance(estimate, dict):
+            raise ConfigError(f"{where}: [{SUBJECT_SECTION}] must be a table of measurements "
+                              "(metres, Bodymass in kg), e.g. LKneeWidth = 0.102")
+        if "subject" in estimate:
+            raise ConfigError(f"{where}: give the subject's measurements once, in "
+                              f"[{SUBJECT_SECTION}] or in [estimate] subject, not both")
+        estimate["subject"] = dict(subject)
     for name in doc:
         if name not in sections:
             raise ConfigError(
                 f"{where}: unknown section [{name}]; valid sections: "
-                f"{format_choices(sections)}")
+                f"{format_choices([*sections, SUBJECT_SECTION])}")
     for text in overrides:
         section, keys, value = parse_override(text)
         if section not in sections:

@@ -1,6 +1,7 @@
 """The export stages: the files a run leaves in OUT, written from the stage outputs.
 
-`export_actor` (after estimate): `actor_skeleton.json`, `actor.bvh`, `actor_motion.npz`.
+`export_actor` (after estimate): `actor_skeleton.json`, `actor.bvh`, `actor_motion.npz`,
+`actor_angles.mot` (hip, knee, ankle, pelvis and trunk angles, `mocap.angles`).
 `export` (after simulate): `character.bvh`, `character.xml`, `motion.npz`, `preview.mp4`.
 `export_calibration` (after calibrate, `marionette calibrate`): `actor_skeleton.json`.
 They write into the engine's staging folder; the engine moves each file into OUT atomically.
@@ -16,9 +17,11 @@ from typing import Any
 import numpy as np
 
 from mocap import Skeleton, feet, forward_kinematics
+from mocap.angles import joint_angles_deg
 from mocap.errors import ConfigError, PipelineError, SkeletonError
 from mocap.io.artifact import save_json, save_npz, skeleton_to_dict
 from mocap.io.bvh import LENGTH_UNITS_M, write_bvh
+from mocap.io.mot import write_mot
 from mocap.motion import Motion
 from pipeline.preview import PreviewScene, render_preview
 
@@ -31,7 +34,7 @@ __all__ = [
     "run_export_calibration",
 ]
 
-EXPORT_ACTOR_VERSION = 1
+EXPORT_ACTOR_VERSION = 2
 EXPORT_VERSION = 1
 EXPORT_CALIBRATION_VERSION = 1
 
@@ -124,14 +127,19 @@ def run_export_actor(inputs: Mapping[str, Any], config: ActorExportConfig, out_d
     save_json(out_dir / "actor_skeleton.json", skeleton_to_dict(skeleton))
     write_bvh(out_dir / "actor.bvh", skeleton, motion, units=config.bvh_units)
     joints, _ = _bone_ends_m(skeleton, motion)
+    angles = joint_angles_deg(skeleton, motion)
     save_npz(out_dir / "actor_motion.npz", {
         "segment_names": np.array(skeleton.segment_names),
         "joint_positions_m": joints,
         "marker_names": np.array(skeleton.landmark_names),
         "landmarks_m": np.asarray(est.landmarks_m),
         "rate_hz": np.array(motion.rate_hz),
+        "joint_angle_names": np.array(angles.names),
+        "joint_angles_deg": np.asarray(angles.degrees),
     })
-    return None, ExportReport(("actor_skeleton.json", "actor.bvh", "actor_motion.npz"))
+    write_mot(out_dir / "actor_angles.mot", angles, motion.rate_hz, name="actor_angles")
+    return None, ExportReport(("actor_skeleton.json", "actor.bvh", "actor_motion.npz",
+                               "actor_angles.mot"))
 
 
 def run_export(inputs: Mapping[str, Any], config: ExportConfig, out_dir: Path

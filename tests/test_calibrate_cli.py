@@ -32,8 +32,9 @@ FAST = ("--set", "estimate.n_fit_frames=60")
 CMU_SUBJECT = r"(\d+)_\d+"  # issue 10's regexes
 HDM_SUBJECT = r"HDM_([a-z]+)_"
 BOTH_SUBJECTS = r"^(?:HDM_)?(\d+|[a-z]+)_"  # "01" and "mm" from the slices' names
-ACTOR_FILES = {"actor_skeleton.json", "actor.bvh", "actor_motion.npz"}
-MOTION_KEYS = {"segment_names", "joint_positions_m", "marker_names", "landmarks_m", "rate_hz"}
+ACTOR_FILES = {"actor_skeleton.json", "actor.bvh", "actor_motion.npz", "actor_angles.mot"}
+MOTION_KEYS = {"segment_names", "joint_positions_m", "marker_names", "landmarks_m", "rate_hz",
+               "joint_angle_names", "joint_angles_deg"}
 
 
 @pytest.fixture(scope="module")

@@ -167,3 +167,18 @@ def test_config_to_dict_is_canonical_asdict() -> None:
     assert config_to_dict(RichConfig())["method"] == "physics"
     with pytest.raises(ConfigError):
         config_to_dict({"factor": 1.0})
+
+
+def test_a_subject_table_gives_the_estimate_its_measurements(tmp_path: Path) -> None:
+    import estimate
+
+    path = tmp_path / "run.toml"
+    path.write_text("[subject]\nLKneeWidth = 0.102\nLLegLength = 0.86\n")
+    config = load_config(path, {"estimate": estimate.EstimateConfig})
+    assert dict(config["estimate"].subject) == {"LKneeWidth": 0.102, "LLegLength": 0.86}
+    path.write_text("[subject]\nLKneeWidth = 102\n")
+    with pytest.raises(ConfigError, match="millimetres"):
+        load_config(path, {"estimate": estimate.EstimateConfig})
+    path.write_text("[subject]\nLKneeWidth = 0.1\n[estimate]\nsubject = { LKneeWidth = 0.1 }\n")
+    with pytest.raises(ConfigError, match="once"):
+        load_config(path, {"estimate": estimate.EstimateConfig})
