@@ -55,6 +55,10 @@ class FitResult:
         iterations: Levenberg-Marquardt iterations (accepted or not).
         cost_initial, cost_final: total cost before and after [m^2].
         costs: total cost after every iteration [m^2] (non-increasing).
+        information: (n_theta, n_theta) the Gauss-Newton information of theta at the
+            solution, the poses eliminated and the priors included [1/m^2 per unit marker
+            weight]: sigma^2 * inv(information) is theta's covariance for independent marker
+            errors of standard deviation sigma.
     """
 
     theta: np.ndarray
@@ -65,6 +69,7 @@ class FitResult:
     cost_initial: float
     cost_final: float
     costs: tuple[float, ...]
+    information: np.ndarray | None = None
 
 
 def symmetric_pairs(top: Topology) -> list[tuple[int, int]]:
@@ -130,6 +135,7 @@ class _Problem:
         self.sym_w = symmetry_weight * n
         self.pairs = symmetric_pairs(top)
         self.evaluator = Evaluator(top, "full_jac", n)
+        self.last_schur = np.zeros((top.n_theta, top.n_theta))
         # Prior precision on theta: isotropic, plus the unseen directions of joint centres.
         self.prior_h = np.full(top.n_theta, self.prior_w)
         self.prior_h = np.diag(self.prior_h)
@@ -229,6 +235,7 @@ class _Problem:
         y = np.matmul(l_inv, np.concatenate([b, gp[:, :, None]], axis=2))
         yb, yg = y[:, :, :ns].reshape(-1, ns), y[:, :, ns].reshape(-1)
         schur = c_d - _gram(yb)
+        self.last_schur = schur
         rhs = gs - yb.T @ yg
         d_theta = -np.linalg.solve(schur, rhs)
         # d_pose_t = -A_t^-1 (g_t + B_t d_theta) = -L^-T (L^-1 g_t + L^-1 B_t d_theta).
@@ -299,5 +306,9 @@ def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
             if lam > _LM_LAMBDA_MAX:
                 status = Status.NO_IMPROVEMENT
                 break
+    # The Gauss-Newton information of theta at the solution (poses eliminated, priors in):
+    # its inverse, scaled by the marker error, is the parameters' covariance.
+    prob.step(ev, 0.0)
+    information = prob.last_schur.copy()
     return FitResult(theta, state, np.asarray(frames), status, iterations, cost0, cost,
-                     tuple(costs))
+                     tuple(costs), information)

@@ -173,6 +173,8 @@ class EstimateReport:
             and 95th percentile of the per-frame RMS.
         bone_lengths_m: each segment's bone length (joint to far end) [m].
         joint_centres: per segment, how its joint centre was found (method, technique, detail,
+            the `[joints]` rule sources that placed it with their uncertainties, the fitted
+            centre's uncertainty relative to its parent joint `uncertainty_mm`,
             fell_back).
         fell_back: one sentence per thing that came from the template instead of the data.
         preprocessing: spikes rejected, samples filled, samples still missing, per marker.
@@ -756,7 +758,9 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         pass_one=_pass_one_summary(ik, trial.n_frames, timings["pass_one"]),
         residuals=_residuals(landmarks, prepared.observed, names),
         bone_lengths_m=skeleton.bone_lengths_m(),
-        joint_centres=_joint_report(template, guess),
+        joint_centres=_joint_report(template, guess,
+                                    centre_uncertainty_m(top, fit, trial.duration_s,
+                                                         sf.virtual), sf.rules),
         fell_back=tuple(fell_back(template, sf, assemble_notes)),
         preprocessing=_preprocessing_summary(prepared.cleaned, names, sf.never, config),
         timings_s=timings,
@@ -957,8 +961,54 @@ def _pass_one_summary(ik: _ik.IKResult, n_frames: int, seconds: float) -> dict[s
             "frames_per_s": float(n_frames / max(seconds, 1e-9))}
 
 
-def _joint_report(template: Skeleton, guess: _joint_centres.InitialGuess
-                  ) -> dict[str, dict[str, Any]]:
+def centre_uncertainty_m(top: Topology, fit: _fit.FitResult, duration_s: float,
+                         virtual: Sequence[int] = ()) -> dict[str, float]:
+    """Each fitted joint centre's uncertainty [m]: the largest standard deviation of its
+    distances to its parent segment's markers (to the parent joint, the bone length, where
+    the parent carries none), from the fit's information with the marker error the estimate
+    assumes (`_joint_centres.ASSUMED_MARKER_ERROR_M`), inflated because the fit's frames are
+    not independent (one independent sample per `ERROR_CORRELATION_S` of trial).
+
+    Distances, because they do not depend on how a segment's frame is turned or where its
+    origin sits among its markers, which no data fix (the fit's priors hold them).
+    """
+    if fit.information is None:
+        return {}
+    n_fit = max(1, int(fit.frames.size))
+    n_independent = max(1.0, min(n_fit, duration_s / _joint_centres.ERROR_CORRELATION_S))
+    try:
+        cov = np.linalg.inv(fit.information)
+    except np.linalg.LinAlgError:
+        return {}
+    cov *= _joint_centres.ASSUMED_MARKER_ERROR_M**2 * n_fit / n_independent
+    theta = fit.theta
+    out = {}
+    skip = set(virtual)
+    for j in range(1, top.n_segments):
+        parent = top.parents[j]
+        oj = slice(top.offset_slot(j), top.offset_slot(j) + 3)
+        on_parent = [m for m in range(top.n_markers)
+                     if top.marker_segments[m] == parent and m not in skip]
+        rows = []
+        for m in on_parent or [None]:
+            a = np.zeros(top.n_theta)
+            v = theta[oj].copy()
+            if m is not None:
+                v -= theta[top.landmark_slot(m): top.landmark_slot(m) + 3]
+            u = v / max(float(np.linalg.norm(v)), 1e-9)
+            a[oj] = u
+            if m is not None:
+                a[top.landmark_slot(m): top.landmark_slot(m) + 3] = -u
+            rows.append(a)
+        a_mat = np.array(rows)
+        variances = np.einsum("ki,ij,kj->k", a_mat, cov, a_mat)
+        out[top.segment_names[j]] = float(np.sqrt(max(float(variances.max()), 0.0)))
+    return out
+
+
+def _joint_report(template: Skeleton, guess: _joint_centres.InitialGuess,
+                  uncertainty_m: dict[str, float] | None = None,
+                  rules: _RuleCentres | None = None) -> dict[str, dict[str, Any]]:
     """The report's `joint_centres`: how each joint's initial centre was found (the template's
     for segments with no seen marker on or below them)."""
     joint_report = {}
@@ -968,6 +1018,12 @@ def _joint_report(template: Skeleton, guess: _joint_centres.InitialGuess
                                   "weak_directions": method.weak_directions,
                                   "weak_axes": [list(a) for a in method.weak_axes],
                                   "samples_used": method.samples_used}
+        if uncertainty_m and seg_name in uncertainty_m:
+            joint_report[seg_name]["uncertainty_mm"] = 1e3 * uncertainty_m[seg_name]
+        if rules is not None and seg_name in rules.sources:
+            joint_report[seg_name]["sources"] = [
+                {"source": src, "sigma_mm": 1e3 * sigma, "detail": detail}
+                for src, sigma, detail in rules.sources[seg_name]]
     for seg in template.segments:
         if seg.name not in guess.joints:
             joint_report[seg.name] = {"method": _joint_centres.TEMPLATE, "technique": "none",

@@ -46,7 +46,7 @@ from pipeline.engine import run as run_pipeline
 from pipeline.engine import status as pipeline_status
 from pipeline.lock import LOCK_NAME, read_lock
 from pipeline.progress import stage_progress
-from pipeline.summary import format_run_summary, headlines
+from pipeline.summary import format_run_summary, headlines, undetermined_warning
 
 __all__ = ["build_parser", "main"]
 
@@ -216,6 +216,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(format_run_summary([(s.name, s.cache_hit, s.seconds) for s in result.stages], heads))
     print(f"\nwrote {result.out_dir}/ (run.lock.json, report.json"
           f"{', ...' if any(s.name.startswith('export') for s in result.stages) else ''})")
+    for s in result.stages:
+        if s.name in ("estimate", "calibrate"):
+            warning = undetermined_warning(s.report)
+            if warning:
+                print(f"marionette: warning: {warning}", file=sys.stderr)
     return 0
 
 
@@ -371,6 +376,9 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
               "(median frame RMS of its fitted frames)")
     print(f"\nwrote {result.out_dir}/ (actor_skeleton.json, report.json, run.lock.json); use "
           f"it with `marionette run --skeleton {Path(result.out_dir) / 'actor_skeleton.json'}`")
+    warning = undetermined_warning(report)
+    if warning:
+        print(f"marionette: warning: {warning}", file=sys.stderr)
     return 0
 
 

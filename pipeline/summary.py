@@ -13,7 +13,15 @@ from typing import Any
 from mocap.report import Figure
 from pipeline.engine import StageDef
 
-__all__ = ["Headline", "format_run_summary", "headline_columns", "headline_lines", "headlines"]
+__all__ = [
+    "Headline",
+    "format_run_summary",
+    "headline_columns",
+    "headline_lines",
+    "headlines",
+    "undetermined_joints",
+    "undetermined_warning",
+]
 
 # One stage's headline: (stage name, its figures).
 Headline = tuple[str, tuple[Figure, ...]]
@@ -81,3 +89,39 @@ def format_run_summary(stage_rows: Sequence[tuple[str, bool, float]],
         for stage, label, value in metrics:
             lines.append(f"{stage:<9} {label:<{width}}  {value}")
     return "\n".join(lines)
+
+
+# The joints a user reads angles of: segment whose joint it is -> its name.
+_KEY_JOINTS = {f"{side}_{segment}": f"{word} {joint}"
+               for side, word in (("l", "left"), ("r", "right"))
+               for segment, joint in (("thigh", "hip"), ("shank", "knee"), ("foot", "ankle"),
+                                      ("upperarm", "shoulder"), ("forearm", "elbow"),
+                                      ("hand", "wrist"))}
+
+
+def undetermined_joints(estimate_report: Mapping[str, Any]) -> list[str]:
+    """The hips, knees, ankles, shoulders, elbows and wrists whose centres the data did not
+    place (the template decided at least one direction), among those the trial has markers
+    for, e.g. ["left knee", "right knee"]."""
+    joints = estimate_report.get("joint_centres", {})
+    found = []
+    for segment, label in _KEY_JOINTS.items():
+        entry = joints.get(segment)
+        if not isinstance(entry, Mapping) or not entry.get("fell_back"):
+            continue
+        if "no seen marker" in str(entry.get("detail", "")):
+            continue  # the trial has no markers there at all (a lower-body capture's arms)
+        found.append(label)
+    return found
+
+
+def undetermined_warning(estimate_report: Mapping[str, Any]) -> str | None:
+    """One warning line naming the undetermined key joints and the fixes, or None."""
+    joints = undetermined_joints(estimate_report)
+    if not joints:
+        return None
+    return (f"the {', '.join(joints)} centre(s) are not fully determined by the data (the "
+            "template's proportions decide a direction): give a standing trial with --static, "
+            "fit the subject over more trials with `marionette calibrate`, or add a [joints] "
+            "rule for them to the marker set (see the README)")
+

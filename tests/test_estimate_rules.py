@@ -162,7 +162,13 @@ def test_plug_in_gait_matches_cgm24_centres_and_knee_flexion() -> None:
             err = np.linalg.norm(ours[joint] - ref.primary.joint_centres_m[f"{side}_{joint}"],
                                  axis=1)
             assert np.nanmedian(err) * 1e3 < CENTRE_VS_CGM_MM, (side, joint)
-            assert report.joint_centres[f"{side}_{seg[joint]}"]["method"] == "anatomical"
+            entry = report.joint_centres[f"{side}_{seg[joint]}"]
+            assert entry["method"] == "anatomical"
+            assert entry["sources"] and all(src["sigma_mm"] > 0 for src in entry["sources"])
+            # The fitted centre's uncertainty: finite, and no tighter than a fraction of a
+            # millimetre nor looser than the rules it came from.
+            assert 0.05 < entry["uncertainty_mm"] < max(src["sigma_mm"]
+                                                        for src in entry["sources"])
         flexion = hip_knee_ankle_flexion_deg(ours["hip"], ours["knee"], ours["ankle"])
         d = flexion - ref.primary.knee_flexion_deg(side)
         assert np.sqrt(np.nanmean(d**2)) < KNEE_FLEXION_RMS_DEG, side

@@ -73,3 +73,19 @@ def test_headlines_read_the_stored_reports() -> None:
     assert columns["simulate.left_knee_reach_deg"] is None
     assert list(columns)[:2] == ["estimate.residual_median_frame_rms_mm",
                                  "estimate.residual_p95_frame_rms_mm"]
+
+
+def test_undetermined_key_joints_are_named_with_the_fixes() -> None:
+    from pipeline.summary import undetermined_joints, undetermined_warning
+
+    report = {"joint_centres": {
+        "l_shank": {"fell_back": True, "detail": "too little range of motion"},
+        "r_shank": {"fell_back": False, "detail": "sphere fit"},
+        "l_hand": {"fell_back": True, "detail": "no seen marker on or below this segment"},
+        "lumbar": {"fell_back": True, "detail": "split"},
+    }}
+    assert undetermined_joints(report) == ["left knee"]
+    warning = undetermined_warning(report)
+    assert warning is not None and "left knee" in warning
+    assert "--static" in warning and "calibrate" in warning and "[joints]" in warning
+    assert undetermined_warning({"joint_centres": {}}) is None
