@@ -218,7 +218,11 @@ def evaluate(marker_set: MarkerSet, names: Sequence[str], markers_m: np.ndarray,
         return pelvis_cache[roles]
 
     default_roles = ("LASI", "RASI", "LPSI", "RPSI", "SACR")
+    # Fallback rules come after the others of their joint and apply only where none did.
+    rules = sorted(rules, key=lambda r: (order.get(r.segment, len(order)), r.fallback))
     for rule in rules:
+        if rule.fallback and out.get(rule.segment):
+            continue
         if rule.segment not in order:
             notes.append(f"[joints] {rule.segment}: no such segment in the template; skipped")
             continue

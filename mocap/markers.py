@@ -167,10 +167,12 @@ _DEFAULT_PELVIS = {"lasi": "LASI", "rasi": "RASI", "lpsi": "LPSI", "rpsi": "RPSI
                    "sacr": "SACR"}
 _RULE_KINDS = ("midpoint", "chord", "offset", "regression")
 _RULE_KEYS = {
-    "midpoint": {"midpoint", "sigma_m"},
-    "chord": {"chord", "plane", "width", "distance_m", "fraction", "plus_m", "sigma_m"},
-    "offset": {"offset", "toward", "width", "distance_m", "fraction", "plus_m", "sigma_m"},
-    "regression": {"regression", "pelvis", "sigma_m"},
+    "midpoint": {"midpoint", "sigma_m", "fallback"},
+    "chord": {"chord", "plane", "width", "distance_m", "fraction", "plus_m", "sigma_m",
+              "fallback"},
+    "offset": {"offset", "toward", "width", "distance_m", "fraction", "plus_m", "sigma_m",
+               "fallback"},
+    "regression": {"regression", "pelvis", "sigma_m", "fallback"},
 }
 # Default uncertainty [m] of each kind of source (one standard deviation of the centre):
 # the midpoint of two palpated landmarks and a measured width are a few millimetres; the hip
@@ -206,6 +208,8 @@ class JointRule:
         plus_m: added to the distance [m] (e.g. the marker radius, the centre of a marker
             being that far off the skin).
         sigma_m: the uncertainty of the centre it gives [m].
+        fallback: used only when no other rule for the joint applies (a population-typical
+            distance where the subject's own measurement may be missing, say).
     """
 
     segment: str
@@ -218,9 +222,13 @@ class JointRule:
     fraction: float = 0.5
     plus_m: float = 0.0
     sigma_m: float = 0.01
+    fallback: bool = False
 
     def __post_init__(self) -> None:
         where = f"[joints] {self.segment}"
+        if not isinstance(self.fallback, bool):
+            raise MarkerSetError(f"{where}: fallback must be true or false; got "
+                                 f"{self.fallback!r}")
         if self.kind not in _RULE_KINDS:
             raise MarkerSetError(f"{where}: unknown rule kind {self.kind!r}; valid: "
                                  f"{format_choices(_RULE_KINDS)}")
@@ -279,7 +287,7 @@ def _rule_from_dict(segment: str, value: Mapping[str, Any], where: str) -> Joint
         raise MarkerSetError(f"{where}: [joints] {segment}: unknown keys {bad} for a {kind} "
                              f"rule; valid: {sorted(_RULE_KEYS[kind])}")
     sigma = value.get("sigma_m")
-    common: dict[str, Any] = {}
+    common: dict[str, Any] = {"fallback": value.get("fallback", False)}
     for key in ("distance_m", "fraction", "plus_m"):
         if key in value:
             common[key] = value[key]

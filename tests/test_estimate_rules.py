@@ -226,3 +226,62 @@ def test_a_static_only_marker_rides_on_its_cluster() -> None:
     carried = _static.carry(static, moving[:, :3], ("A", "B", "C"), ms)
     assert carried.names == ("S",) and carried.clusters == {"S": ("A", "B", "C")}
     np.testing.assert_allclose(carried.positions_m[:, 0], moving[:, 3], atol=1e-12)
+
+
+# Issue 10's figures for the two Plug-in Gait files without subject measurements (the typical
+# adult widths stand in, `fallback` rules of plug_in_gait).
+PIG_KNEE_FLEXION_RMS_DEG = 5.0
+PIG_CENTRE_MM = 20.0
+
+
+def _pig_run(case: str):
+    ref = load_case(case)
+    raw = ref.raw_trial()
+    out, report = estimate.run(
+        estimate.EstimateInputs(raw, mocap.load_marker_set("plug_in_gait"),
+                                mocap.human_template()), estimate.EstimateConfig())
+    pos = mocap.forward_kinematics(out.skeleton, out.motion).positions_m
+    ours = {f"{side}_{j}": pos[:, out.skeleton.index(f"{side}_{s}")]
+            for side in "lr" for j, s in (("hip", "thigh"), ("knee", "shank"), ("ankle", "foot"))}
+    return ref, ours, report
+
+
+@needs_shared
+@pytest.mark.parametrize("case", ["gait_pig", "sub_labels"])
+def test_plug_in_gait_files_without_measurements_bend_their_knees_right(case: str) -> None:
+    ref, ours, report = _pig_run(case)
+    for side in "lr":
+        flexion = hip_knee_ankle_flexion_deg(ours[f"{side}_hip"], ours[f"{side}_knee"],
+                                             ours[f"{side}_ankle"])
+        d = flexion - ref.primary.knee_flexion_deg(side)
+        assert np.sqrt(np.nanmean(d**2)) < PIG_KNEE_FLEXION_RMS_DEG, (case, side)
+    # The widths it lacked are said to come from the typical adult's.
+    assert any("KneeWidth" in line for line in report.fell_back)
+
+
+@needs_shared
+def test_gait_pig_centres_are_within_20_mm_of_plug_in_gaits() -> None:
+    ref, ours, _ = _pig_run("gait_pig")
+    for key, centre in ref.primary.joint_centres_m.items():
+        err = np.linalg.norm(ours[key] - centre, axis=1)
+        assert np.nanmedian(err) * 1e3 < PIG_CENTRE_MM, key
+
+
+def test_a_fallback_rule_applies_only_where_no_other_does() -> None:
+    ms = mocap.MarkerSet.from_dict(
+        {"markers": {"LKNE": "l_thigh", "LTHI": "l_thigh", "LASI": "pelvis", "RASI": "pelvis",
+                     "SACR": "pelvis"},
+         "joints": {"l_thigh": {"regression": "harrington2007"},
+                    "l_shank": [{"chord": "LKNE", "plane": "LTHI", "width": "KneeWidth"},
+                                {"chord": "LKNE", "plane": "LTHI", "distance_m": 0.057,
+                                 "fallback": True}]}}, "fallback")
+    names = ("LKNE", "LTHI", "LASI", "RASI", "SACR")
+    frame = np.array([[0.0, 0.12, 0.5], [0.02, 0.13, 0.7], [0.05, 0.12, 0.95],
+                      [0.05, -0.12, 0.95], [-0.12, 0.0, 1.0]])
+    markers = np.broadcast_to(frame, (4, 5, 3))
+    template = mocap.human_template()
+    with_width, _ = _rules.evaluate(ms, names, markers, template, {"LKneeWidth": 0.1})
+    assert [p.source for p in with_width["l_shank"]] == ["chord LKNE LTHI"]
+    assert with_width["l_shank"][0].detail.startswith("LKneeWidth")
+    without, _ = _rules.evaluate(ms, names, markers, template, {})
+    assert [p.detail for p in without["l_shank"]] == ["distance 57.0 mm"]
