@@ -987,8 +987,8 @@ def centre_uncertainty_m(top: Topology, fit: _fit.FitResult, duration_s: float,
     for j in range(1, top.n_segments):
         parent = top.parents[j]
         oj = slice(top.offset_slot(j), top.offset_slot(j) + 3)
-        on_parent = [m for m in range(top.n_markers)
-                     if top.marker_segments[m] == parent and m not in skip]
+        on_parent: list[int | None] = [m for m in range(top.n_markers)
+                                       if top.marker_segments[m] == parent and m not in skip]
         rows = []
         for m in on_parent or [None]:
             a = np.zeros(top.n_theta)
