@@ -260,6 +260,7 @@ def _check_inputs(inputs: EstimateInputs, config: EstimateConfig, *, fit: bool =
                     marker_set.name, len(missing), where,
                     ", ".join(missing[:10]) + (f" and {len(missing) - 10} more"
                                                 if len(missing) > 10 else ""))
+        _warn_thinned_segments(inputs.marker_set, set(inputs.trial.names) | set(static_names))
     trial = inputs.trial.select(marker_set.names)
     unknown = sorted({m.segment for m in marker_set.markers} - set(template.segment_names))
     if unknown:
@@ -283,6 +284,27 @@ def _check_inputs(inputs: EstimateInputs, config: EstimateConfig, *, fit: bool =
             f"{trial.source or 'the trial'} has {trial.n_frames} frames; the skeleton fit needs "
             f"at least min_fit_frames = {config.min_fit_frames}")
     return marker_set, trial
+
+
+def thinned_segments(marker_set: MarkerSet, available: set[str]
+                     ) -> list[tuple[str, list[str]]]:
+    """Segments the set gives three markers or more that keep only one or two: (segment, the
+    markers it keeps). Such a segment has no rigid frame of its own; it turns about its joint
+    centre, found from the motion or the template."""
+    out = []
+    for segment in marker_set.segments():
+        names = [m.name for m in marker_set.markers if m.segment == segment]
+        kept = [n for n in names if n in available]
+        if len(names) >= 3 and 0 < len(kept) < 3:
+            out.append((segment, kept))
+    return out
+
+
+def _warn_thinned_segments(marker_set: MarkerSet, available: set[str]) -> None:
+    for segment, kept in thinned_segments(marker_set, available):
+        log.warning("segment %r keeps only %s of its markers: it has no frame of its own and "
+                    "turns about its joint centre; a third marker, a static trial (--static) "
+                    "or a [joints] rule for its joint would frame it", segment, kept)
 
 
 def _template_offset(template: Skeleton, marker: str, segment: str, spec_offset: Any

@@ -10,6 +10,7 @@ axis), which the template decides.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import replace
 
@@ -268,3 +269,19 @@ def test_config_is_json_able() -> None:
     from dataclasses import asdict
 
     json.dumps(asdict(replace(CONFIG, hinge_joints=("l_shank",))))
+
+
+def test_a_segment_left_without_a_frame_is_named_with_the_fixes(
+        planted: SyntheticCase, caplog: pytest.LogCaptureFixture) -> None:
+    from estimate.stage import thinned_segments
+
+    short = planted.trial.frames(0, 300)
+    trial = short.select([n for n in short.names if n not in ("LFWT", "RFWT")])
+    assert thinned_segments(planted.marker_set, set(trial.names)) == [
+        ("pelvis", ["LBWT", "RBWT"])]
+    with caplog.at_level("WARNING", logger="estimate.stage"):
+        with contextlib.suppress(mocap.MarionetteError):
+            _run(planted, estimate.EstimateConfig(n_fit_frames=100), trial=trial)
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert "'pelvis' keeps only ['LBWT', 'RBWT']" in warned
+    assert "--static" in warned and "[joints]" in warned
