@@ -20,7 +20,8 @@ Rules, with the conventions of the published methods (lengths converted to metre
 - ``regression``: hip joint centres in the pelvis frame (origin mid-ASIS, y towards LASI, x
   forward from the mid-PSIS or the sacrum, z up) by Hara et al. 2016 (leg length), Harrington
   et al. 2007 (pelvis width and depth) or Davis et al. 1991 (leg length, ASIS-trochanter
-  distance; the form used by Plug-in Gait).
+  distance; the form used by Plug-in Gait); the shoulder by Rab et al. 2002 (17 % of the
+  acromion-acromion distance below the acromion marker, along the thorax's axis).
 
 Subject measurements (`LKneeWidth`, `LLegLength`, `InterAsisDistance`, ...) come from the
 trial's metadata (C3D PROCESSING group) or the run configuration; a rule whose measurement
@@ -143,6 +144,26 @@ def _hip_in_pelvis(rule: JointRule, side: float, width_m: float, depth_m: float,
     return local_mm * 1e-3, f"leg length {ll:.0f} mm, ASIS-trochanter {x_dis:.0f} mm"
 
 
+# Rab et al. 2002 (Gait Posture 15:113): the glenohumeral centre lies this fraction of the
+# distance between the two acromion markers below the acromion marker.
+_RAB_FRACTION = 0.17
+
+
+def _rab_shoulder(rule: JointRule, columns: Mapping[str, np.ndarray]
+                  ) -> tuple[np.ndarray, str] | None:
+    """The shoulder centre per frame by Rab et al. 2002, or None when its markers are absent."""
+    acromion, other, c7, clav, t10, strn = rule.markers
+    if not all(m in columns for m in (acromion, other, c7, clav)):
+        return None
+    lower = [columns[m] for m in (t10, strn) if m in columns]
+    if not lower:
+        return None
+    up = _unit(0.5 * (columns[c7] + columns[clav]) - np.mean(lower, axis=0))
+    width = float(np.nanmedian(np.linalg.norm(columns[acromion] - columns[other], axis=1)))
+    drop = _RAB_FRACTION * width
+    return columns[acromion] - drop * up, f"{drop * 1e3:.0f} mm below {acromion}"
+
+
 def _distance_m(rule: JointRule, subject: Mapping[str, float]) -> tuple[float, str] | None:
     if rule.distance_m is not None:
         return rule.distance_m, f"distance {rule.distance_m * 1e3:.1f} mm"
@@ -240,6 +261,14 @@ def evaluate(marker_set: MarkerSet, names: Sequence[str], markers_m: np.ndarray,
         if rule.kind == "midpoint":
             point = 0.5 * (columns[rule.markers[0]] + columns[rule.markers[1]])
             detail = f"midpoint of {rule.markers[0]} and {rule.markers[1]}"
+        elif rule.kind == "regression" and rule.regression == "rab2002":
+            found = _rab_shoulder(rule, columns)
+            if found is None:
+                notes.append(f"[joints] {rule.segment} ({rule.source}): needs the acromion "
+                             f"markers {list(rule.markers[:2])}, {rule.markers[2]!r} and "
+                             f"{rule.markers[3]!r} and one of {list(rule.markers[4:])}; skipped")
+                continue
+            point, detail = found
         elif rule.kind == "regression":
             pelvis = pelvis_of(tuple(rule.markers))
             if pelvis is None:

@@ -158,7 +158,11 @@ SUBJECT_LENGTHS = tuple(
 SUBJECT_MASSES = ("Bodymass",)
 
 # Published regressions a `[joints]` entry can name, with the pelvis markers they read.
-JOINT_REGRESSIONS = ("hara2016", "harrington2007", "davis1991")
+JOINT_REGRESSIONS = ("hara2016", "harrington2007", "davis1991", "rab2002")
+# The regressions of the shoulder (the others place the hip from the pelvis markers).
+SHOULDER_REGRESSIONS = ("rab2002",)
+_THORAX_ROLES = ("c7", "clav", "t10", "strn")
+_DEFAULT_THORAX = {"c7": "C7", "clav": "CLAV", "t10": "T10", "strn": "STRN"}
 # Directions an `offset` rule can take, in the rest-aligned frame of the marker's segment
 # (x forward, y left, z up); medial and lateral depend on the side of the joint's segment.
 OFFSET_DIRECTIONS = ("medial", "lateral", "anterior", "posterior", "up", "down")
@@ -172,14 +176,15 @@ _RULE_KEYS = {
               "fallback"},
     "offset": {"offset", "toward", "width", "distance_m", "fraction", "plus_m", "sigma_m",
                "fallback"},
-    "regression": {"regression", "pelvis", "sigma_m", "fallback"},
+    "regression": {"regression", "pelvis", "acromion", "thorax", "sigma_m", "fallback"},
 }
 # Default uncertainty [m] of each kind of source (one standard deviation of the centre):
 # the midpoint of two palpated landmarks and a measured width are a few millimetres; the hip
 # regressions are validated to 1-2 cm against imaging (Harrington et al. 2007, Hara et al.
 # 2016; Davis' is the weakest of the three).
 DEFAULT_RULE_SIGMA_M = {"midpoint": 0.006, "chord": 0.008, "offset": 0.008,
-                        "hara2016": 0.013, "harrington2007": 0.015, "davis1991": 0.020}
+                        "hara2016": 0.013, "harrington2007": 0.015, "davis1991": 0.020,
+                        "rab2002": 0.015}
 
 
 @dataclass(frozen=True)
@@ -199,7 +204,11 @@ class JointRule:
         markers: the markers it reads: midpoint (a, b); chord (marker, wand); offset (marker,);
             regression: the pelvis markers in the order lasi, rasi, lpsi, rpsi, sacr ("" when
             not named).
-        regression: for a regression, its name (`JOINT_REGRESSIONS`).
+        regression: for a regression, its name (`JOINT_REGRESSIONS`): a hip's from the
+            pelvis markers, or `rab2002`, the shoulder 17 % of the distance between the
+            acromion markers below this side's (Rab et al. 2002), down the thorax's axis from
+            the T10/STRN midpoint to the C7/CLAV midpoint (`markers`: this acromion, the other,
+            C7, CLAV, T10, STRN).
         toward: for an offset, the direction (`OFFSET_DIRECTIONS`).
         width: the subject measurement giving the distance (e.g. "KneeWidth": the side's
             `LKneeWidth`/`RKneeWidth`, or the name as given), or "" when `distance_m` is.
@@ -318,6 +327,23 @@ def _rule_from_dict(segment: str, value: Mapping[str, Any], where: str) -> Joint
         markers = (marker,)
         common["toward"] = value.get("toward", "")
         default_sigma = DEFAULT_RULE_SIGMA_M["offset"]
+    elif value["regression"] in SHOULDER_REGRESSIONS:
+        side = "L" if segment.startswith("l_") else "R"
+        other = "R" if side == "L" else "L"
+        acromion = value.get("acromion", [f"{side}SHO", f"{other}SHO"])
+        if not isinstance(acromion, list | tuple) or len(acromion) != 2 or \
+                not all(isinstance(m, str) and m for m in acromion):
+            raise MarkerSetError(f"{where}: [joints] {segment}: acromion takes this side's and "
+                                 f"the other side's acromion markers; got {acromion!r}")
+        thorax = dict(_DEFAULT_THORAX)
+        given = value.get("thorax", {})
+        if not isinstance(given, Mapping) or sorted(set(given) - set(_THORAX_ROLES)):
+            raise MarkerSetError(f"{where}: [joints] {segment}: thorax maps roles "
+                                 f"{list(_THORAX_ROLES)} to marker names; got {given!r}")
+        thorax.update({k: str(v) for k, v in given.items()})
+        markers = (acromion[0], acromion[1], *(thorax[r] for r in _THORAX_ROLES))
+        common["regression"] = str(value["regression"])
+        default_sigma = DEFAULT_RULE_SIGMA_M[str(value["regression"])]
     else:
         name = value["regression"]
         roles = dict(_DEFAULT_PELVIS)

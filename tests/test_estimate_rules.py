@@ -285,3 +285,21 @@ def test_a_fallback_rule_applies_only_where_no_other_does() -> None:
     assert with_width["l_shank"][0].detail.startswith("LKneeWidth")
     without, _ = _rules.evaluate(ms, names, markers, template, {})
     assert [p.detail for p in without["l_shank"]] == ["distance 57.0 mm"]
+
+
+def test_rab_shoulder_is_below_the_acromion_along_the_thorax() -> None:
+    ms = mocap.MarkerSet.from_dict(
+        {"markers": {"LSHO": "l_clavicle", "RSHO": "r_clavicle", "C7": "thorax",
+                     "CLAV": "thorax", "T10": "thorax", "STRN": "thorax"},
+         "joints": {"l_upperarm": {"regression": "rab2002"}}}, "rab")
+    names = ("LSHO", "RSHO", "C7", "CLAV", "T10", "STRN")
+    # A thorax tilted 30 deg forward: "down" is along its axis, not the world's.
+    tilt = np.deg2rad(30.0)
+    up = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
+    frame = np.array([[0.0, 0.2, 1.4], [0.0, -0.2, 1.4], [-0.1, 0, 1.45], [0.1, 0, 1.45],
+                      [-0.1, 0, 1.45], [0.1, 0, 1.45]])
+    frame[4:] -= 0.3 * up  # T10 and STRN lower along the thorax axis
+    points, notes = _rules.evaluate(ms, names, frame[None], mocap.human_template(), {})
+    assert not notes
+    shoulder = points["l_upperarm"][0].points_m[0]
+    np.testing.assert_allclose(shoulder, frame[0] - 0.17 * 0.4 * up, atol=1e-12)
