@@ -448,8 +448,8 @@ class MarkerSet:
 
     def restricted_to(self, available: Sequence[str]) -> tuple[MarkerSet, tuple[str, ...]]:
         """This set with only the markers in `available` (and the `[joints]` rules that can
-        still apply: those whose markers all remain; a regression's pelvis roles may be
-        partly absent), and the names it lost.
+        still apply: those whose markers all remain; a regression's first two, its other
+        roles having alternatives), and the names it lost.
 
         Raises:
             MarkerSetError: none of the set's markers is available.
@@ -462,8 +462,11 @@ class MarkerSet:
                 f"marker set {self.name!r} names none of the markers available "
                 f"({_few(available)}); its markers: {_few(self.names)}")
         names = {m.name for m in kept}
+        # A regression needs its first two markers (the ASIS pair, the acromion pair); its
+        # other roles have alternatives (PSIS or sacrum, T10 or STRN).
         rules = tuple(r for r in self.joints
-                      if r.kind == "regression" or all(m in names for m in r.markers if m))
+                      if all(m in names for m in (r.markers[:2] if r.kind == "regression"
+                                                  else r.markers) if m))
         return MarkerSet(self.name, kept, rules), lost
 
     @classmethod
