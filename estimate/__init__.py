@@ -8,16 +8,39 @@ skeleton. `calibrate(CalibrateInputs(trials, marker_set, template), EstimateConf
 skeleton over several trials of one subject (`CalibrateOutput`, `CalibrateReport`).
 """
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from estimate._headline import headline
-from estimate.calibration import (
-    CalibrateInputs,
-    CalibrateOutput,
-    CalibrateReport,
-    calibrate,
-    calibrate_headline,
-)
 from estimate.config import EstimateConfig
-from estimate.stage import EstimateInputs, EstimateOutput, EstimateReport, Status, run
+
+if TYPE_CHECKING:
+    from estimate.calibration import (
+        CalibrateInputs,
+        CalibrateOutput,
+        CalibrateReport,
+        calibrate,
+        calibrate_headline,
+    )
+    from estimate.stage import EstimateInputs, EstimateOutput, EstimateReport, Status, run
+
+# The stage's code (scipy, casadi) loads on the first use of one of these names, so reading
+# the config, the version or the headline (`marionette status`, a cached run) imports none of
+# it.
+_LAZY = {**dict.fromkeys(("CalibrateInputs", "CalibrateOutput", "CalibrateReport",
+                          "calibrate", "calibrate_headline"), "estimate.calibration"),
+         **dict.fromkeys(("EstimateInputs", "EstimateOutput", "EstimateReport", "Status",
+                          "run"), "estimate.stage")}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 # Bumped by hand whenever the stage's results change.
 STAGE_VERSION = 2

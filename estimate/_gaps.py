@@ -8,8 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.signal import butter, sosfiltfilt
 
 # Order of the Butterworth low-pass (applied forwards and backwards: zero phase, twice the order).
 _FILTER_ORDER = 2
@@ -107,6 +105,8 @@ def fill_gaps(positions_m: np.ndarray, max_gap_frames: int) -> tuple[np.ndarray,
                    if a > valid[0] and b <= valid[-1] and b - a <= max_gap_frames]
         if not targets:
             continue
+        from scipy.interpolate import CubicSpline  # ~0.2 s to import: only for a gap
+
         frames = np.concatenate(targets)
         spline = CubicSpline(valid, pos[valid, m], axis=0)
         pos[frames, m] = spline(frames)
@@ -119,6 +119,8 @@ def low_pass(positions_m: np.ndarray, rate_hz: float, cutoff_hz: float) -> np.nd
 
     Runs too short for the filter's padding are left as they are.
     """
+    from scipy.signal import butter, sosfiltfilt  # ~1 s to import: only when filtering
+
     pos = np.array(positions_m, dtype=float, copy=True)
     sos = butter(_FILTER_ORDER, cutoff_hz, btype="low", fs=rate_hz, output="sos")
     pad = 3 * (2 * len(sos) + 1)

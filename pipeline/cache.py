@@ -23,10 +23,12 @@ import fcntl
 import functools
 import hashlib
 import importlib
+import importlib.util
 import json
 import logging
 import os
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Iterator, Mapping
@@ -104,21 +106,81 @@ def cache_key(stage: str, version: int, config: Mapping[str, Any],
     return hashlib.sha256(canonical_json(payload).encode("utf-8")).hexdigest()
 
 
+LIBRARY_VERSIONS_NAME = "library_versions.json"
+
+
+def _import_version(module: str) -> str:
+    try:
+        mod = importlib.import_module(module)
+    except ImportError:
+        return "not installed"
+    return str(getattr(mod, "__version__", "unknown"))
+
+
+def _module_stamp(module: str) -> list[Any] | None:
+    """Where `module` would be imported from, and that file's (size, mtime_ns, inode), found
+    without importing it; None when it is not installed."""
+    try:
+        spec = importlib.util.find_spec(module)
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.origin:
+        return None
+    try:
+        st = os.stat(spec.origin)
+    except OSError:
+        return None
+    return [spec.origin, st.st_size, st.st_mtime_ns, st.st_ino]
+
+
 @functools.cache
-def _library_versions() -> tuple[tuple[str, str], ...]:
-    found = []
+def _library_versions(memo_dir: Path | None) -> tuple[tuple[str, str], ...]:
+    """The versions, importing a library only when it is not imported yet and the memo in
+    `memo_dir` (the cache root) has no version for the file it would be imported from."""
+    memo_path = memo_dir / LIBRARY_VERSIONS_NAME if memo_dir is not None else None
+    memo: dict[str, Any] = {}
+    if memo_path is not None and memo_path.is_file():
+        with contextlib.suppress(FileFormatError, OSError):
+            doc = load_json(memo_path)
+            if isinstance(doc, dict) and doc.get("schema") == 1 and \
+                    isinstance(doc.get("libraries"), dict):
+                memo = dict(doc["libraries"])
+    found, dirty = [], False
     for label, module in LIBRARIES.items():
-        try:
-            mod = importlib.import_module(module)
-            found.append((label, str(getattr(mod, "__version__", "unknown"))))
-        except ImportError:
-            found.append((label, "not installed"))
+        loaded = sys.modules.get(module)
+        if memo_path is None:
+            found.append((label, str(getattr(loaded, "__version__", "unknown"))
+                          if loaded is not None else _import_version(module)))
+            continue
+        stamp = _module_stamp(module)
+        rec = memo.get(module)
+        if loaded is not None:
+            version = str(getattr(loaded, "__version__", "unknown"))
+        elif isinstance(rec, dict) and rec.get("stamp") == stamp and \
+                isinstance(rec.get("version"), str):
+            version = rec["version"]
+        else:
+            version = _import_version(module)
+        found.append((label, version))
+        if stamp is not None and rec != {"stamp": stamp, "version": version}:
+            memo[module] = {"stamp": stamp, "version": version}
+            dirty = True
+    if dirty and memo_path is not None and memo_dir is not None and memo_dir.is_dir():
+        try:  # a memo only: losing it costs import time, not correctness
+            save_json(memo_path, {"schema": 1, "libraries": memo})
+        except OSError as exc:
+            log.warning("cannot write library-version memo %s: %s", memo_path, exc)
     return tuple(found)
 
 
-def library_versions() -> dict[str, str]:
-    """Versions of numpy, scipy, casadi, mujoco, opencv (cv2) and ezc3d, as found at import."""
-    return dict(_library_versions())
+def library_versions(memo_dir: str | Path | None = None) -> dict[str, str]:
+    """Versions of numpy, scipy, casadi, mujoco, opencv (cv2) and ezc3d (`__version__`).
+
+    A library not imported yet is imported for it, unless `memo_dir` (the cache root) holds
+    its version in `library_versions.json`, memoised by the size, mtime and inode of the file
+    it would be imported from: a cached run or `marionette status` then imports none of them.
+    """
+    return dict(_library_versions(Path(memo_dir).absolute() if memo_dir is not None else None))
 
 
 def sha256_file(path: str | Path) -> str:

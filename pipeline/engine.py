@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -67,6 +67,12 @@ REPORT_NAME = "report.json"  # every stage's report of the run, by stage name
 Progress = Callable[[str], contextlib.AbstractContextManager[Any]]
 
 
+class ArtifactReader(Protocol):
+    """What `StageDef.output_type` must do: rebuild an output from its cached artifact."""
+
+    def from_artifact(self, arrays: Mapping[str, np.ndarray], doc: Any) -> Any: ...
+
+
 @dataclass(frozen=True)
 class StageDef:
     """How the engine runs one stage.
@@ -85,7 +91,8 @@ class StageDef:
             folder whose contents end up in OUT. Outputs have `to_artifact()` (or are None for
             a file-writing stage), reports `to_dict()` (or are dicts, or None).
         output_type: the output class, whose `from_artifact(arrays, doc)` reloads a cached
-            output; None only for a file-writing stage (nothing downstream reads it).
+            output (or any object with that method, e.g. one that imports the class on first
+            use); None only for a file-writing stage (nothing downstream reads it).
         writes_files: True for export, the one kind of stage allowed to write into OUT.
         debug_images: optional `debug_images(output) -> {name: image}` for `marionette show`
             (uint8 images, H x W or H x W x 3 BGR).
@@ -101,7 +108,7 @@ class StageDef:
     depends_on: tuple[str, ...]
     build_inputs: Callable[[Mapping[str, Any]], Any]
     run: Callable[..., tuple[Any, Any]]
-    output_type: type[Any] | None = None
+    output_type: type[Any] | ArtifactReader | None = None
     writes_files: bool = False
     debug_images: Callable[[Any], Mapping[str, np.ndarray]] | None = None
     headline: Callable[[Mapping[str, Any]], tuple[Figure, ...]] | None = None
@@ -485,7 +492,7 @@ def run(inputs: Mapping[str, RunInput] | Sequence[RunInput],
     inputs_map = _as_mapping(inputs)
     cache = Cache(resolve_cache_dir(cache_dir))
     cache.ensure_root()
-    versions = library_versions()
+    versions = library_versions(cache.root)
     t_run = time.perf_counter()
     planned = _plan(all_stages, selected, inputs_map, dict(config or {}), cache, versions)
     state = _Run(planned, inputs_map, cache, versions, forced)
@@ -586,7 +593,7 @@ def status(inputs: Mapping[str, RunInput] | Sequence[RunInput],
     cache = Cache(resolve_cache_dir(cache_dir))
     with contextlib.suppress(CacheError):  # only the file-hash memo is written here
         cache.ensure_root()
-    versions = library_versions()
+    versions = library_versions(cache.root)
     planned = _plan(all_stages, selected, inputs_map, dict(config or {}), cache, versions)
     lock = None
     if out_dir is not None and (Path(out_dir) / LOCK_NAME).exists():

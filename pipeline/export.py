@@ -23,7 +23,6 @@ from mocap.io.artifact import save_json, save_npz, skeleton_to_dict
 from mocap.io.bvh import LENGTH_UNITS_M, write_bvh
 from mocap.io.mot import write_mot
 from mocap.motion import Motion
-from pipeline.preview import PreviewScene, render_preview
 
 __all__ = [
     "ActorExportConfig",
@@ -163,6 +162,8 @@ def run_export(inputs: Mapping[str, Any], config: ExportConfig, out_dir: Path
     files = ["character.xml", "character.bvh", "motion.npz"]
     frames = 0
     if config.preview:
+        from pipeline.preview import PreviewScene, render_preview  # cv2: only when drawn
+
         joints, ends = _bone_ends_m(character, motion)
         scene = PreviewScene(
             joint_positions_m=joints,

@@ -5,12 +5,18 @@ reads `STAGES` (in dependency order), `character_input`, `DEFAULT_CHARACTER`,
 `OPTIONAL_INPUTS` (estimate reads "skeleton" with `--skeleton`, "static" with `--static`) and
 `CALIBRATE_STAGES` (`marionette calibrate`: calibrate -> export_calibration, which writes
 `actor_skeleton.json`).
+
+Importing it is light: the stage packages give their version, config type and headline
+without their code, and each StageDef's `run`, `build_inputs`, `output_type` and
+`debug_images` import the stage's code (scipy, casadi, mujoco, cv2) on first use, so
+`marionette status`, `show` and a fully cached `run` import none of it.
 """
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping
+import importlib
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import estimate
@@ -18,13 +24,40 @@ import retarget
 import simulate
 from mocap import human_template
 from mocap.io import character
-from pipeline import debug_images, export
+from pipeline import export
 from pipeline.engine import RunInput, StageDef
 
 __all__ = ["CALIBRATE_STAGES", "DEFAULT_CHARACTER", "OPTIONAL_INPUTS", "STAGES",
            "character_input", "load_character"]
 
 DEFAULT_CHARACTER = "actor"
+
+
+def _later(module: str, name: str) -> Callable[..., Any]:
+    """`module.name`, a function, imported on its first call."""
+    def call(*args: Any, **kwargs: Any) -> Any:
+        return getattr(importlib.import_module(module), name)(*args, **kwargs)
+
+    call.__name__ = call.__qualname__ = name
+    call.__doc__ = f"{module}.{name}, imported on its first call."
+    return call
+
+
+class _LaterType:
+    """An output class, `module.name`, imported when a cached output is first read."""
+
+    def __init__(self, module: str, name: str) -> None:
+        self.module, self.name = module, name
+
+    def resolve(self) -> type[Any]:
+        cls: type[Any] = getattr(importlib.import_module(self.module), self.name)
+        return cls
+
+    def from_artifact(self, arrays: Mapping[str, Any], doc: Any) -> Any:
+        return self.resolve().from_artifact(arrays, doc)
+
+    def __repr__(self) -> str:
+        return f"<{self.module}.{self.name}, imported on first use>"
 
 
 def _estimate_inputs(deps: Mapping[str, Any]) -> estimate.EstimateInputs:
@@ -62,8 +95,10 @@ STAGES: tuple[StageDef, ...] = (
     StageDef(
         name="estimate", version=estimate.STAGE_VERSION, config_section="estimate",
         config_type=estimate.EstimateConfig, depends_on=("trial", "marker_set"),
-        build_inputs=_estimate_inputs, run=estimate.run, output_type=estimate.EstimateOutput,
-        debug_images=debug_images.estimate_images, headline=estimate.headline,
+        build_inputs=_estimate_inputs, run=_later("estimate", "run"),
+        output_type=_LaterType("estimate", "EstimateOutput"),
+        debug_images=_later("pipeline.debug_images", "estimate_images"),
+        headline=estimate.headline,
     ),
     StageDef(
         name="export_actor", version=export.EXPORT_ACTOR_VERSION, config_section="export_actor",
@@ -73,14 +108,18 @@ STAGES: tuple[StageDef, ...] = (
     StageDef(
         name="retarget", version=retarget.STAGE_VERSION, config_section="retarget",
         config_type=retarget.RetargetConfig, depends_on=("estimate", "trial", "character"),
-        build_inputs=_retarget_inputs, run=retarget.run, output_type=retarget.RetargetOutput,
-        debug_images=debug_images.retarget_images, headline=retarget.headline,
+        build_inputs=_retarget_inputs, run=_later("retarget", "run"),
+        output_type=_LaterType("retarget", "RetargetOutput"),
+        debug_images=_later("pipeline.debug_images", "retarget_images"),
+        headline=retarget.headline,
     ),
     StageDef(
         name="simulate", version=simulate.STAGE_VERSION, config_section="simulate",
         config_type=simulate.SimulateConfig, depends_on=("retarget", "marker_set"),
-        build_inputs=_simulate_inputs, run=simulate.run, output_type=simulate.SimulateOutput,
-        debug_images=debug_images.simulate_images, headline=simulate.headline,
+        build_inputs=_simulate_inputs, run=_later("simulate", "run"),
+        output_type=_LaterType("simulate", "SimulateOutput"),
+        debug_images=_later("pipeline.debug_images", "simulate_images"),
+        headline=simulate.headline,
     ),
     StageDef(
         name="export", version=export.EXPORT_VERSION, config_section="export",
@@ -100,8 +139,9 @@ CALIBRATE_STAGES: tuple[StageDef, ...] = (
     StageDef(
         name="calibrate", version=estimate.STAGE_VERSION, config_section="estimate",
         config_type=estimate.EstimateConfig, depends_on=("trials", "marker_set"),
-        build_inputs=_calibrate_inputs, run=estimate.calibrate,
-        output_type=estimate.CalibrateOutput, headline=estimate.calibrate_headline,
+        build_inputs=_calibrate_inputs, run=_later("estimate", "calibrate"),
+        output_type=_LaterType("estimate", "CalibrateOutput"),
+        headline=_later("estimate", "calibrate_headline"),
     ),
     StageDef(
         name="export_calibration", version=export.EXPORT_CALIBRATION_VERSION,

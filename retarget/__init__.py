@@ -8,6 +8,9 @@ actor's foot (and resting hand) contacts are held on the character's floor and b
 out smoothly. The output carries the contact schedule that simulate uses for planted feet.
 """
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from mocap.character import (
     SCALE_GROUPS,
     CharacterSpec,
@@ -16,14 +19,30 @@ from mocap.character import (
 )
 from retarget._headline import headline
 from retarget.config import ContactAnchor, RetargetConfig
-from retarget.stage import (
-    LimbReport,
-    RetargetInputs,
-    RetargetOutput,
-    RetargetReport,
-    Status,
-    run,
-)
+
+if TYPE_CHECKING:
+    from retarget.stage import (
+        LimbReport,
+        RetargetInputs,
+        RetargetOutput,
+        RetargetReport,
+        Status,
+        run,
+    )
+
+# The stage's code loads on the first use of one of these names, so reading the config, the
+# version or the headline (`marionette status`, a cached run) imports none of it.
+_LAZY = dict.fromkeys(("LimbReport", "RetargetInputs", "RetargetOutput", "RetargetReport",
+                       "Status", "run"), "retarget.stage")
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
 
 # Bumped by hand whenever the stage's results change.
 STAGE_VERSION = 1

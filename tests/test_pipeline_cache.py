@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import threading
@@ -62,8 +63,8 @@ def test_golden_key_is_pinned() -> None:
 
 
 def test_golden_engine_key_of_a_stand_in_stage(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setattr(cache_mod, "library_versions", lambda: dict(PINNED_VERSIONS))
-    monkeypatch.setattr(engine, "library_versions", lambda: dict(PINNED_VERSIONS))
+    monkeypatch.setattr(cache_mod, "library_versions", lambda *_: dict(PINNED_VERSIONS))
+    monkeypatch.setattr(engine, "library_versions", lambda *_: dict(PINNED_VERSIONS))
     numbers = tmp_path / "n.txt"
     numbers.write_text("1\n2\n3\n")
     rows = engine.status([numbers_input(numbers), marker_set_input()], None, stages=STAGES,
@@ -285,3 +286,19 @@ def test_engine_uses_the_memo_file_in_the_cache(tmp_path: Path) -> None:
                   cache_dir=tmp_path / "cache")
     memo = (tmp_path / "cache" / "file_hashes.json").read_text()
     assert str(numbers.absolute()) in memo
+
+
+def test_library_versions_memo_gives_the_imported_versions(tmp_path: Path) -> None:
+    assert library_versions(tmp_path) == library_versions()
+    memo = json.loads((tmp_path / cache_mod.LIBRARY_VERSIONS_NAME).read_text())
+    assert memo["schema"] == 1
+    assert memo["libraries"]["cv2"]["version"] == library_versions()["opencv"]
+    cache_mod._library_versions.cache_clear()
+    assert library_versions(tmp_path) == library_versions()
+    # A stale stamp (the library was reinstalled) is not trusted: it is imported again.
+    for rec in memo["libraries"].values():
+        rec["version"] = "stale"
+        rec["stamp"][1] += 1
+    (tmp_path / cache_mod.LIBRARY_VERSIONS_NAME).write_text(json.dumps(memo))
+    cache_mod._library_versions.cache_clear()
+    assert "stale" not in library_versions(tmp_path).values()

@@ -17,7 +17,6 @@ from pathlib import Path
 from mocap.character import CharacterSpec, character_from_skeleton, character_from_toml
 from mocap.errors import RetargetError, format_choices
 from mocap.io.bvh import read_bvh
-from mocap.io.mjcf_character import character_from_mjcf
 from mocap.skeleton import Skeleton
 
 __all__ = [
@@ -127,6 +126,8 @@ def load_character(name_or_path: str | Path) -> CharacterSpec | Skeleton:
     if source.kind == "toml":
         return _read_toml(source)
     if source.kind == "mjcf":
+        from mocap.io.mjcf_character import character_from_mjcf  # mujoco: only for MJCF
+
         return character_from_mjcf(source.path)
     skeleton, _ = read_bvh(source.path)
     return character_from_skeleton(skeleton)
