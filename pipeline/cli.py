@@ -53,6 +53,9 @@ __all__ = ["build_parser", "main"]
 log = logging.getLogger(__name__)
 
 EXIT_USER_ERROR = 2
+# `marionette batch`'s own defaults, where the config file and --set leave a key unset: a
+# database run draws no preview video unless asked (`--set export.preview=true`).
+BATCH_DEFAULTS = {"export": {"preview": False}}
 
 
 # --- arguments ------------------------------------------------------------------------------
@@ -337,7 +340,8 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     stages = setup.registry_stages(registry)
     config = setup.load_run_config(
         args.config, args.overrides,
-        setup.config_stages(registry) if args.subject else stages)
+        setup.config_stages(registry) if args.subject else stages,
+        defaults=BATCH_DEFAULTS)
     paths = batch.find_trials(args.markers)
     options = dict(registry=setup.registry_name(registry), config=config,
                    cache_dir=args.cache, marker_set=args.marker_set, units=args.units,

@@ -204,7 +204,8 @@ SUBJECT_SECTION = "subject"
 
 def load_config(source: str | Path | Mapping[str, Any] | None,
                 sections: Mapping[str, type],
-                overrides: Iterable[str] = ()) -> Mapping[str, Any]:
+                overrides: Iterable[str] = (),
+                defaults: Mapping[str, Mapping[str, Any]] | None = None) -> Mapping[str, Any]:
     """Read a run configuration into one frozen config object per section.
 
     Args:
@@ -213,6 +214,9 @@ def load_config(source: str | Path | Mapping[str, Any] | None,
         sections: section name -> config dataclass type (from the stage definitions).
         overrides: `section.key=value` strings applied on top of the file (see
             `parse_override`); a dotted key below a field sets one entry of a mapping field.
+        defaults: section -> {key: value} used where neither the file nor an override sets
+            the key (a command's own defaults, e.g. `marionette batch` draws no preview
+            unless asked).
 
     Returns:
         A read-only mapping section -> config instance, with an instance (defaults where
@@ -271,6 +275,10 @@ def load_config(source: str | Path | Mapping[str, Any] | None,
                 table[k] = sub
             table = sub
         table[keys[-1]] = value
+    for section, values in (defaults or {}).items():
+        if section in sections and isinstance(doc.setdefault(section, {}), dict):
+            for k, v in values.items():
+                doc[section].setdefault(k, v)
     built = {name: _build_section(name, cls, doc.get(name, {}), where)
              for name, cls in sections.items()}
     return types.MappingProxyType(built)

@@ -9,6 +9,7 @@ They write into the engine's staging folder; the engine moves each file into OUT
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,9 +34,12 @@ __all__ = [
     "run_export_calibration",
 ]
 
+log = logging.getLogger(__name__)
+
 EXPORT_ACTOR_VERSION = 2
-EXPORT_VERSION = 1
+EXPORT_VERSION = 2  # 2: the stick preview drawn with one polylines call per view and frame
 EXPORT_CALIBRATION_VERSION = 1
+PREVIEW_STYLES = ("stick", "render")
 
 
 def _check_units(units: str, key: str) -> None:
@@ -63,16 +67,24 @@ class ExportConfig:
 
     Attributes:
         bvh_units: length unit of `character.bvh`.
-        preview: write `preview.mp4`.
+        preview: write `preview.mp4` (`marionette batch` leaves it out unless asked).
         preview_fps: frame rate of the preview video [Hz].
+        preview_style: "stick" (the bones as lines, the marker targets as dots; OpenCV) or
+            "render" (the character's geoms, the floor and the marker targets rendered by
+            MuJoCo, headless with `MUJOCO_GL=egl`; where no OpenGL backend starts, the stick
+            figure is drawn instead, with a note in the log and the report).
     """
 
     bvh_units: str = "cm"
     preview: bool = True
     preview_fps: float = 30.0
+    preview_style: str = "stick"
 
     def __post_init__(self) -> None:
         _check_units(self.bvh_units, "export.bvh_units")
+        if self.preview_style not in PREVIEW_STYLES:
+            raise ConfigError(f"export.preview_style = {self.preview_style!r}; valid: "
+                              f"{', '.join(repr(s) for s in PREVIEW_STYLES)}")
         if not 1.0 <= self.preview_fps <= 240.0:
             raise ConfigError(f"export.preview_fps must be in [1, 240] Hz; got {self.preview_fps}")
 
@@ -84,11 +96,21 @@ class CalibrationExportConfig:
 
 @dataclass(frozen=True)
 class ExportReport:
+    """What an export stage wrote: its files, and the preview's frames, style and note (why
+    the style asked for was not the one drawn)."""
+
     files: tuple[str, ...]
     preview_frames: int = 0
+    preview_style: str | None = None
+    preview_note: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"files": list(self.files), "preview_frames": self.preview_frames}
+        doc: dict[str, Any] = {"files": list(self.files), "preview_frames": self.preview_frames}
+        if self.preview_style is not None:
+            doc["preview_style"] = self.preview_style
+        if self.preview_note is not None:
+            doc["preview_note"] = self.preview_note
+        return doc
 
 
 def _bone_ends_m(skeleton: Skeleton, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
@@ -160,25 +182,44 @@ def run_export(inputs: Mapping[str, Any], config: ExportConfig, out_dir: Path
         "planted": np.asarray(sim.planted, dtype=bool),
     })
     files = ["character.xml", "character.bvh", "motion.npz"]
+    if not config.preview:
+        return None, ExportReport(tuple(files))
+    style, note = config.preview_style, None
     frames = 0
-    if config.preview:
-        from pipeline.preview import PreviewScene, render_preview  # cv2: only when drawn
+    if style == "render":
+        from pipeline.preview_render import RenderUnavailable, render_character_preview
 
-        joints, ends = _bone_ends_m(character, motion)
-        scene = PreviewScene(
-            joint_positions_m=joints,
-            parents=character.parent_indices(),
-            bone_ends_m=ends,
-            targets_m=np.asarray(sim.targets_m),
-            planted=np.asarray(sim.planted, dtype=bool),
-            foot_indices=_foot_indices(character),
-            floor_height_m=float(sim.floor_height_m),
-            rate_hz=motion.rate_hz,
-            title=character.name,
-        )
-        frames = render_preview(out_dir / "preview.mp4", scene, fps=config.preview_fps)
-        files.append("preview.mp4")
-    return None, ExportReport(tuple(files), frames)
+        try:
+            frames = render_character_preview(
+                out_dir / "preview.mp4", sim.mjcf_xml, np.asarray(sim.qpos),
+                np.asarray(sim.targets_m), motion.rate_hz, fps=config.preview_fps,
+                title=character.name)
+        except RenderUnavailable as exc:
+            style, note = "stick", f"preview_style 'render' fell back to 'stick': {exc}"
+            log.warning("export: %s", note)
+    if style == "stick":
+        frames = _stick_preview(out_dir / "preview.mp4", character, motion, sim, config)
+    files.append("preview.mp4")
+    return None, ExportReport(tuple(files), frames, style, note)
+
+
+def _stick_preview(path: Path, character: Skeleton, motion: Motion, sim: Any,
+                   config: ExportConfig) -> int:
+    from pipeline.preview import PreviewScene, render_preview  # cv2: only when drawn
+
+    joints, ends = _bone_ends_m(character, motion)
+    scene = PreviewScene(
+        joint_positions_m=joints,
+        parents=character.parent_indices(),
+        bone_ends_m=ends,
+        targets_m=np.asarray(sim.targets_m),
+        planted=np.asarray(sim.planted, dtype=bool),
+        foot_indices=_foot_indices(character),
+        floor_height_m=float(sim.floor_height_m),
+        rate_hz=motion.rate_hz,
+        title=character.name,
+    )
+    return render_preview(path, scene, fps=config.preview_fps)
 
 
 def run_export_calibration(inputs: Mapping[str, Any], config: CalibrationExportConfig,

@@ -6,8 +6,11 @@ planted foot as a filled square on the floor line. The camera follows the root h
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -15,7 +18,7 @@ import numpy as np
 from mocap.errors import FileFormatError
 from mocap.io.atomic import atomic_path
 
-__all__ = ["PreviewScene", "render_preview"]
+__all__ = ["PreviewScene", "preview_frames", "render_preview", "video_writer"]
 
 _BONE_BGR = (60, 200, 255)
 _TARGET_BGR = (90, 220, 90)
@@ -51,9 +54,10 @@ class PreviewScene:
     title: str = ""
 
 
-def _project(points_m: np.ndarray, horizontal_axis: int, flip: bool, centre_m: float,
+def _project(points_m: np.ndarray, horizontal_axis: int, flip: bool, centre_m: np.ndarray,
              floor_m: float, px_per_m: float, width: int, height: int) -> np.ndarray:
-    h = points_m[..., horizontal_axis] - centre_m
+    """Pixel (u, v) of points (F, N, 3) [m], each frame about its own centre (F,) [m]."""
+    h = points_m[..., horizontal_axis] - centre_m[:, None]
     if flip:
         h = -h
     u = width / 2 + h * px_per_m
@@ -61,39 +65,104 @@ def _project(points_m: np.ndarray, horizontal_axis: int, flip: bool, centre_m: f
     return np.stack([u, v], axis=-1)
 
 
-def _draw_view(img: np.ndarray, scene: PreviewScene, t: int, horizontal_axis: int, flip: bool,
-               px_per_m: float, label: str) -> None:
-    height, width = img.shape[:2]
-    joints = scene.joint_positions_m[t]
-    centre = float(joints[0, horizontal_axis])
-    floor = scene.floor_height_m
-    proj = lambda p: _project(p, horizontal_axis, flip, centre, floor, px_per_m, width, height)  # noqa: E731
+def _pixels(uv: np.ndarray) -> np.ndarray:
+    """Rounded int32 pixels; points far off the picture are clamped (OpenCV clips lines to
+    the picture itself, and its coordinates must fit in int32)."""
+    return np.round(np.clip(uv, -1e6, 1e6)).astype(np.int32)
+
+
+@dataclass(frozen=True)
+class _View:
+    """One view's pixels for every drawn frame, computed at once."""
+
+    bones: np.ndarray    # (F, B, 2, 2) int32: each bone's two ends
+    targets: np.ndarray  # (F, M, 2, 2) int32: each target twice (a dot); NaN ones: not drawn
+    seen: np.ndarray     # (F, M) bool: target drawn
+    feet_u: np.ndarray   # (F, 2) int32: u of each foot's joint
+
+
+def _view(scene: PreviewScene, frames: np.ndarray, horizontal_axis: int, flip: bool,
+          px_per_m: float, width: int, height: int) -> _View:
+    joints = scene.joint_positions_m[frames]
+    centre = joints[:, 0, horizontal_axis]
+    args = (horizontal_axis, flip, centre, scene.floor_height_m, px_per_m, width, height)
+    pj = _pixels(_project(joints, *args))
+    pe = _pixels(_project(scene.bone_ends_m[frames], *args))
+    parents = np.asarray(scene.parents)
+    child = np.flatnonzero(parents >= 0)
+    # Joint to child joint, then every joint to its segment's far end (as drawn before).
+    bones = np.concatenate([np.stack([pj[:, parents[child]], pj[:, child]], axis=2),
+                            np.stack([pj, pe], axis=2)], axis=1)
+    targets = scene.targets_m[frames]
+    seen = ~np.isnan(targets).any(axis=2)
+    pt = _pixels(_project(np.where(seen[..., None], targets, 0.0), *args))
+    return _View(bones, np.stack([pt, pt], axis=2), seen,
+                 pj[:, list(scene.foot_indices), 0])
+
+
+def _background(width: int, height: int, labels: tuple[str, ...]) -> np.ndarray:
+    """The picture every frame starts from: the views' floor lines and labels."""
+    img = np.full((height, len(labels) * width, 3), 24, dtype=np.uint8)
     floor_v = int(round(height - 30))
-    cv2.line(img, (0, floor_v), (width, floor_v), _FLOOR_BGR, 1, cv2.LINE_AA)
-    pj = proj(joints)
-    pe = proj(scene.bone_ends_m[t])
-    for j, p in enumerate(scene.parents):
-        if p >= 0:
-            cv2.line(img, tuple(np.round(pj[p]).astype(int)), tuple(np.round(pj[j]).astype(int)),
-                     _BONE_BGR, 2, cv2.LINE_AA)
-        cv2.line(img, tuple(np.round(pj[j]).astype(int)), tuple(np.round(pe[j]).astype(int)),
-                 _BONE_BGR, 2, cv2.LINE_AA)
-    targets = scene.targets_m[t]
-    seen = ~np.isnan(targets).any(axis=1)
-    for uv in proj(targets[seen]):
-        cv2.circle(img, tuple(np.round(uv).astype(int)), 2, _TARGET_BGR, -1, cv2.LINE_AA)
-    for side, j in enumerate(scene.foot_indices):
-        if scene.planted[t, side]:
-            u = int(round(pj[j, 0]))
+    for i, label in enumerate(labels):
+        view = img[:, i * width:(i + 1) * width]
+        cv2.line(view, (0, floor_v), (width, floor_v), _FLOOR_BGR, 1, cv2.LINE_AA)
+        cv2.putText(view, label, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, _TEXT_BGR, 1,
+                    cv2.LINE_AA)
+    return img
+
+
+def _draw_view(img: np.ndarray, view: _View, i: int, planted: np.ndarray) -> None:
+    """Frame i of a view: all bones in one call, all targets in one call, planted feet."""
+    height = img.shape[0]
+    floor_v = int(round(height - 30))
+    cv2.polylines(img, view.bones[i], False, _BONE_BGR, 2, cv2.LINE_AA)
+    dots = view.targets[i][view.seen[i]]
+    if len(dots):  # a zero-length thick line: the dot of radius 2 px
+        cv2.polylines(img, dots, False, _TARGET_BGR, 4, cv2.LINE_AA)
+    for side in range(2):
+        if planted[side]:
+            u = int(view.feet_u[i, side])
             cv2.rectangle(img, (u - 6, floor_v - 3), (u + 6, floor_v + 3), _PLANTED_BGR, -1)
-    cv2.putText(img, label, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, _TEXT_BGR, 1, cv2.LINE_AA)
+
+
+def preview_frames(n_frames: int, rate_hz: float, fps: float) -> np.ndarray:
+    """The data frames a preview at `fps` shows (nearest frame to each video time)."""
+    step = max(rate_hz / fps, 1e-9)
+    return np.unique(np.clip(np.round(np.arange(0, n_frames, step)).astype(int), 0,
+                             n_frames - 1))
+
+
+@contextlib.contextmanager
+def video_writer(path: Path, fps: float, size_px: tuple[int, int]) -> Iterator[Any]:
+    """An mp4 writer (`write(bgr_frame)`) to a temporary name, renamed into `path` when the
+    block ends without an error, so no half-written video is left.
+
+    OpenCV runs on one thread meanwhile: its colour conversion spread over threads costs
+    ~1.6x the CPU time for the same wall time on two cores (and a batch worker has one).
+    """
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with atomic_path(path, suffix=".mp4") as tmp:
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps, size_px)
+            try:
+                if not writer.isOpened():
+                    raise FileFormatError(f"{path}: OpenCV cannot open an mp4 writer here")
+                yield writer
+            finally:
+                writer.release()
+    finally:
+        cv2.setNumThreads(threads)
 
 
 def render_preview(path: str | Path, scene: PreviewScene, *, fps: float = 30.0,
                    view_size_px: tuple[int, int] = (360, 400)) -> int:
     """Write an mp4 (front | side view) of the scene, resampled to `fps`; returns frames written.
 
-    The file is written to a temporary name and renamed, so no half-written video is left.
+    The background (floor lines, labels) is drawn once; per frame, each view's bones are one
+    `cv2.polylines` call and its marker targets another. The file is written to a temporary
+    name and renamed, so no half-written video is left.
     """
     path = Path(path)
     n_frames = scene.joint_positions_m.shape[0]
@@ -102,29 +171,20 @@ def render_preview(path: str | Path, scene: PreviewScene, *, fps: float = 30.0,
     width, height = view_size_px
     extent_m = float(np.nanmax(scene.joint_positions_m[..., 2]) - scene.floor_height_m)
     px_per_m = 0.8 * (height - 40) / max(extent_m, 0.2)
-    step = max(scene.rate_hz / fps, 1e-9)
-    frame_ids = np.unique(np.clip(np.round(np.arange(0, n_frames, step)).astype(int), 0,
-                                  n_frames - 1))
-    with atomic_path(path, suffix=".mp4") as tmp:
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps,
-                                 (2 * width, height))
-        try:
-            if not writer.isOpened():
-                raise FileFormatError(f"{path}: OpenCV cannot open an mp4 writer here")
-            for t in frame_ids:
-                img = np.full((height, 2 * width, 3), 24, dtype=np.uint8)
-                # Front view: looking at the character's face (along -X), its left on the
-                # image right.
-                _draw_view(img[:, :width], scene, int(t), horizontal_axis=1, flip=True,
-                           px_per_m=px_per_m, label="front")
-                # Side view: looking from the character's right (along +Y), forward to the
-                # right.
-                _draw_view(img[:, width:], scene, int(t), horizontal_axis=0, flip=False,
-                           px_per_m=px_per_m, label="side")
-                stamp = f"{scene.title}  t = {t / scene.rate_hz:6.2f} s"
-                cv2.putText(img, stamp, (8, height - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                            _TEXT_BGR, 1, cv2.LINE_AA)
-                writer.write(img)
-        finally:
-            writer.release()
+    frame_ids = preview_frames(n_frames, scene.rate_hz, fps)
+    # Front view: looking at the character's face (along -X), its left on the image right.
+    # Side view: looking from the character's right (along +Y), forward to the right.
+    views = (_view(scene, frame_ids, 1, True, px_per_m, width, height),
+             _view(scene, frame_ids, 0, False, px_per_m, width, height))
+    background = _background(width, height, ("front", "side"))
+    planted = np.asarray(scene.planted, dtype=bool)[frame_ids]
+    with video_writer(path, fps, (2 * width, height)) as writer:
+        for i, t in enumerate(frame_ids):
+            img = background.copy()
+            for k, view in enumerate(views):
+                _draw_view(img[:, k * width:(k + 1) * width], view, i, planted[i])
+            stamp = f"{scene.title}  t = {t / scene.rate_hz:6.2f} s"
+            cv2.putText(img, stamp, (8, height - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                        _TEXT_BGR, 1, cv2.LINE_AA)
+            writer.write(img)
     return len(frame_ids)

@@ -27,7 +27,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import importlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -297,11 +297,13 @@ def _load_trials(load_trial: Any, paths: tuple[Path, ...], units: str | None, up
 
 
 def load_run_config(source: str | Path | Any, overrides: Sequence[str],
-                    stages: Sequence[StageDef]) -> Any:
+                    stages: Sequence[StageDef],
+                    defaults: Mapping[str, Mapping[str, Any]] | None = None) -> Any:
     """The run configuration (section -> config instance) for these stages: `--config`
-    (a TOML path, a parsed mapping, or None) with the `--set` overrides on top."""
+    (a TOML path, a parsed mapping, or None) with the `--set` overrides on top, and
+    `defaults` (section -> {key: value}) where neither sets a key."""
     sections = {s.config_section: s.config_type for s in stages}
-    return load_config(source, sections, overrides)
+    return load_config(source, sections, overrides, defaults)
 
 
 def config_stages(registry: ModuleType) -> tuple[StageDef, ...]:

@@ -182,3 +182,11 @@ def test_a_subject_table_gives_the_estimate_its_measurements(tmp_path: Path) -> 
     path.write_text("[subject]\nLKneeWidth = 0.1\n[estimate]\nsubject = { LKneeWidth = 0.1 }\n")
     with pytest.raises(ConfigError, match="once"):
         load_config(path, {"estimate": estimate.EstimateConfig})
+
+
+def test_a_commands_defaults_yield_to_the_file_and_the_overrides(tmp_path: Path) -> None:
+    defaults = {"scale": {"factor": 5.0}, "nosuch": {"x": 1}}
+    assert load_config(None, SECTIONS, (), defaults)["scale"].factor == 5.0
+    path = write(tmp_path, "[scale]\nfactor = 3.0\n")
+    assert load_config(path, SECTIONS, (), defaults)["scale"].factor == 3.0
+    assert load_config(None, SECTIONS, ["scale.factor=4"], defaults)["scale"].factor == 4.0

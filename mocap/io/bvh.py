@@ -86,6 +86,14 @@ def _fmt(values: np.ndarray, decimals: int) -> str:
     return " ".join(f"{v:.{decimals}f}" for v in np.asarray(values, dtype=float) + 0.0)
 
 
+def _fmt_rows(table: np.ndarray, decimals: int) -> list[str]:
+    """`_fmt` of every row of a (T, C) table, the same text, with one `%` per row (3x as
+    fast as formatting each number on its own)."""
+    table = np.asarray(table, dtype=float) + 0.0  # -0.0 -> 0.0, as _fmt
+    row = " ".join([f"%.{decimals}f"] * table.shape[1])
+    return [row % tuple(values) for values in table.tolist()]
+
+
 # --- writing ----------------------------------------------------------------------------------
 
 def _write_order(skeleton: Skeleton) -> tuple[list[int], dict[int, list[int]]]:
@@ -178,7 +186,7 @@ def _format_bvh(skeleton: Skeleton, motion: Motion, unit_m: float, decimals: int
             angles_deg = np.rad2deg(matrix_to_euler(local_bvh, _WRITE_ORDER))  # (T, J, 3)
         root_bvh = motion.root_position_m @ Q.T / unit_m
         table = np.concatenate([root_bvh, angles_deg.reshape(n_frames, -1)], axis=1)
-        lines.extend(_fmt(row, decimals) for row in table)
+        lines.extend(_fmt_rows(table, decimals))
     return "\n".join(lines) + "\n"
 
 

@@ -1,0 +1,146 @@
+"""The preview video: the stick figure (vectorised drawing), the MuJoCo render and its
+fallback, and `[export] preview`/`preview_style`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from mocap.errors import ConfigError
+from pipeline import export
+from pipeline.preview import PreviewScene, preview_frames, render_preview
+from pipeline.preview_render import RenderUnavailable, render_character_preview
+
+BONE_BGR = np.array([60, 200, 255])
+
+
+def two_bone_scene(n_frames: int = 60) -> PreviewScene:
+    """A pelvis at 1 m with a leg to the floor, walking along +X; both feet planted."""
+    t = np.arange(n_frames) / 120.0
+    root = np.stack([0.5 * t, np.zeros_like(t), np.ones_like(t)], axis=1)
+    joints = np.stack([root, root - [0, 0, 0.5], root - [0, 0, 1.0]], axis=1)
+    ends = joints + [0.0, 0.0, -0.05]
+    targets = joints + [0.05, 0.0, 0.0]
+    targets[:, 1] = np.nan  # a target that is missing: not drawn
+    return PreviewScene(joint_positions_m=joints, parents=np.array([-1, 0, 1]),
+                        bone_ends_m=ends, targets_m=targets,
+                        planted=np.ones((n_frames, 2), dtype=bool), foot_indices=(2, 2),
+                        floor_height_m=0.0, rate_hz=120.0, title="stick")
+
+
+def read_frame(path: Path, index: int) -> np.ndarray:
+    cap = cv2.VideoCapture(str(path))
+    cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+    ok, img = cap.read()
+    cap.release()
+    assert ok
+    return img
+
+
+def test_preview_frames_resample_to_the_video_rate() -> None:
+    assert preview_frames(12, 120.0, 30.0).tolist() == [0, 4, 8]
+    assert preview_frames(3, 30.0, 60.0).tolist() == [0, 1, 2]
+
+
+def test_stick_preview_draws_the_bones_in_both_views(tmp_path: Path) -> None:
+    path = tmp_path / "p.mp4"
+    frames = render_preview(path, two_bone_scene(), fps=30.0, view_size_px=(160, 200))
+    assert frames == 15 and path.is_file()
+    img = read_frame(path, 5)
+    assert img.shape == (200, 320, 3)
+    bone = np.abs(img.astype(int) - BONE_BGR).sum(axis=2) < 60
+    for view in (bone[:, :160], bone[:, 160:]):
+        rows = np.flatnonzero(view.any(axis=1))
+        assert rows.size and rows.max() - rows.min() > 60  # the leg, pelvis to floor
+        cols = np.flatnonzero(view.any(axis=0))
+        assert abs(cols.mean() - 80) < 10  # the camera follows the root: centred
+    assert (img[0:150, :] < 60).mean() > 0.9  # the background stays dark
+
+
+def render_model() -> str:
+    return ("<mujoco><worldbody><geom name='floor' type='plane' size='0 0 0.05'/>"
+            "<body name='pelvis' pos='0 0 1'><freejoint/>"
+            "<geom type='capsule' size='0.1 0.4' rgba='0.7 0.6 0.5 1'/></body>"
+            "</worldbody></mujoco>")
+
+
+def test_render_preview_draws_the_character_or_says_why_not(tmp_path: Path) -> None:
+    n = 24
+    qpos = np.zeros((n, 7))
+    qpos[:, 0] = np.linspace(0, 0.2, n)
+    qpos[:, 2] = 1.0
+    qpos[:, 3] = 1.0
+    targets = np.zeros((n, 1, 3)) + [0.2, 0.0, 1.0]
+    try:
+        frames = render_character_preview(tmp_path / "r.mp4", render_model(), qpos, targets,
+                                          120.0, fps=30.0, view_size_px=(120, 160))
+    except RenderUnavailable as exc:
+        pytest.skip(f"no OpenGL here: {exc}")
+    assert frames == 6
+    img = read_frame(tmp_path / "r.mp4", 3)
+    assert img.shape == (160, 240, 3)
+    body = (img[..., 2].astype(int) - img[..., 0]) > 20  # the warm capsule, not the floor
+    assert body[:, :120].any() and body[:, 120:].any()
+
+
+def test_render_falls_back_to_the_stick_figure_with_a_note(monkeypatch, tmp_path: Path,
+                                                           caplog) -> None:
+    import pipeline.preview_render as pr
+
+    def no_gl(*_: object) -> None:
+        raise RenderUnavailable("no OpenGL backend for MuJoCo's renderer (test)")
+
+    monkeypatch.setattr(pr, "_gl_context", no_gl)
+    called = {}
+
+    def stick(path: Path, *args: object) -> int:
+        called["path"] = path
+        return 7
+
+    monkeypatch.setattr(export, "_stick_preview", stick)
+    monkeypatch.setattr(export, "write_bvh", lambda *a, **k: None)
+    monkeypatch.setattr(export, "save_npz", lambda *a, **k: None)
+
+    class Sim:
+        mjcf_xml = render_model()
+        qpos = np.zeros((4, 7))
+        targets_m = landmarks_m = joint_positions_m = np.zeros((4, 0, 3))
+        marker_names: tuple[str, ...] = ()
+        planted = np.zeros((4, 2), dtype=bool)
+        motion = type("M", (), {"rate_hz": 120.0})()
+
+    class Rt:
+        character = type("C", (), {"name": "c", "segment_names": ()})()
+
+    _, report = export.run_export({"retarget": Rt(), "simulate": Sim()},
+                                  export.ExportConfig(preview_style="render"), tmp_path)
+    doc = report.to_dict()
+    assert doc["preview_style"] == "stick" and doc["preview_frames"] == 7
+    assert "fell back to 'stick'" in doc["preview_note"]
+    assert called["path"] == tmp_path / "preview.mp4"
+    assert any("fell back" in r.getMessage() for r in caplog.records)
+
+
+def test_preview_settings_are_checked() -> None:
+    assert export.ExportConfig().preview_style == "stick"
+    with pytest.raises(ConfigError, match="preview_style"):
+        export.ExportConfig(preview_style="raytrace")
+
+
+def test_batch_draws_no_preview_unless_asked(tmp_path: Path) -> None:
+    from pipeline import cli, setup, stages
+
+    def preview(source: Path | None, overrides: list[str]) -> bool:
+        config = setup.load_run_config(source, overrides, stages.STAGES,
+                                       defaults=cli.BATCH_DEFAULTS)
+        return bool(config["export"].preview)
+
+    assert setup.load_run_config(None, [], stages.STAGES)["export"].preview  # run: drawn
+    assert not preview(None, [])
+    assert preview(None, ["export.preview=true"])
+    toml = tmp_path / "run.toml"
+    toml.write_text("[export]\npreview = true\n")
+    assert preview(toml, [])
