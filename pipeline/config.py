@@ -215,8 +215,8 @@ def load_config(source: str | Path | Mapping[str, Any] | None,
         overrides: `section.key=value` strings applied on top of the file (see
             `parse_override`); a dotted key below a field sets one entry of a mapping field.
         defaults: section -> {key: value} used where neither the file nor an override sets
-            the key (a command's own defaults, e.g. `marionette batch` draws no preview
-            unless asked).
+            the key and the section's config type has it (a command's own defaults, e.g.
+            `marionette batch` draws no preview unless asked).
 
     Returns:
         A read-only mapping section -> config instance, with an instance (defaults where
@@ -276,9 +276,14 @@ def load_config(source: str | Path | Mapping[str, Any] | None,
             table = sub
         table[keys[-1]] = value
     for section, values in (defaults or {}).items():
-        if section in sections and isinstance(doc.setdefault(section, {}), dict):
+        if section not in sections:
+            continue
+        fields = {f.name for f in dataclasses.fields(sections[section])}
+        table = doc.setdefault(section, {})
+        if isinstance(table, dict):
             for k, v in values.items():
-                doc[section].setdefault(k, v)
+                if k in fields:  # another registry's [export] may not have the key
+                    table.setdefault(k, v)
     built = {name: _build_section(name, cls, doc.get(name, {}), where)
              for name, cls in sections.items()}
     return types.MappingProxyType(built)

@@ -185,7 +185,7 @@ def test_a_subject_table_gives_the_estimate_its_measurements(tmp_path: Path) -> 
 
 
 def test_a_commands_defaults_yield_to_the_file_and_the_overrides(tmp_path: Path) -> None:
-    defaults = {"scale": {"factor": 5.0}, "nosuch": {"x": 1}}
+    defaults = {"scale": {"factor": 5.0, "not_a_key": 1}, "nosuch": {"x": 1}}
     assert load_config(None, SECTIONS, (), defaults)["scale"].factor == 5.0
     path = write(tmp_path, "[scale]\nfactor = 3.0\n")
     assert load_config(path, SECTIONS, (), defaults)["scale"].factor == 3.0
