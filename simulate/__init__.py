@@ -60,10 +60,16 @@ bench/simulate.py; ../shared/MEASUREMENTS.md for the formulations):
 - Skate is measured where a foot slides: at the sole's heel and ball points while they are
   planted on the floor (the ankle and toe joints, `joint_skate_mm_per_frame`, also count a
   foot rolling over its heel or ball, ~2 mm/frame on those frames in either method).
-- Stability: MuJoCo's warnings (it resets the simulation silently on NaN/huge values) and a
-  velocity bound are checked every frame; a bad frame is restored and retried with the step
-  halved, up to 3 times, then `SimulateError` names the frame. MuJoCo's warnings go to the
-  log while the stage runs instead of MUJOCO_LOG.TXT.
+- Stability (`simulate._ladder`): after every frame, MuJoCo's warnings (it resets the
+  simulation silently on NaN/huge values), finite positions, a speed bound and a speed jump
+  are checked. A frame in trouble is recovered from the last good state: the frame stepped
+  2-8x finer, then the 0.1 s before it and the frame stepped 8x finer, then that with 10x
+  joint damping, then the frame's IK pose at rest. The report lists each recovered frame and
+  its rung; only a frame none can map raises `SimulateError` (naming the frame, the character
+  and what each rung met). On HDM05 bd onto a 0.5x character, where the stage gave up at
+  frame 5043 (a light hand spinning up), the window rung maps it. The state kept for a
+  rollback is the one `mj_getState` per frame a single retry needed already. MuJoCo's
+  warnings go to the log while the stage runs instead of MUJOCO_LOG.TXT.
 """
 
 from simulate._headline import headline
@@ -71,7 +77,7 @@ from simulate.config import SimulateConfig
 from simulate.stage import SimulateInputs, SimulateOutput, SimulateReport, Status, run
 
 # Bumped by hand whenever the stage's results change.
-STAGE_VERSION = 2
+STAGE_VERSION = 3
 
 __all__ = [
     "STAGE_VERSION",

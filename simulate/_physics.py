@@ -13,9 +13,9 @@ integrates, resolves the soft foot contacts and applies the servos' joint dampin
 diverges at 0.5 ms steps).
 
 Both step from the previous frame's state towards frame t's targets and record the state after
-the steps as frame t. Stability is checked after every frame (MuJoCo's warnings, which
-otherwise reset the simulation silently, and a velocity bound); a failed frame is restored and
-retried with the step halved, up to `max_retries` times, before `SimulateError` names it.
+the steps as frame t. The frame loop and its checks are `simulate._ladder`'s: a frame in
+trouble is recovered (finer steps, a window stepped finer from before it, stronger damping,
+or re-seeded from IK at rest) and only a frame no rung can map raises `SimulateError`.
 """
 
 from __future__ import annotations
@@ -31,13 +31,10 @@ from mocap.errors import SimulateError
 from mocap.skeleton import JointType
 from mocap.units import quat_to_axis_angle
 from simulate._ik import IKSolver
+from simulate._ladder import Hooks, Ladder, Result, run_frames
 from simulate._model import CharacterModel
 
 log = logging.getLogger(__name__)
-
-# A generalised velocity beyond this [rad/s or m/s] is a divergence even if MuJoCo has not
-# flagged it yet (a limb of a person turns at most a few tens of rad/s).
-MAX_SPEED = 200.0
 
 
 @dataclass(frozen=True)
@@ -77,27 +74,6 @@ class Schedule:
         hi = np.minimum(lo + 1, self.n_frames - 1)
         frac = (steps - lo)[:, None, None]
         return (1.0 - frac) * self.targets_m[lo] + frac * self.targets_m[hi]
-
-
-@dataclass
-class Result:
-    qpos: np.ndarray  # (T, nq)
-    retried_frames: list[int]
-    steps_per_frame: int
-
-
-# Everything mj_step reads or changes: time, qpos, qvel, act, warm start, applied forces,
-# equality activation and mocap poses (one C call to save, one to restore).
-_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
-
-
-def _diverged(data: mujoco.MjData, warnings_before: int) -> bool:
-    """MuJoCo flagged (and silently reset) an instability, or the velocities ran away; a NaN
-    velocity fails the comparison too."""
-    if int(data.warning.number.sum()) != warnings_before:
-        return True
-    return not (np.abs(data.qvel).max(initial=0.0) < MAX_SPEED
-                and np.isfinite(data.qpos).all())
 
 
 def _changes(tags: np.ndarray) -> np.ndarray:
@@ -206,6 +182,23 @@ class _Pins:
             for k in changed:
                 d.eq_active[self.eqs[k]] = pinned[k]
 
+    def rewind(self, last: list[list[float]]) -> None:
+        """Read the pins back from the data (their equalities' activation and anchors are in
+        MuJoCo's state) after a restore; `last` is what `last` was then."""
+        d = self.data
+        self.pinned = [bool(d.eq_active[e]) for e in self.eqs]
+        self.n_pinned = sum(self.pinned)
+        self.anchor = [d.mocap_pos[m].tolist() for m in self.mocap]
+        self.last = last
+
+    def release_all(self) -> None:
+        """Let go of every pin (a re-seeded pose starts its contacts afresh)."""
+        for k, e in enumerate(self.eqs):
+            self.pinned[k] = False
+            self.data.eq_active[e] = False
+        self.n_pinned = 0
+        self.last = self.data.site_xpos[self.sites].tolist()
+
     def _pin(self, k: int, x: list[list[float]]) -> None:
         d = self.data
         anchor = list(x[k])
@@ -225,62 +218,41 @@ class _Pins:
         d.qvel[self.slider_dof[k]] = 0.0
 
 
-def _run_frames(model: mujoco.MjModel, data: mujoco.MjData, schedule: Schedule,
-                steps: np.ndarray, max_retries: int, frame_step: Callable[[int, int], None],
-                prepare: Callable[[int], None]) -> Result:
-    """The frame loop shared by both forms, with the stability checks.
+@dataclass(frozen=True)
+class Reseed:
+    """How the ladder's last rung re-seeds a frame: `iterations` IK iterations of `solver`
+    onto the frame's targets, from the last good frame's pose."""
 
-    Args:
-        steps: (T,) physics steps for each frame (the step is the frame period / steps).
-        frame_step: frame_step(t, n_sub) steps frame t in n_sub equal steps.
-        prepare: prepare(t) sets what changes per frame but not per step (which markers
-            pull, foot friction); it is called again before a retry.
-    """
-    n_frames = schedule.n_frames
-    qpos = np.empty((n_frames, model.nq))
-    retried: list[int] = []
-    saved = np.empty(mujoco.mj_stateSize(model, _STATE))
-    current = 0
-    warnings = int(data.warning.number.sum())
-    for t in range(n_frames):
-        n_sub = int(steps[t])
-        if n_sub != current:
-            model.opt.timestep = schedule.period_s / n_sub
-            current = n_sub
-        prepare(t)
-        mujoco.mj_getState(model, data, saved, _STATE)
-        frame_step(t, n_sub)
-        if _diverged(data, warnings):
-            ok = False
-            k = 0
-            for k in range(1, max_retries + 1):
-                finer = n_sub * 2**k
-                mujoco.mj_setState(model, data, saved, _STATE)
-                model.opt.timestep = schedule.period_s / finer
-                warnings = int(data.warning.number.sum())
-                frame_step(t, finer)
-                ok = not _diverged(data, warnings)
-                if ok:
-                    break
-            model.opt.timestep = schedule.period_s / n_sub
-            if not ok:
-                raise SimulateError(
-                    f"the simulation diverged at frame {t} ({t * schedule.period_s:.3f} s) "
-                    f"and did not recover with the step halved {max_retries} times; try a "
-                    "smaller timestep_s, a larger marker_time_constant_s or check the targets "
-                    "of that frame")
-            warnings = int(data.warning.number.sum())
-            retried.append(t)
-            log.info("frame %d diverged and was recomputed with a %dx smaller step", t, 2**k)
-        qpos[t] = data.qpos
-    return Result(qpos, retried, int(steps.min(initial=1)))
+    solver: IKSolver
+    iterations: int
+
+
+def _reseeder(model: mujoco.MjModel, data: mujoco.MjData, schedule: Schedule,
+              reseed: Reseed, release: Callable[[], None] | None = None
+              ) -> Callable[[int, np.ndarray], bool]:
+    """The ladder's `reseed(t, qpos)`: frame t's IK pose at rest (pins released)."""
+    def run(t: int, qpos: np.ndarray) -> bool:
+        q = np.array(qpos)
+        for _ in range(reseed.iterations):
+            reseed.solver.iterate(q, schedule.targets_m[t], schedule.visible[t])
+        if not np.isfinite(q).all():
+            return False
+        data.qpos[:] = q
+        data.qvel[:] = 0.0
+        data.qacc_warmstart[:] = 0.0
+        mujoco.mj_kinematics(model, data)
+        if release is not None:
+            release()
+        return True
+    return run
 
 
 def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0: np.ndarray,
                steps: np.ndarray, friction_planted: float, friction_sliding: float,
-               max_retries: int, pins: PinSettings | None = None) -> Result:
+               ladder: Ladder, reseed: Reseed, pins: PinSettings | None = None) -> Result:
     """The MuJoCo-native mapping (mocap bodies + soft connect equalities + qpos_spring),
-    with the sole pins of `cm` (`add_foot_pins`) when `pins` is given."""
+    with the sole pins of `cm` (`add_foot_pins`) when `pins` is given; frames in trouble are
+    recovered by `ladder` (its last rung re-seeds by `reseed`)."""
     model = cm.model
     data = mujoco.MjData(model)
     data.qpos[:] = qpos0
@@ -332,18 +304,33 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
             mocap_pos[mocap_ids] = x
             mujoco.mj_step(model, data)
 
-    result = _run_frames(model, data, schedule, steps, max_retries, frame_step, prepare)
+    # The ladder's rollbacks: friction lives in the model, the pins' bookkeeping in Python.
+    lasts: list[list[list[float]]] = [[] for _ in range(ladder.rollback_frames + 1)]
+
+    def checkpoint(t: int) -> None:
+        if pinning is not None:
+            lasts[t % len(lasts)] = pinning.last
+
+    def rewind(t: int) -> None:
+        friction.set(planted[t])
+        if pinning is not None:
+            pinning.rewind(lasts[t % len(lasts)])
+
+    hooks = Hooks(frame_step, prepare, checkpoint, rewind,
+                  _reseeder(model, data, schedule, reseed,
+                            pinning.release_all if pinning is not None else None))
+    result = run_frames(model, data, schedule.period_s, steps, ladder, hooks)
     if cm.nq_character and cm.nq_character < model.nq:
         # The pins' sliders come after the character in qpos.
         result = Result(np.ascontiguousarray(result.qpos[:, :cm.nq_character]),
-                        result.retried_frames, result.steps_per_frame)
+                        result.recovered, result.steps_per_frame)
     return result
 
 
 def run_explicit(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0: np.ndarray,
                  steps: np.ndarray, friction_planted: float, friction_sliding: float,
-                 max_retries: int, marker_weights: np.ndarray, marker_time_constant_s: float,
-                 marker_damping_ratio: float) -> Result:
+                 ladder: Ladder, reseed: Reseed, marker_weights: np.ndarray,
+                 marker_time_constant_s: float, marker_damping_ratio: float) -> Result:
     """The paper's form: springs, servo torques and damping computed in numpy each substep.
 
     Marker spring i pulls its landmark with force m_i (w0^2 e + 2 zeta w0 e_dot), where e is the
@@ -422,7 +409,12 @@ def run_explicit(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel
                 qfrc[hinge_dadr] = -hinge_k * data.qpos[hinge_qadr]
             mujoco.mj_step2(model, data)
 
-    return _run_frames(model, data, schedule, steps, max_retries, frame_step, prepare)
+    def rewind(t: int) -> None:
+        friction.set(schedule.planted[t])
+
+    hooks = Hooks(frame_step, prepare, lambda t: None, rewind,
+                  _reseeder(model, data, schedule, reseed))
+    return run_frames(model, data, schedule.period_s, steps, ladder, hooks)
 
 
 def _effective_masses(model: mujoco.MjModel, data: mujoco.MjData, sites: np.ndarray,

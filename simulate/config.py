@@ -106,7 +106,12 @@ class SimulateConfig:
             are fitted to the data (`sole_fit_percentile`) [m/s].
         joint_limits: apply the skeleton's joint ranges (off by default, as in the paper).
         gravity: simulate gravity (9.81 m/s^2 down).
-        max_retries: how many times a diverged frame is retried with the step halved.
+        max_retries: the recovery ladder's first rung retries a frame in trouble with the step
+            halved up to this many times; its window rungs step 2^max_retries finer
+            (`simulate._ladder`).
+        recovery_rollback_s: how far back the ladder's window rungs restart [s] (an
+            instability that grew over several frames is stepped over from before it grew).
+        recovery_damping_factor: joint damping multiplier of the ladder's damping rung [-].
         ik_iterations: Gauss-Newton iterations per frame in `method = "ik"` (warm-started).
         ik_damping: Levenberg damping of those iterations [m^2 per unit step^2].
         initial_ik_iterations: iterations fitting the first frames, which the physics starts
@@ -145,6 +150,8 @@ class SimulateConfig:
     joint_limits: bool = False
     gravity: bool = True
     max_retries: int = 3
+    recovery_rollback_s: float = 0.1
+    recovery_damping_factor: float = 10.0
     ik_iterations: int = 2
     ik_damping: float = 1e-4
     initial_ik_iterations: int = 40
@@ -177,7 +184,8 @@ class SimulateConfig:
                     "contact_time_constant_s", "contact_damping_ratio",
                     "planted_speed_m_per_s",
                     "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
-                    "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s")
+                    "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
+                    "recovery_rollback_s", "recovery_damping_factor")
         non_negative = ("servo_frequency_hz", "body_damping_per_s", "friction_planted",
                         "friction_sliding", "ik_damping")
         for f in fields(self):

@@ -27,6 +27,7 @@ from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.skeleton import Skeleton
 from simulate import _contacts, _metrics, _model, _physics
 from simulate._ik import IKSolver, rigid_fit_root
+from simulate._ladder import Ladder, Recovered
 from simulate.config import SimulateConfig
 
 log = logging.getLogger(__name__)
@@ -41,7 +42,7 @@ class Status(enum.Enum):
     """How the mapping went (divergence beyond recovery raises `SimulateError` instead)."""
 
     OK = "ok"
-    RECOVERED = "recovered"  # some frames diverged and were recomputed with a smaller step
+    RECOVERED = "recovered"  # some frames were in trouble and recovered (`recovered_frames`)
 
 
 @dataclass(frozen=True)
@@ -227,7 +228,9 @@ class SimulateReport:
             from the output's joints and from a marker triplet on output and data.
         frames_per_s: mapped frames per second of wall time (the frame loop).
         landing_frames: frames stepped `landing_substeps` times finer (a foot landing).
-        retried_frames: frames that diverged and were recomputed with a smaller step.
+        recovered_frames: the frames in trouble (a divergence, or a speed jump that a finer
+            step removed) and how each was recovered (`simulate._ladder`: "substeps",
+            "smaller_step", "damping" or "ik_reseed"), in frame order.
         ignored_markers: target markers without a landmark; unpulled_landmarks: landmarks
             without a target or with weight 0.
     """
@@ -254,7 +257,7 @@ class SimulateReport:
     limb_reach_deg: Mapping[str, _metrics.LimbReach]
     frames_per_s: float
     landing_frames: int = 0
-    retried_frames: tuple[int, ...] = ()
+    recovered_frames: tuple[Recovered, ...] = ()
     ignored_markers: tuple[str, ...] = ()
     unpulled_landmarks: tuple[str, ...] = ()
 
@@ -282,7 +285,8 @@ class SimulateReport:
             "limb_reach_deg": {k: v.to_dict() for k, v in self.limb_reach_deg.items()},
             "frames_per_s": self.frames_per_s,
             "landing_frames": self.landing_frames,
-            "retried_frames": list(self.retried_frames),
+            "recovered_frames": {"count": len(self.recovered_frames),
+                                 "list": [r.to_dict() for r in self.recovered_frames]},
             "ignored_markers": list(self.ignored_markers),
             "unpulled_landmarks": list(self.unpulled_landmarks),
         }
@@ -393,7 +397,7 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         floor_height_m=floor)
     physics = config.method == "physics"
     report = SimulateReport(
-        status=(Status.RECOVERED if result.retried_frames else Status.OK).value,
+        status=(Status.RECOVERED if result.recovered else Status.OK).value,
         method=config.method,
         physics_form=config.physics_form if physics else "",
         n_frames=inputs.targets.n_frames, rate_hz=rate,
@@ -411,7 +415,7 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         limb_reach_deg=metrics.limb_reach_deg,
         frames_per_s=inputs.targets.n_frames / elapsed if elapsed > 0 else float("inf"),
         landing_frames=int(landing.sum()),
-        retried_frames=tuple(result.retried_frames),
+        recovered_frames=tuple(result.recovered),
         ignored_markers=ignored, unpulled_landmarks=unpulled)
     log.info("simulate %s: marker error %.2f mm mean, skate %.3f mm/frame, %.0f frames/s",
              config.method, metrics.marker_error_mm.mean, metrics.skate_mm_per_frame.mean,
@@ -564,16 +568,20 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
         landing = _contacts.landing_frames(sole_heights_m, rate_hz, config.landing_height_m,
                                            config.landing_speed_m_per_s)
         substeps[landing] = steps * config.landing_substeps
+    ladder = Ladder(max_retries=config.max_retries,
+                    rollback_frames=max(1, round(config.recovery_rollback_s * rate_hz)),
+                    damping_factor=config.recovery_damping_factor, character=cm.character.name)
+    reseed = _physics.Reseed(solver, config.initial_ik_iterations)
     start = time.perf_counter()
     if config.method == "ik":
         result = _physics.run_ik(cm, schedule, q0, solver, config.ik_iterations)
     elif config.physics_form == "native":
         result = _physics.run_native(cm, schedule, q0, qvel0, substeps, config.friction_planted,
-                                     config.friction_sliding, config.max_retries, pins)
+                                     config.friction_sliding, ladder, reseed, pins)
     else:
         result = _physics.run_explicit(cm, schedule, q0, qvel0, substeps,
                                        config.friction_planted,
-                                       config.friction_sliding, config.max_retries, w_norm,
+                                       config.friction_sliding, ladder, reseed, w_norm,
                                        config.marker_time_constant_s,
                                        config.marker_damping_ratio)
     return result, landing, time.perf_counter() - start

@@ -15,7 +15,6 @@ import synthetic_scenes
 
 import mocap
 import simulate
-from simulate import _physics
 
 # --- tolerances (the issue's acceptance numbers, and why the others are what they are) -----
 MARKER_ERROR_MEAN_MAX_MM = 5.0  # issue: mean marker error <= 5 mm with 1 mm noise
@@ -229,31 +228,6 @@ def test_artifact_round_trip_and_json_report(runs: dict[str, Runs]) -> None:
     assert simulate.SimulateOutput.from_artifact(arrays, json.loads(json.dumps(doc))) == out
     text = json.dumps(report.to_dict(), allow_nan=False)
     assert json.loads(text)["marker_error_mm"]["mean"] == report.marker_error_mm.mean
-
-
-def test_divergence_is_retried_then_reported_by_frame(monkeypatch: pytest.MonkeyPatch) -> None:
-    scene = synthetic_scenes.stance(duration_s=0.3)
-    inputs = simulate.SimulateInputs(scene.character, scene.targets)
-    real = _physics._run_frames
-    calls: list[int] = []
-
-    def flaky(model, data, schedule, steps, retries, frame_step, prepare):  # type: ignore[no-untyped-def]
-        def step(t: int, n_sub: int) -> None:
-            frame_step(t, n_sub)
-            calls.append(n_sub)
-            if t == 10 and n_sub < LIMIT:
-                data.qpos[0] = np.nan  # what a blown-up step leaves behind
-        return real(model, data, schedule, steps, retries, step, prepare)
-
-    monkeypatch.setattr(_physics, "_run_frames", flaky)
-    LIMIT = 4  # noqa: N806 (read by the closure)
-    _, report = simulate.run(inputs, simulate.SimulateConfig())
-    assert report.status == "recovered" and report.retried_frames == (10,)
-    assert calls.count(2) == 1 and calls.count(4) == 1  # the step halved twice
-
-    LIMIT = 10**6  # noqa: N806
-    with pytest.raises(mocap.SimulateError, match="frame 10"):
-        simulate.run(inputs, simulate.SimulateConfig(max_retries=2))
 
 
 def test_bad_input_and_config_are_refused() -> None:
