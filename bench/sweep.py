@@ -123,10 +123,16 @@ class SoleFigures:
 
 def sole_figures(out: Path) -> SoleFigures:
     """The sole and body figures of one run's folder (see the module docstring)."""
-    model = mujoco.MjModel.from_xml_path(str(out / "character.xml"))
-    data = mujoco.MjData(model)
     motion = np.load(out / "motion.npz")
-    qpos, planted = motion["qpos"], motion["planted"]
+    return sole_figures_of(mujoco.MjModel.from_xml_path(str(out / "character.xml")),
+                           motion["qpos"], motion["planted"])
+
+
+def sole_figures_of(model: mujoco.MjModel, qpos: np.ndarray, planted: np.ndarray
+                    ) -> SoleFigures:
+    """The sole and body figures of (T, nq) `qpos` of `model` (a run's `character.xml`) with
+    its (T, 2) `planted` tags."""
+    data = mujoco.MjData(model)
     floor = float(model.geom("floor").pos[2])
     boxes = [(g, 0 if model.geom(g).name.startswith("l_") else 1) for g in range(model.ngeom)
              if model.geom(g).name.endswith("_contact")]

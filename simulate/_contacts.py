@@ -194,6 +194,28 @@ def sole_heights_m(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str
     return out
 
 
+def foot_point_speeds_m_per_s(character: Skeleton, foot: Foot, points_m: np.ndarray,
+                              targets_m: np.ndarray, rate_hz: float) -> np.ndarray:
+    """(T, K) horizontal speeds [m/s] of (K, 3) points in the ankle segment's frame [m] where
+    the targets put that segment (a rigid fit of its landmarks per frame), by central
+    differences over +-25 ms; NaN where fewer than 3 of its landmarks are seen."""
+    n = targets_m.shape[0]
+    out = np.full((n, len(points_m)), np.nan)
+    idx = [i for i, lm in enumerate(character.landmarks) if lm.segment == foot.ankle_segment]
+    if len(idx) < 3 or not len(points_m):
+        return out
+    tracks = targets_m[:, idx]
+    ok = np.all(np.isfinite(tracks), axis=(1, 2))
+    if not ok.any():
+        return out
+    offsets = np.array([character.landmarks[i].offset_m for i in idx])
+    rot, origin = _rigid_fits(offsets, tracks[ok])
+    where = np.full((n, len(points_m), 3), np.nan)
+    where[ok] = origin[:, None, :] + np.einsum("fij,kj->fki", rot, points_m)
+    where[..., 2] = 0.0
+    return marker_speeds_m_per_s(where, rate_hz)
+
+
 # Landing frames: the frame before a fast descent near the floor and this many after it are
 # stepped finer too (the foot meets the floor within a frame of the targets saying so, and
 # the contact settles over the next two).

@@ -235,6 +235,9 @@ class _Recovery:
         hard, speed = _hard_trouble(data, self.warnings)
         soft = hard is None
         trouble = hard or f"a speed jump ({last_speed:.1f} -> {speed:.1f} rad/s or m/s)"
+        if np.isfinite(data.qvel).all():
+            fastest = int(np.argmax(np.abs(data.qvel)))
+            trouble += f" at joint {model.joint(model.dof_jntid[fastest]).name!r}"
         tried: list[str] = []
         # The frame as first stepped, kept for soft trouble that turns out to be motion.
         first = np.empty(self.ring.shape[1])

@@ -58,8 +58,8 @@ _DE_LEVA_FRACTIONS: tuple[tuple[tuple[str, ...], float], ...] = (
 # Body mass index used when neither the segments nor the config give a mass: 75 kg at 1.75 m.
 _DEFAULT_BMI_KG_PER_M2 = 75.0 / 1.75**2
 
-# Geometry collision bits: foot boxes collide with the floor only (not with each other);
-# capsules are shape and mass only.
+# Geometry collision bits: foot boxes (and, with `body_contacts`, the other segments'
+# capsules) collide with the floor only, not with each other.
 _FOOT_CONTYPE, _FLOOR_CONAFFINITY = 1, 1
 
 FLOOR_GEOM = "floor"
@@ -84,6 +84,11 @@ class ModelParams:
         joint_limits: apply the skeleton's joint ranges.
         gravity: simulate gravity (9.81 m/s^2 down).
         contact_impedance: solimp (d_min, d_max, width [m]) of the foot-floor contacts.
+        inertia_floor: a ball joint's rest inertia about its lightest axis is lifted (by
+            armature on its DOFs) to at least this fraction of its heaviest axis' [-].
+        body_contacts: every segment without a contact box collides with the floor by its
+            capsule.
+        friction_body: the capsules' friction coefficient against the floor [-].
     """
 
     timestep_s: float
@@ -97,6 +102,9 @@ class ModelParams:
     joint_limits: bool
     gravity: bool = True
     contact_impedance: tuple[float, float, float] = (0.99, 0.999, 0.001)
+    inertia_floor: float = 0.0
+    body_contacts: bool = False
+    friction_body: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -138,6 +146,25 @@ def find_feet(character: Skeleton) -> tuple[Foot, Foot]:
         return feet(character)
     except SkeletonError as exc:
         raise SimulateError(f"{exc}; simulate needs two feet") from None
+
+
+# The leg of a 1.75 m adult, hip joint to sole [m]: sizes are relative to it.
+REFERENCE_LEG_M = 0.9
+
+
+def size_scale(character: Skeleton) -> float:
+    """The character's size relative to a 1.75 m adult [-]: its mean leg at rest (hip joint,
+    the ankle segment's grandparent, down to the soles) over `REFERENCE_LEG_M`. Speeds of a
+    motion retargeted onto it scale so."""
+    feet = find_feet(character)
+    joints = character.rest_positions_m()
+    parents = character.parent_indices()
+    legs = []
+    for foot in feet:
+        ankle = character.index(foot.ankle_segment)
+        hip = parents[parents[ankle]] if parents[ankle] >= 0 else ankle
+        legs.append(joints[max(int(hip), 0), 2] - character.sole_height_m(foot.segments))
+    return max(float(np.mean(legs)), 1e-3) / REFERENCE_LEG_M
 
 
 def find_limbs(character: Skeleton, feet: tuple[Foot, Foot]) -> tuple[Limb, ...]:
@@ -285,6 +312,14 @@ def _add_contacts(spec: mujoco.MjSpec, character: Skeleton, floor_height_m: floa
         shape = spec.geom(geom_name(seg.name))
         shape.contype, shape.conaffinity = 0, 0
         shape.rgba = [0.7, 0.6, 0.5, 1.0]
+        if params.body_contacts and seg.name not in soles:
+            # The whole body meets the floor (hands, knees, hips, back in rolls and
+            # kneeling); a foot segment meets it with its box instead.
+            shape.contype = _FOOT_CONTYPE
+            shape.condim = 3
+            shape.friction = [params.friction_body, 0.0, 0.0]
+            shape.solref = contact_solref
+            shape.solimp = solimp
         sole = soles.get(seg.name)
         if sole is not None:
             spec.body(seg.name).add_geom(
@@ -347,6 +382,12 @@ def build_character(character: Skeleton, floor_height_m: float, params: ModelPar
         stiffness[j] = w * w * inertia_min
         damping[j] = 2.0 * params.servo_damping_ratio * w * inertia_min
         joint = spec.joint(seg.name)
+        if n == 3 and params.inertia_floor > 0.0:
+            # A light segment's twist (a hand about its forearm) has a small fraction of
+            # its other axes' inertia; that mode spun up and diverged on small characters.
+            lift = params.inertia_floor * float(diag[dof:dof + n].max()) - inertia_min
+            if lift > 0.0:
+                joint.armature = lift
         # MuJoCo 4 joints take polynomial coefficients; only the linear term is used.
         joint.stiffness = [float(stiffness[j]), 0.0, 0.0]
         joint.damping = [float(damping[j]), 0.0, 0.0]
@@ -419,17 +460,37 @@ def sole_points_m(cm: CharacterModel, side: int) -> tuple[str, np.ndarray]:
     return foot.ankle_segment, m.geom_pos[gid] + local @ turn.reshape(3, 3).T
 
 
+def toe_tip_m(cm: CharacterModel, side: int) -> tuple[str, np.ndarray] | None:
+    """The toe segment of foot `side` and the tip of its sole in that segment's frame [m]:
+    the middle of the front bottom edge of its contact box; None without a toe box."""
+    m = cm.model
+    foot = cm.feet[side]
+    if foot.toe_segment == foot.ankle_segment:
+        return None
+    try:
+        gid = m.geom(f"{foot.toe_segment}_contact").id
+    except KeyError:
+        return None
+    turn = np.empty(9)
+    mujoco.mju_quat2Mat(turn, m.geom_quat[gid])
+    size = m.geom_size[gid]
+    return foot.toe_segment, m.geom_pos[gid] + turn.reshape(3, 3) @ np.array(
+        [size[0], 0.0, -size[2]])
+
+
 def add_foot_pins(cm: CharacterModel, time_constant_s: float, damping_ratio: float,
-                  impedance: tuple[float, float, float]) -> None:
+                  impedance: tuple[float, float, float], toe_tips: bool = False) -> None:
     """Add the static-friction pins: per foot, a site at the heel and at the ball of the sole
-    (`sole_points_m`), a mocap anchor body per site and a soft `connect` equality between
-    them, inactive until the stage pins the point; then recompile `cm.model`.
+    (`sole_points_m`) and, with `toe_tips`, at the tip of the toes' sole (`toe_tip_m`), a
+    mocap anchor body per site and a soft `connect` equality between them, inactive until the
+    stage pins the point; then recompile `cm.model`.
 
     Args:
         cm: the character model, with its contact boxes.
         time_constant_s: solref time constant of the pins [s].
         damping_ratio: solref damping ratio of the pins [-].
         impedance: solimp (d_min, d_max, width [m]).
+        toe_tips: pin the toes' tips too (a foot pushing off pivots there).
     """
     spec = cm.spec
     names = []
@@ -438,9 +499,14 @@ def add_foot_pins(cm: CharacterModel, time_constant_s: float, damping_ratio: flo
         if f"{foot.ankle_segment}_contact" not in geoms:
             continue
         segment, points = sole_points_m(cm, side)
-        body = spec.body(segment)
-        slider_mass = _PIN_SLIDER_MASS_FRACTION * float(cm.masses_kg[cm.character.index(segment)])
-        for point, p in zip(PIN_POINTS, points, strict=True):
+        where = [(segment, point, p) for point, p in zip(PIN_POINTS, points, strict=True)]
+        tip = toe_tip_m(cm, side) if toe_tips else None
+        if tip is not None:
+            where.append((tip[0], "tip", tip[1]))
+        for segment, point, p in where:
+            body = spec.body(segment)
+            slider_mass = _PIN_SLIDER_MASS_FRACTION * float(
+                cm.masses_kg[cm.character.index(foot.ankle_segment)])
             name = f"{PIN_PREFIX}{foot.side}_{point}"
             body.add_site(name=name, pos=p.tolist(), size=[0.005, 0, 0])
             # The anchor holds x, y; a light slider on a vertical slide joint below it leaves
@@ -495,7 +561,22 @@ def weld_unobserved(cm: CharacterModel) -> None:
     loose = [s for s in cm.character.segments if s.parent is not None and s.name not in observed]
     if not loose:
         return
+    # The welded joint turns as hard as its parent's heaviest axis: a light toe whose contact
+    # box meets the floor otherwise spun against its weld (speed jumps of 5 -> 45 rad/s on
+    # the actor's landings in HDM05 mm), where a rigid foot takes the load on the foot.
+    data = mujoco.MjData(cm.model)
+    mujoco.mj_forward(cm.model, data)
+    mass_matrix = np.zeros((cm.model.nv, cm.model.nv))
+    mujoco.mj_fullM(cm.model, data, mass_matrix)
+    diag = np.diag(mass_matrix)
     for seg in loose:
+        parent = cm.model.joint(seg.parent)
+        width = {0: 6, 1: 3}.get(int(parent.type[0]), 1)
+        dof = int(parent.dofadr[0])
+        joint = cm.spec.joint(seg.name)
+        joint.armature = float(diag[dof:dof + width].max())
+        # Implicit (stable at any gain): the joint's relative speed decays within a step.
+        joint.damping = [joint.armature / cm.model.opt.timestep, 0.0, 0.0]
         cm.spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
                              name=WELD_PREFIX + seg.name, name1=seg.name, name2=seg.parent,
                              solref=list(_WELD_SOLREF))

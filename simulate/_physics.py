@@ -107,6 +107,10 @@ class PinSettings:
         touch_speed_m_per_s: ... and slower than this horizontally is pinned where it is ...
         release_height_m: ... until it rises above this or the foot's tag ends [m].
         period_s: the frame period [s].
+        tag_margin_frames: a sole point counts as tagged up to this many frames before and
+            after its foot's planted tags too, on the frames where `still` says the targets
+            hold it still (a sole touches down before the detector says so and lifts after).
+        still: (T, P) bool per pin, the targets hold its point still; None = never.
     """
 
     floor_height_m: float
@@ -114,6 +118,17 @@ class PinSettings:
     touch_speed_m_per_s: float
     release_height_m: float
     period_s: float
+    tag_margin_frames: int = 0
+    still: np.ndarray | None = None
+
+
+def _dilated(tags: np.ndarray, margin: int) -> np.ndarray:
+    """(T, K) bool tags, each run widened by `margin` frames on both sides."""
+    out = np.array(tags, dtype=bool)
+    for k in range(1, margin + 1):
+        out[k:] |= tags[:-k]
+        out[:-k] |= tags[k:]
+    return out
 
 
 class _Pins:
@@ -143,6 +158,9 @@ class _Pins:
         self.slider_qpos = cm.pin_slider_qpos.tolist()
         self.slider_dof = cm.pin_slider_dof.tolist()
         tags = planted[:, cm.pin_side]  # (T, P)
+        if settings.tag_margin_frames and settings.still is not None:
+            near = _dilated(planted, settings.tag_margin_frames)[:, cm.pin_side]
+            tags = tags | (near & settings.still)
         self.tag_lists: list[list[bool]] = tags.tolist()
         self.any_tag: list[bool] = [bool(v) for v in np.any(tags, axis=1).tolist()]
         n = len(self.sites)

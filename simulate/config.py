@@ -51,6 +51,10 @@ class SimulateConfig:
             the root DOF's inertia); 0 leaves damping to the marker springs and servos.
         total_mass_kg: the character's mass [kg]; None = its segments' masses, or a body mass
             index of 24.5 kg/m^2 when they are missing.
+        inertia_floor: every ball joint's rest inertia about its lightest axis is lifted, by
+            armature on the joint, to at least this fraction of its heaviest axis' [-]. A
+            hand's twist about its forearm has ~3% of its bending inertia; on a 0.5x
+            character that mode spun up to 300 rad/s (HDM05 bd, frame 5043).
         contact_time_constant_s: foot-floor contact stiffness, solref time constant [s];
             MuJoCo clamps it to >= 2 physics steps (16.7 ms at one step per 120 Hz frame,
             4.2 ms on landing frames).
@@ -70,6 +74,10 @@ class SimulateConfig:
         friction_planted: foot-floor friction coefficient while the foot is tagged planted [-]
             (MuJoCo's friction, beside the pins: frictionless planted feet slid ~30% more).
         friction_sliding: foot-floor friction coefficient otherwise [-].
+        body_contacts: every segment without a foot contact box meets the floor with its
+            capsule (hands, knees, hips and back in rolls, kneeling and handstands), with the
+            feet's contact softness.
+        friction_body: those capsules' friction coefficient against the floor [-].
         pin_time_constant_s: static friction of planted feet, as the solref time constant of
             the sole pins [s] (MuJoCo clamps it to >= 2 physics steps); None = no pins
             (MuJoCo's friction alone, which lets a planted foot creep with its targets). A
@@ -85,6 +93,16 @@ class SimulateConfig:
         pin_touch_speed_m_per_s: ... and slower than this horizontally [m/s] (a point that
             lands sliding is pinned where it stops, not where it first touched) ...
         pin_release_height_m: ... and released when it rises above this or the tag ends [m].
+        pin_tag_margin_s: the pins count a foot as planted this long before and after its
+            planted tags too [s]: a sole touches down before the contact detector says so and
+            lifts after, and slid there while it was near the floor. Only while the targets
+            hold the point still (`pin_still_speed_m_per_s`).
+        pin_still_speed_m_per_s: a sole point the targets move horizontally slower than this
+            is still for `pin_tag_margin_s` [m/s], for a leg of `REFERENCE_LEG_M` (0.9 m);
+            it scales with the character's leg (`simulate._model.size_scale`), as the
+            speeds of a motion retargeted onto it do.
+        pin_toe_tips: pin the tip of the toes' sole too, where a toe segment has a contact
+            box (a foot pushing off pivots there, past its ball).
         landing_substeps: physics steps per step on landing frames (native form): where a
             foot's sole, placed by the targets, comes down faster than
             `landing_speed_m_per_s` and will be within `landing_height_m` of the floor two
@@ -130,18 +148,24 @@ class SimulateConfig:
     marker_lead_s: float | None = None
     body_damping_per_s: float = 0.0
     total_mass_kg: float | None = None
+    inertia_floor: float = 0.2
+    body_contacts: bool = True
+    friction_body: float = 1.0
     contact_time_constant_s: float = 0.01
     contact_damping_ratio: float = 1.0
     contact_impedance: tuple[float, float, float] = (0.99, 0.999, 0.001)
     sole_fit_percentile: float = 25.0
     friction_planted: float = 1.0
-    friction_sliding: float = 0.05
+    friction_sliding: float = 1.0
     pin_time_constant_s: float | None = 0.01
     pin_damping_ratio: float = 1.0
     pin_impedance: tuple[float, float, float] = (0.99, 0.999, 0.001)
     pin_touch_height_m: float = 0.005
     pin_touch_speed_m_per_s: float = 0.1
     pin_release_height_m: float = 0.01
+    pin_tag_margin_s: float = 0.1
+    pin_still_speed_m_per_s: float = 1.2
+    pin_toe_tips: bool = True
     landing_substeps: int = 4
     landing_height_m: float = 0.005
     landing_speed_m_per_s: float = 0.3
@@ -185,8 +209,10 @@ class SimulateConfig:
                     "planted_speed_m_per_s",
                     "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
-                    "recovery_rollback_s", "recovery_damping_factor")
-        non_negative = ("servo_frequency_hz", "body_damping_per_s", "friction_planted",
+                    "recovery_rollback_s", "recovery_damping_factor",
+                    "pin_still_speed_m_per_s")
+        non_negative = ("servo_frequency_hz", "pin_tag_margin_s", "body_damping_per_s",
+                        "friction_planted", "inertia_floor", "friction_body",
                         "friction_sliding", "ik_damping")
         for f in fields(self):
             v = getattr(self, f.name)

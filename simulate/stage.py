@@ -8,7 +8,7 @@ import logging
 import math
 import time
 from collections.abc import Iterator, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import mujoco
@@ -381,6 +381,9 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
     soles = _contacts.fit_soles(ch, _model.find_feet(ch), pulled, planted, floor, rate,
                                 config.planted_speed_m_per_s, config.sole_fit_percentile)
     cm, pins = _character_model(ch, config, floor, soles, weights, period, steps)
+    if pins is not None and pins.tag_margin_frames:
+        still_speed = config.pin_still_speed_m_per_s * _model.size_scale(ch)
+        pins = replace(pins, still=_pin_points_still(cm, pulled, rate, still_speed))
     boxes = {k: v for k, v in soles.items() if v is not None}
     sole_heights = _contacts.sole_heights_m(ch, cm.feet, boxes, pulled, floor)
     filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights),
@@ -503,7 +506,9 @@ def _character_model(ch: Skeleton, config: SimulateConfig, floor: float,
         contact_time_constant_s=config.contact_time_constant_s,
         contact_damping_ratio=config.contact_damping_ratio,
         friction_sliding=config.friction_sliding, joint_limits=config.joint_limits,
-        gravity=config.gravity, contact_impedance=config.contact_impedance)
+        gravity=config.gravity, contact_impedance=config.contact_impedance,
+        inertia_floor=config.inertia_floor, body_contacts=config.body_contacts,
+        friction_body=config.friction_body)
     cm = _model.build_character(ch, floor, params, soles)
     physics = config.method == "physics"
     native = physics and config.physics_form == "native"
@@ -517,11 +522,37 @@ def _character_model(ch: Skeleton, config: SimulateConfig, floor: float,
     pins = None
     if native and config.pin_time_constant_s is not None:
         _model.add_foot_pins(cm, config.pin_time_constant_s, config.pin_damping_ratio,
-                             config.pin_impedance)
+                             config.pin_impedance, config.pin_toe_tips)
         pins = _physics.PinSettings(floor, config.pin_touch_height_m,
                                     config.pin_touch_speed_m_per_s,
-                                    config.pin_release_height_m, period_s)
+                                    config.pin_release_height_m, period_s,
+                                    round(config.pin_tag_margin_s / period_s))
     return cm, pins
+
+
+def _pin_points_still(cm: _model.CharacterModel, targets_m: np.ndarray, rate_hz: float,
+                      speed_m_per_s: float) -> np.ndarray:
+    """(T, P) bool: where the targets hold each pin's sole point still (horizontally slower
+    than `speed_m_per_s` [m/s] where a rigid fit of its foot's landmarks puts it)."""
+    m = cm.model
+    assert cm.pin_site_ids is not None and cm.pin_side is not None
+    out = np.zeros((targets_m.shape[0], len(cm.pin_site_ids)), dtype=bool)
+    for side, foot in enumerate(cm.feet):
+        ankle = cm.character.segment(foot.ankle_segment)
+        pins = np.flatnonzero(cm.pin_side == side)
+        points = []
+        for k in pins:
+            sid = int(cm.pin_site_ids[k])
+            segment = m.body(m.site_bodyid[sid]).name
+            # Rest frames are parallel: a point on the toes is the toes' offset further on.
+            shift = (np.zeros(3) if segment == ankle.name
+                     else cm.character.segment(segment).offset_m)
+            points.append(shift + m.site_pos[sid])
+        speeds = _contacts.foot_point_speeds_m_per_s(cm.character, foot, np.array(points),
+                                                     targets_m, rate_hz)
+        with np.errstate(invalid="ignore"):
+            out[:, pins] = speeds < speed_m_per_s
+    return out
 
 
 def _normalised_weights(weights: np.ndarray) -> np.ndarray:

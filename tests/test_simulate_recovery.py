@@ -59,20 +59,33 @@ def half_scale_bd(tmp_path_factory: pytest.TempPathFactory) -> simulate.Simulate
 
 def test_half_scale_hdm_bd_diverging_frame_is_recovered(
         half_scale_bd: simulate.SimulateInputs) -> None:
-    out, report = simulate.run(half_scale_bd, simulate.SimulateConfig())
+    # Without the inertia floor the light hand's twist spins up as it did: the ladder maps it.
+    config = simulate.SimulateConfig(inertia_floor=0.0)
+    out, report = simulate.run(half_scale_bd, config)
     assert np.all(np.isfinite(out.qpos))
     assert report.status == "recovered"
     frames = [r.frame for r in report.recovered_frames]
-    assert DIVERGED_FRAME in frames
-    rec = report.recovered_frames[frames.index(DIVERGED_FRAME)]
-    assert rec.method in _ladder.RUNGS and rec.trouble
+    near = [f for f in frames if abs(f - DIVERGED_FRAME) <= 10]
+    assert near, frames
+    rec = report.recovered_frames[frames.index(near[0])]
+    assert rec.method in _ladder.RUNGS and "r_hand" in rec.trouble
     listed = report.to_dict()["recovered_frames"]
     assert listed["count"] == len(frames) and listed["list"][0]["method"] in _ladder.RUNGS
     err = np.linalg.norm(out.landmarks_m - out.targets_m, axis=-1)
-    near = err[DIVERGED_FRAME - 30:DIVERGED_FRAME + 30]
-    assert np.nanmean(near) * mocap.units.MM_PER_M <= RECOVERED_ERROR_MEAN_MAX_MM
-    again, _ = simulate.run(half_scale_bd, simulate.SimulateConfig())
+    window = err[DIVERGED_FRAME - 30:DIVERGED_FRAME + 30]
+    assert np.nanmean(window) * mocap.units.MM_PER_M <= RECOVERED_ERROR_MEAN_MAX_MM
+    again, _ = simulate.run(half_scale_bd, config)
     assert np.array_equal(again.qpos, out.qpos)  # recovery is deterministic
+
+
+def test_half_scale_hdm_bd_needs_no_recovery_by_default(
+        half_scale_bd: simulate.SimulateInputs) -> None:
+    # The default inertia floor keeps the hand's twist from spinning up at all.
+    out, report = simulate.run(half_scale_bd, simulate.SimulateConfig())
+    assert report.status == "ok", report.recovered_frames
+    err = np.linalg.norm(out.landmarks_m - out.targets_m, axis=-1)
+    window = err[DIVERGED_FRAME - 30:DIVERGED_FRAME + 30]
+    assert np.nanmean(window) * mocap.units.MM_PER_M <= RECOVERED_ERROR_MEAN_MAX_MM
 
 
 # --- the rungs, on a synthetic stance whose step fails on purpose ------------------------------
