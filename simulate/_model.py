@@ -369,6 +369,7 @@ def build_character(character: Skeleton, floor_height_m: float, params: ModelPar
     diag = np.diag(mass_matrix)
     stiffness = np.zeros(len(character.segments))
     damping = np.zeros(len(character.segments))
+    parents = set(character.parent_indices().tolist())
     for j, seg in enumerate(character.segments):
         jid = model.joint(seg.name).id
         dof = model.jnt_dofadr[jid]
@@ -382,7 +383,7 @@ def build_character(character: Skeleton, floor_height_m: float, params: ModelPar
         stiffness[j] = w * w * inertia_min
         damping[j] = 2.0 * params.servo_damping_ratio * w * inertia_min
         joint = spec.joint(seg.name)
-        if n == 3 and params.inertia_floor > 0.0:
+        if n == 3 and params.inertia_floor > 0.0 and j not in parents:
             # A light segment's twist (a hand about its forearm) has a small fraction of
             # its other axes' inertia; that mode spun up and diverged on small characters.
             lift = params.inertia_floor * float(diag[dof:dof + n].max()) - inertia_min

@@ -120,6 +120,10 @@ class SimulateConfig:
             other, and where the targets dive 30-70 mm into the floor (a toon's short legs
             at take-off, a giant's toe-off) the foot sinks 10-20 mm for a frame or two.
             The metrics compare with the targets as given; the IK baseline runs on those.
+        planted_snap_m: with `floor_clamp`, where a foot is tagged planted and the targets
+            hold its sole above the floor by less than this [m] (for a leg of 0.9 m; scaled
+            with the character's leg), the foot's targets are lowered onto the floor (the
+            leg's by a share), as they are raised where they put it below; 0 = never.
         planted_speed_m_per_s: a foot marker slower than this counts as still where the soles
             are fitted to the data (`sole_fit_percentile`) [m/s].
         joint_limits: apply the skeleton's joint ranges (off by default, as in the paper).
@@ -170,6 +174,7 @@ class SimulateConfig:
     landing_height_m: float = 0.005
     landing_speed_m_per_s: float = 0.3
     floor_clamp: bool = True
+    planted_snap_m: float = 0.02
     planted_speed_m_per_s: float = 0.3
     joint_limits: bool = False
     gravity: bool = True
@@ -211,8 +216,9 @@ class SimulateConfig:
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
                     "recovery_rollback_s", "recovery_damping_factor",
                     "pin_still_speed_m_per_s")
-        non_negative = ("servo_frequency_hz", "pin_tag_margin_s", "body_damping_per_s",
-                        "friction_planted", "inertia_floor", "friction_body",
+        non_negative = ("servo_frequency_hz", "pin_tag_margin_s", "planted_snap_m",
+                        "body_damping_per_s", "friction_planted", "inertia_floor",
+                        "friction_body",
                         "friction_sliding", "ik_damping")
         for f in fields(self):
             v = getattr(self, f.name)

@@ -386,7 +386,7 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         pins = replace(pins, still=_pin_points_still(cm, pulled, rate, still_speed))
     boxes = {k: v for k, v in soles.items() if v is not None}
     sole_heights = _contacts.sole_heights_m(ch, cm.feet, boxes, pulled, floor)
-    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights),
+    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights, planted),
                             ch.rest_landmarks_m())
     result, landing, elapsed = _map_frames(cm, config, filled, visible, planted, weights,
                                            sole_heights, steps, rate, pins)
@@ -561,13 +561,20 @@ def _normalised_weights(weights: np.ndarray) -> np.ndarray:
 
 
 def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: np.ndarray,
-                   sole_heights_m: np.ndarray) -> np.ndarray:
+                   sole_heights_m: np.ndarray, planted: np.ndarray | None = None
+                   ) -> np.ndarray:
     """The targets the physics follows: with `floor_clamp`, lifted where they put a fitted
     sole below the floor (the foot's landmarks by the depth, the leg's by a share falling to 0
     at the hip); the metrics still compare with the targets as given, and IK runs on those."""
     if not (config.method == "physics" and config.floor_clamp):
         return targets
     depth = np.nan_to_num(np.maximum(0.0, -sole_heights_m), nan=0.0)
+    if planted is not None and config.planted_snap_m > 0.0:
+        # A planted sole the targets hold a little above the floor is put on it.
+        snap = config.planted_snap_m * _model.size_scale(cm.character)
+        with np.errstate(invalid="ignore"):
+            above = planted & (sole_heights_m > 0.0) & (sole_heights_m < snap)
+        depth = depth - np.where(above, np.nan_to_num(sole_heights_m), 0.0)
     drive = np.array(targets)
     for side, foot in enumerate(cm.feet):
         drive[:, :, 2] += _contacts.leg_weights(cm.character, foot)[None, :] * depth[:, side, None]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 import synthetic_scenes
@@ -185,3 +186,36 @@ def test_fails_only_when_no_rung_maps_the_frame(monkeypatch: pytest.MonkeyPatch,
 def test_good_frames_pay_nothing(stance: simulate.SimulateInputs) -> None:
     _, report = simulate.run(stance, simulate.SimulateConfig())
     assert report.status == "ok" and report.recovered_frames == ()
+
+
+# --- a 2x character landing --------------------------------------------------------------------
+
+# The issue: no sole more than 10 mm into the floor, landings included [mm].
+SOLE_DEPTH_MAX_MM = 10.0
+
+
+def test_double_size_jump_lands_without_sinking() -> None:
+    # The synthetic jump scaled 2x about the origin (the same timing: it lands at 2.8 m/s).
+    scene = synthetic_scenes.jump()
+    character = scene.character.scaled(2.0, "double")
+    targets = mocap.MarkerTrial(scene.targets.names, scene.targets.positions_m * 2.0,
+                                scene.targets.rate_hz)
+    inputs = simulate.SimulateInputs(character, targets, planted=scene.planted,
+                                     floor_height_m=2.0 * scene.floor_height_m)
+    out, report = simulate.run(inputs, simulate.SimulateConfig())
+    assert report.status == "ok" and report.landing_frames > 0
+    model = mujoco.MjModel.from_xml_string(out.mjcf_xml)
+    data = mujoco.MjData(model)
+    boxes = [g for g in range(model.ngeom) if model.geom(g).name.endswith("_contact")]
+    bottom = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)])
+    lowest = np.inf
+    for q in out.qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        for g in boxes:
+            corners = data.geom_xpos[g] + (bottom * model.geom_size[g]) @ data.geom_xmat[
+                g].reshape(3, 3).T
+            lowest = min(lowest, float(corners[:, 2].min()))
+    depth_mm = (out.floor_height_m - lowest) * mocap.units.MM_PER_M
+    assert depth_mm <= SOLE_DEPTH_MAX_MM
+    assert report.marker_error_mm.mean <= 2.0 * 5.0  # the 1.x scene's bound, scaled
