@@ -69,16 +69,19 @@ class Recovered:
         from_frame: the frame whose start the rung went back to (`frame` itself for
             `substeps` and `ik_reseed`).
         trouble: what the checks found on the frame as first stepped.
+        diverged: the trouble was hard (MuJoCo warned, a non-finite value, a speed beyond
+            `MAX_SPEED`); False for a speed jump a finer step removed.
     """
 
     frame: int
     method: str
     from_frame: int
     trouble: str
+    diverged: bool = True
 
-    def to_dict(self) -> dict[str, int | str]:
+    def to_dict(self) -> dict[str, int | str | bool]:
         return {"frame": self.frame, "method": self.method, "from_frame": self.from_frame,
-                "trouble": self.trouble}
+                "trouble": self.trouble, "diverged": self.diverged}
 
 
 @dataclass
@@ -250,7 +253,7 @@ class _Recovery:
             self._restore(t)
             hard, speed = self._step(t, 2**k)
             if hard is None and not _jumped(speed, last_speed):
-                return Recovered(t, "substeps", t, trouble)
+                return Recovered(t, "substeps", t, trouble, not soft)
             if hard is None and soft and k == 1:
                 # The finer step jumps too: the motion is real.
                 mujoco.mj_setState(model, data, first, _STATE)
@@ -263,7 +266,7 @@ class _Recovery:
         for method in ("smaller_step", "damping"):
             why = self._window(start, t, finest, method == "damping")
             if why is None:
-                return Recovered(t, method, start, trouble)
+                return Recovered(t, method, start, trouble, not soft)
             damped = (f", damping x{self.ladder.damping_factor:g}" if method == "damping"
                       else "")
             rungs.append(f"{method} (from frame {start}, {finest}x finer{damped}: {why})")
@@ -275,7 +278,7 @@ class _Recovery:
         if self.hooks.reseed(t, np.array(seed)):
             hard, _ = _hard_trouble(data, self.warnings)
             if hard is None:
-                return Recovered(t, "ik_reseed", t, trouble)
+                return Recovered(t, "ik_reseed", t, trouble, not soft)
             rungs.append(f"ik_reseed ({hard})")
         else:
             rungs.append("ik_reseed (no finite IK pose)")

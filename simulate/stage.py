@@ -42,7 +42,9 @@ class Status(enum.Enum):
     """How the mapping went (divergence beyond recovery raises `SimulateError` instead)."""
 
     OK = "ok"
-    RECOVERED = "recovered"  # some frames were in trouble and recovered (`recovered_frames`)
+    # Some frames diverged and were recovered (`recovered_frames`; a speed jump that a finer
+    # step removed is listed there too, but the run is "ok").
+    RECOVERED = "recovered"
 
 
 @dataclass(frozen=True)
@@ -400,7 +402,8 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         floor_height_m=floor)
     physics = config.method == "physics"
     report = SimulateReport(
-        status=(Status.RECOVERED if result.recovered else Status.OK).value,
+        status=(Status.RECOVERED if any(r.diverged for r in result.recovered)
+                else Status.OK).value,
         method=config.method,
         physics_form=config.physics_form if physics else "",
         n_frames=inputs.targets.n_frames, rate_hz=rate,
