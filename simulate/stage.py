@@ -8,7 +8,7 @@ import logging
 import math
 import time
 from collections.abc import Iterator, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import mujoco
@@ -27,6 +27,7 @@ from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.skeleton import Skeleton
 from simulate import _contacts, _metrics, _model, _physics
 from simulate._ik import IKSolver, rigid_fit_root
+from simulate._ladder import Ladder, Recovered
 from simulate.config import SimulateConfig
 
 log = logging.getLogger(__name__)
@@ -41,7 +42,9 @@ class Status(enum.Enum):
     """How the mapping went (divergence beyond recovery raises `SimulateError` instead)."""
 
     OK = "ok"
-    RECOVERED = "recovered"  # some frames diverged and were recomputed with a smaller step
+    # Some frames diverged and were recovered (`recovered_frames`; a speed jump that a finer
+    # step removed is listed there too, but the run is "ok").
+    RECOVERED = "recovered"
 
 
 @dataclass(frozen=True)
@@ -227,7 +230,9 @@ class SimulateReport:
             from the output's joints and from a marker triplet on output and data.
         frames_per_s: mapped frames per second of wall time (the frame loop).
         landing_frames: frames stepped `landing_substeps` times finer (a foot landing).
-        retried_frames: frames that diverged and were recomputed with a smaller step.
+        recovered_frames: the frames in trouble (a divergence, or a speed jump that a finer
+            step removed) and how each was recovered (`simulate._ladder`: "substeps",
+            "smaller_step", "damping" or "ik_reseed"), in frame order.
         ignored_markers: target markers without a landmark; unpulled_landmarks: landmarks
             without a target or with weight 0.
     """
@@ -254,7 +259,7 @@ class SimulateReport:
     limb_reach_deg: Mapping[str, _metrics.LimbReach]
     frames_per_s: float
     landing_frames: int = 0
-    retried_frames: tuple[int, ...] = ()
+    recovered_frames: tuple[Recovered, ...] = ()
     ignored_markers: tuple[str, ...] = ()
     unpulled_landmarks: tuple[str, ...] = ()
 
@@ -282,7 +287,8 @@ class SimulateReport:
             "limb_reach_deg": {k: v.to_dict() for k, v in self.limb_reach_deg.items()},
             "frames_per_s": self.frames_per_s,
             "landing_frames": self.landing_frames,
-            "retried_frames": list(self.retried_frames),
+            "recovered_frames": {"count": len(self.recovered_frames),
+                                 "list": [r.to_dict() for r in self.recovered_frames]},
             "ignored_markers": list(self.ignored_markers),
             "unpulled_landmarks": list(self.unpulled_landmarks),
         }
@@ -377,9 +383,12 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
     soles = _contacts.fit_soles(ch, _model.find_feet(ch), pulled, planted, floor, rate,
                                 config.planted_speed_m_per_s, config.sole_fit_percentile)
     cm, pins = _character_model(ch, config, floor, soles, weights, period, steps)
+    if pins is not None and pins.tag_margin_frames:
+        still_speed = config.pin_still_speed_m_per_s * _model.size_scale(ch)
+        pins = replace(pins, still=_pin_points_still(cm, pulled, rate, still_speed))
     boxes = {k: v for k, v in soles.items() if v is not None}
     sole_heights = _contacts.sole_heights_m(ch, cm.feet, boxes, pulled, floor)
-    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights),
+    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights, planted),
                             ch.rest_landmarks_m())
     result, landing, elapsed = _map_frames(cm, config, filled, visible, planted, weights,
                                            sole_heights, steps, rate, pins)
@@ -393,7 +402,8 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         floor_height_m=floor)
     physics = config.method == "physics"
     report = SimulateReport(
-        status=(Status.RECOVERED if result.retried_frames else Status.OK).value,
+        status=(Status.RECOVERED if any(r.diverged for r in result.recovered)
+                else Status.OK).value,
         method=config.method,
         physics_form=config.physics_form if physics else "",
         n_frames=inputs.targets.n_frames, rate_hz=rate,
@@ -411,7 +421,7 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         limb_reach_deg=metrics.limb_reach_deg,
         frames_per_s=inputs.targets.n_frames / elapsed if elapsed > 0 else float("inf"),
         landing_frames=int(landing.sum()),
-        retried_frames=tuple(result.retried_frames),
+        recovered_frames=tuple(result.recovered),
         ignored_markers=ignored, unpulled_landmarks=unpulled)
     log.info("simulate %s: marker error %.2f mm mean, skate %.3f mm/frame, %.0f frames/s",
              config.method, metrics.marker_error_mm.mean, metrics.skate_mm_per_frame.mean,
@@ -499,7 +509,9 @@ def _character_model(ch: Skeleton, config: SimulateConfig, floor: float,
         contact_time_constant_s=config.contact_time_constant_s,
         contact_damping_ratio=config.contact_damping_ratio,
         friction_sliding=config.friction_sliding, joint_limits=config.joint_limits,
-        gravity=config.gravity, contact_impedance=config.contact_impedance)
+        gravity=config.gravity, contact_impedance=config.contact_impedance,
+        inertia_floor=config.inertia_floor, body_contacts=config.body_contacts,
+        friction_body=config.friction_body)
     cm = _model.build_character(ch, floor, params, soles)
     physics = config.method == "physics"
     native = physics and config.physics_form == "native"
@@ -513,11 +525,37 @@ def _character_model(ch: Skeleton, config: SimulateConfig, floor: float,
     pins = None
     if native and config.pin_time_constant_s is not None:
         _model.add_foot_pins(cm, config.pin_time_constant_s, config.pin_damping_ratio,
-                             config.pin_impedance)
+                             config.pin_impedance, config.pin_toe_tips)
         pins = _physics.PinSettings(floor, config.pin_touch_height_m,
                                     config.pin_touch_speed_m_per_s,
-                                    config.pin_release_height_m, period_s)
+                                    config.pin_release_height_m, period_s,
+                                    round(config.pin_tag_margin_s / period_s))
     return cm, pins
+
+
+def _pin_points_still(cm: _model.CharacterModel, targets_m: np.ndarray, rate_hz: float,
+                      speed_m_per_s: float) -> np.ndarray:
+    """(T, P) bool: where the targets hold each pin's sole point still (horizontally slower
+    than `speed_m_per_s` [m/s] where a rigid fit of its foot's landmarks puts it)."""
+    m = cm.model
+    assert cm.pin_site_ids is not None and cm.pin_side is not None
+    out = np.zeros((targets_m.shape[0], len(cm.pin_site_ids)), dtype=bool)
+    for side, foot in enumerate(cm.feet):
+        ankle = cm.character.segment(foot.ankle_segment)
+        pins = np.flatnonzero(cm.pin_side == side)
+        points = []
+        for k in pins:
+            sid = int(cm.pin_site_ids[k])
+            segment = m.body(m.site_bodyid[sid]).name
+            # Rest frames are parallel: a point on the toes is the toes' offset further on.
+            shift = (np.zeros(3) if segment == ankle.name
+                     else cm.character.segment(segment).offset_m)
+            points.append(shift + m.site_pos[sid])
+        speeds = _contacts.foot_point_speeds_m_per_s(cm.character, foot, np.array(points),
+                                                     targets_m, rate_hz)
+        with np.errstate(invalid="ignore"):
+            out[:, pins] = speeds < speed_m_per_s
+    return out
 
 
 def _normalised_weights(weights: np.ndarray) -> np.ndarray:
@@ -526,13 +564,20 @@ def _normalised_weights(weights: np.ndarray) -> np.ndarray:
 
 
 def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: np.ndarray,
-                   sole_heights_m: np.ndarray) -> np.ndarray:
+                   sole_heights_m: np.ndarray, planted: np.ndarray | None = None
+                   ) -> np.ndarray:
     """The targets the physics follows: with `floor_clamp`, lifted where they put a fitted
     sole below the floor (the foot's landmarks by the depth, the leg's by a share falling to 0
     at the hip); the metrics still compare with the targets as given, and IK runs on those."""
     if not (config.method == "physics" and config.floor_clamp):
         return targets
     depth = np.nan_to_num(np.maximum(0.0, -sole_heights_m), nan=0.0)
+    if planted is not None and config.planted_snap_m > 0.0:
+        # A planted sole the targets hold a little above the floor is put on it.
+        snap = config.planted_snap_m * _model.size_scale(cm.character)
+        with np.errstate(invalid="ignore"):
+            above = planted & (sole_heights_m > 0.0) & (sole_heights_m < snap)
+        depth = depth - np.where(above, np.nan_to_num(sole_heights_m), 0.0)
     drive = np.array(targets)
     for side, foot in enumerate(cm.feet):
         drive[:, :, 2] += _contacts.leg_weights(cm.character, foot)[None, :] * depth[:, side, None]
@@ -564,16 +609,20 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
         landing = _contacts.landing_frames(sole_heights_m, rate_hz, config.landing_height_m,
                                            config.landing_speed_m_per_s)
         substeps[landing] = steps * config.landing_substeps
+    ladder = Ladder(max_retries=config.max_retries,
+                    rollback_frames=max(1, round(config.recovery_rollback_s * rate_hz)),
+                    damping_factor=config.recovery_damping_factor, character=cm.character.name)
+    reseed = _physics.Reseed(solver, config.initial_ik_iterations)
     start = time.perf_counter()
     if config.method == "ik":
         result = _physics.run_ik(cm, schedule, q0, solver, config.ik_iterations)
     elif config.physics_form == "native":
         result = _physics.run_native(cm, schedule, q0, qvel0, substeps, config.friction_planted,
-                                     config.friction_sliding, config.max_retries, pins)
+                                     config.friction_sliding, ladder, reseed, pins)
     else:
         result = _physics.run_explicit(cm, schedule, q0, qvel0, substeps,
                                        config.friction_planted,
-                                       config.friction_sliding, config.max_retries, w_norm,
+                                       config.friction_sliding, ladder, reseed, w_norm,
                                        config.marker_time_constant_s,
                                        config.marker_damping_ratio)
     return result, landing, time.perf_counter() - start
