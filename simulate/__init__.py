@@ -99,9 +99,29 @@ bench/simulate.py; ../shared/MEASUREMENTS.md for the formulations):
   warnings go to the log while the stage runs instead of MUJOCO_LOG.TXT.
 """
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from simulate._headline import headline
 from simulate.config import SimulateConfig
-from simulate.stage import SimulateInputs, SimulateOutput, SimulateReport, Status, run
+
+if TYPE_CHECKING:
+    from simulate.stage import SimulateInputs, SimulateOutput, SimulateReport, Status, run
+
+# The stage's code (mujoco) loads on the first use of one of these names, so reading the
+# config, the version or the headline (`marionette status`, a cached run) imports none of it.
+_LAZY = dict.fromkeys(("SimulateInputs", "SimulateOutput", "SimulateReport", "Status", "run"),
+                      "simulate.stage")
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 # Bumped by hand whenever the stage's results change.
 STAGE_VERSION = 3

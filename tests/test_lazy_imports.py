@@ -12,11 +12,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "examples" / "data" / "cmu" / "01_01.c3d"
-# What only computing a stage needs. (mujoco and simulate.stage join the list once
-# simulate/__init__.py loads its stage lazily, as estimate's and retarget's do.)
-HEAVY = ("scipy.signal", "scipy.interpolate", "scipy.optimize", "casadi", "cv2",
-         "estimate.stage", "estimate.calibration", "retarget.stage", "pipeline.preview",
-         "pipeline.debug_images")
+# What only computing a stage needs.
+HEAVY = ("scipy.signal", "scipy.interpolate", "scipy.optimize", "casadi", "cv2", "mujoco",
+         "estimate.stage", "estimate.calibration", "retarget.stage", "simulate.stage",
+         "pipeline.preview", "pipeline.debug_images")
 
 
 def heavy_modules_after(argv: list[str], repeat: int = 1) -> list[str]:
