@@ -319,7 +319,7 @@ def read_gait_reference(path: str | Path, case: str | None = None) -> GaitRefere
             its angle data do not have the trial's frame count.
     """
     path = Path(path)
-    trial = read_c3d(path)
+    trial = read_c3d(path, model_outputs=True)  # the references are model outputs
     c = _ezc3d(path)
     angles = _angles_from(c, path)
     for label, a in angles.items():

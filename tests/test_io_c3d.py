@@ -528,3 +528,17 @@ def test_corrupted_files_never_crash_or_hang(tmp_path: Path, rng: np.random.Gene
     outcomes = json.loads(done.stdout.strip().splitlines()[-1])
     assert sum(outcomes.values()) == FUZZ_MUTANTS
     assert outcomes["refused"] > 0 and outcomes["read"] > 0
+
+
+def test_a_models_joint_centres_are_not_read_as_markers() -> None:
+    path = Path(__file__).resolve().parents[2] / "shared/data/c3d_org_samples/sample_00/" \
+        "pyCGM2_lower_limb_CGM24_Walking01.c3d"
+    if not path.is_file():
+        pytest.skip(f"{path} (shared data) is absent")
+    trial = read_c3d(path)
+    # POINT:MODELED_MARKERS lists the CGM joint centres (its segment points it does not list).
+    assert "LKNE" in trial.names and "LKJC_CGM_2.4" not in trial.names
+    kept = read_c3d(path, model_outputs=True)
+    assert "LKJC_CGM_2.4" in kept.names
+    np.testing.assert_array_equal(kept.positions_m[:, kept.index("LKNE")],
+                                  trial.positions_m[:, trial.index("LKNE")])

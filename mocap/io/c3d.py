@@ -22,7 +22,8 @@ Reading takes three steps:
 Parameters (labels, units, rates) always come from `_scan`'s own parse, so both readers see
 the same labels; LABELS2, LABELS3, ... continue LABELS for files with more than 255 points.
 Points that POINT:ANGLES, FORCES, MOMENTS, POWERS, SCALARS or REACTIONS name (model outputs
-that Vicon stores as points: degrees, newtons, watts) are not markers and are dropped.
+that Vicon stores as points: degrees, newtons, watts) are not markers and are dropped, and so
+are those POINT:MODELED_MARKERS names (a model's joint centres) unless `model_outputs=True`.
 
 Up axis. POINT:Y_SCREEN (the axis the default view shows as up) is only a hint: files get it
 wrong (ART files say +Y for Z-up data, Phoenix files +Z for X-up data); see
@@ -435,8 +436,8 @@ def _read_points(path: Path, layout: _Layout) -> tuple[np.ndarray, str]:
 
 # --- reading ----------------------------------------------------------------------------------
 
-def read_c3d(path: str | Path, *, units: str | None = None, up: str | None = None
-             ) -> MarkerTrial:
+def read_c3d(path: str | Path, *, units: str | None = None, up: str | None = None,
+             model_outputs: bool = False) -> MarkerTrial:
     """Read a C3D file's labelled markers as a Z-up trial in metres.
 
     Args:
@@ -444,6 +445,9 @@ def read_c3d(path: str | Path, *, units: str | None = None, up: str | None = Non
         units: the file's length unit ("mm", "cm", "m", "in") if POINT:UNITS is missing or
             wrong; overrides the file.
         up: the file's up axis ("x", "y" or "z"); None infers it (see the module docstring).
+        model_outputs: also keep the points POINT:MODELED_MARKERS lists (another program's
+            results, e.g. CGM's joint centres `LHJC_CGM_2.4`); by default they are dropped
+            like the angles, so that no stage reads what it is compared with.
 
     Returns:
         The trial; `source` is str(path), metadata as listed in the module docstring.
@@ -466,7 +470,8 @@ def read_c3d(path: str | Path, *, units: str | None = None, up: str | None = Non
         labels += layout.strings(key)
     labels = (labels + [""] * layout.n_points)[:layout.n_points]
 
-    non_marker = {s for g in _NON_MARKER_GROUPS for s in layout.strings(f"POINT:{g}") if s}
+    groups = _NON_MARKER_GROUPS if model_outputs else (*_NON_MARKER_GROUPS, "MODELED_MARKERS")
+    non_marker = {s for g in groups for s in layout.strings(f"POINT:{g}") if s}
     keep = [i for i, lab in enumerate(labels) if lab not in non_marker]
     if len(keep) < len(labels):
         log.info("%s: dropped %d model outputs stored as points (angles, forces, ...)", path,
