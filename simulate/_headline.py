@@ -14,7 +14,8 @@ _REACH_LIMBS = ("left_knee", "right_knee")
 
 
 def headline(report: Mapping[str, Any]) -> tuple[Figure, ...]:
-    """The method; marker error, planted-foot skate and floor penetration (over frames); the
+    """The method; marker error, planted-foot skate and floor penetration (over frames) of the
+    soles and of the rest of the body; the
     landmarks' jitter; the speed; and each knee's largest extension on the output and in the
     data. None where the report does not hold one.
 
@@ -24,6 +25,7 @@ def headline(report: Mapping[str, Any]) -> tuple[Figure, ...]:
     error = table(report, "marker_error_mm")
     skate = table(report, "skate_mm_per_frame")
     depth = table(report, "penetration_mm")
+    body = table(report, "body_penetration_mm")
     figures = [
         Figure("method", "method", text(report, "method")),
         Figure("marker_error_mean_mm", "marker error mean / p95", number(error, "mean"), "mm",
@@ -38,6 +40,8 @@ def headline(report: Mapping[str, Any]) -> tuple[Figure, ...]:
                ".1f"),
         Figure("penetration_max_mm", "floor penetration p95 / max", number(depth, "max"), "mm",
                ".1f"),
+        Figure("body_penetration_max_mm", "whole-body floor penetration max",
+               number(body, "max"), "mm", ".1f"),
         Figure("jitter_m_per_s3", "jitter (landmark jerk)", number(report, "jitter_m_per_s3"),
                "m/s^3", ",.0f"),
         Figure("frames_per_s", "frames/s", number(report, "frames_per_s"), "", ",.0f"),

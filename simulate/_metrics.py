@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mocap.motion import Motion, forward_kinematics, landmark_positions
+from mocap.motion import Motion, SegmentPoses, forward_kinematics, landmark_positions
+from mocap.skeleton import Skeleton
 from mocap.units import MM_PER_M
 from simulate._model import CharacterModel, Limb, sole_points_m
 
@@ -75,6 +76,7 @@ class Metrics:
     jitter_m_per_s3: float
     data_jitter_m_per_s3: float
     limb_reach_deg: dict[str, LimbReach]
+    body_penetration_mm: Stats | None = None
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -158,6 +160,22 @@ def foot_lowest_z_m(cm: CharacterModel, positions_m: np.ndarray, rotations: np.n
     return out
 
 
+def body_depth_m(character: Skeleton, poses: SegmentPoses, floor_height_m: float,
+                 skip: set[str]) -> np.ndarray:
+    """(T,) how deep the lowest capsule point of the body sinks below the floor per frame [m]
+    (0 above it): hands, knees, hips, back, head; the segments in `skip` (the feet, which stand
+    on their contact boxes) left out."""
+    depth = np.zeros(poses.positions_m.shape[0])
+    for j, seg in enumerate(character.segments):
+        if seg.name in skip:
+            continue
+        ends = poses.positions_m[:, j, None, :] + np.einsum(
+            "tij,kj->tki", poses.rotations[:, j], seg.capsule_ends_m)
+        low = ends[..., 2].min(axis=1) - seg.radius_m
+        depth = np.maximum(depth, floor_height_m - low)
+    return depth
+
+
 def compute(cm: CharacterModel, motion: Motion, targets_m: np.ndarray, planted: np.ndarray,
             floor_height_m: float) -> Metrics:
     """Every measure of the issue, for one mapped motion.
@@ -203,6 +221,10 @@ def compute(cm: CharacterModel, motion: Motion, targets_m: np.ndarray, planted: 
     penetration = Stats.of(np.maximum(0.0, -low - CONTACT_TOLERANCE_M).ravel() * MM_PER_M)
     floating = Stats.of(np.maximum(0.0, low[planted] - CONTACT_TOLERANCE_M) * MM_PER_M)
 
+    body_penetration = Stats.of(body_depth_m(ch, poses, floor_height_m,
+                                             {s for f in cm.feet for s in f.segments})
+                                * MM_PER_M)
+
     reach: dict[str, LimbReach] = {}
     for limb in cm.limbs:
         p = poses.positions_m
@@ -227,4 +249,5 @@ def compute(cm: CharacterModel, motion: Motion, targets_m: np.ndarray, planted: 
         jitter_m_per_s3=_jerk(landmarks, rate),
         data_jitter_m_per_s3=_jerk(targets_m, rate),
         limb_reach_deg=reach,
+        body_penetration_mm=body_penetration,
     )

@@ -224,6 +224,9 @@ class SimulateReport:
         penetration_mm: depth of the lowest foot contact point below the floor beyond 5 mm
             [mm], over all foot-frames; floating_mm: its height above the floor beyond 5 mm
             while planted [mm].
+        body_penetration_mm: per frame, how deep the lowest capsule point of the rest of the
+            body (hands, knees, hips, back, head: every segment but the feet, which stand on
+            their contact boxes) is below the floor [mm], 0 above it.
         jitter_m_per_s3: mean jerk magnitude of the landmarks [m/s^3];
             data_jitter_m_per_s3: the same of the targets.
         limb_reach_deg: knee / elbow name -> largest extension reached [deg] (180 = straight),
@@ -259,6 +262,7 @@ class SimulateReport:
     limb_reach_deg: Mapping[str, _metrics.LimbReach]
     frames_per_s: float
     landing_frames: int = 0
+    body_penetration_mm: _metrics.Stats | None = None
     recovered_frames: tuple[Recovered, ...] = ()
     ignored_markers: tuple[str, ...] = ()
     unpulled_landmarks: tuple[str, ...] = ()
@@ -281,6 +285,8 @@ class SimulateReport:
             "joint_skate_mm_per_frame": self.joint_skate_mm_per_frame.to_dict(),
             "skate_weighted_mm_per_frame": self.skate_weighted_mm_per_frame,
             "penetration_mm": self.penetration_mm.to_dict(),
+            "body_penetration_mm": (None if self.body_penetration_mm is None
+                                    else self.body_penetration_mm.to_dict()),
             "floating_mm": self.floating_mm.to_dict(),
             "jitter_m_per_s3": self.jitter_m_per_s3,
             "data_jitter_m_per_s3": self.data_jitter_m_per_s3,
@@ -416,6 +422,7 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         joint_skate_mm_per_frame=metrics.joint_skate_mm_per_frame,
         skate_weighted_mm_per_frame=metrics.skate_weighted_mm_per_frame,
         penetration_mm=metrics.penetration_mm, floating_mm=metrics.floating_mm,
+        body_penetration_mm=metrics.body_penetration_mm,
         jitter_m_per_s3=metrics.jitter_m_per_s3,
         data_jitter_m_per_s3=metrics.data_jitter_m_per_s3,
         limb_reach_deg=metrics.limb_reach_deg,

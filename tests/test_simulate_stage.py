@@ -243,3 +243,24 @@ def test_bad_input_and_config_are_refused() -> None:
     with pytest.raises(mocap.ConfigError, match="not both"):
         simulate.SimulateConfig(steps_per_frame=2, timestep_s=0.001)
     assert simulate.SimulateConfig(timestep_s=0.002).steps_for(120.0) == 5
+
+
+def test_body_depth_counts_every_capsule_but_the_feet() -> None:
+    from mocap import forward_kinematics
+    from simulate._metrics import body_depth_m
+
+    skeleton = mocap.human_template()
+    n = 3
+    rotations = np.tile([1.0, 0.0, 0.0, 0.0], (n, len(skeleton.segments), 1))
+    root = np.tile(skeleton.rest_positions_m()[0], (n, 1))
+    root[:, 2] -= np.array([0.0, 0.2, 0.5])  # sink the standing body by 0, 0.2 and 0.5 m
+    motion = mocap.Motion(100.0, skeleton.segment_names, root, rotations)
+    poses = forward_kinematics(skeleton, motion)
+    feet = {s for f in mocap.feet(skeleton) for s in f.segments}
+    sole = skeleton.sole_height_m()
+    # At rest only the feet reach the sole; the lowest other capsule (the shanks) sits higher.
+    others = [s.name for s in skeleton.segments if s.name not in feet]
+    gap = skeleton.sole_height_m(others) - sole
+    depth = body_depth_m(skeleton, poses, sole, feet)
+    np.testing.assert_allclose(depth, np.maximum(0.0, np.array([0.0, 0.2, 0.5]) - gap),
+                               atol=1e-12)
