@@ -1,8 +1,7 @@
-"""The one progress display: a line on stderr, redrawn in place while work runs.
+"""The pipeline's progress lines on stderr, redrawn in place while work runs.
 
-`ProgressLine` draws whatever text its `render(elapsed_s)` returns, every `period_s` from a
-background thread (and on `draw()`), and closes with a final text and a newline. Nothing is
-written when the stream is not a terminal (logs and pipes stay clean). Two displays use it:
+Both are drawn with the one progress display, `mocap.progress.ProgressLine`, which writes
+nothing when the stream is not a terminal:
 
 `stage_progress`, the per-stage line of `marionette run`: a spinner with elapsed time, then the
 outcome. Stages are pure and report nothing while they run, so it shows the stage name and
@@ -20,83 +19,17 @@ elapsed time only.
 from __future__ import annotations
 
 import contextlib
-import sys
-import threading
-import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any, TextIO
+
+from mocap.progress import ProgressLine, format_clock
 
 __all__ = ["ProgressLine", "StageLine", "TrialProgress", "format_clock", "stage_progress"]
 
 _FRAMES = "|/-\\"
 STAGE_PERIOD_S = 0.1
 TRIAL_PERIOD_S = 0.5
-_CLEAR_TO_END = "\x1b[K"
 
-
-def _is_terminal(stream: TextIO) -> bool:
-    return bool(getattr(stream, "isatty", lambda: False)())
-
-
-class ProgressLine:
-    """A line redrawn in place on a terminal while a block runs.
-
-    Args:
-        render: `render(elapsed_s) -> text` of the line (no newline).
-        stream: where to draw (default: sys.stderr).
-        enabled: force on or off; default: on only when `stream` is a terminal.
-        period_s: how often the background thread redraws [s].
-    """
-
-    def __init__(self, render: Callable[[float], str], stream: TextIO | None = None,
-                 enabled: bool | None = None, period_s: float = STAGE_PERIOD_S) -> None:
-        self.render = render
-        self.out = stream if stream is not None else sys.stderr
-        self.enabled = _is_terminal(self.out) if enabled is None else bool(enabled)
-        self.period_s = period_s
-        self.t0 = time.perf_counter()
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    @property
-    def elapsed_s(self) -> float:
-        return time.perf_counter() - self.t0
-
-    def draw(self) -> None:
-        """Redraw the line now (no-op when disabled)."""
-        if not self.enabled:
-            return
-        with self._lock:
-            self.out.write(f"\r{self.render(self.elapsed_s)}{_CLEAR_TO_END}")
-            self.out.flush()
-
-    def start(self) -> None:
-        """Start the clock and, when enabled, the redrawing thread."""
-        self.t0 = time.perf_counter()
-        if self.enabled:
-            self._thread = threading.Thread(target=self._spin, name="progress", daemon=True)
-            self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.wait(self.period_s):
-            self.draw()
-
-    def close(self, final: str | None = None) -> None:
-        """Stop redrawing and end the line with `final` (default: the rendered line)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
-        if not self.enabled:
-            return
-        with self._lock:
-            text = self.render(self.elapsed_s) if final is None else final
-            self.out.write(f"\r{text}{_CLEAR_TO_END}\n")
-            self.out.flush()
-
-
-# --- the per-stage line of `marionette run` -------------------------------------------------
 
 class StageLine:
     """The handle a running stage's line gives the engine: it sets the final word."""
@@ -140,14 +73,6 @@ def stage_progress(name: str, stream: TextIO | None = None,
 
 
 # --- the line over trials of `marionette batch` ---------------------------------------------
-
-def format_clock(seconds: float) -> str:
-    """Seconds as m:ss, or h:mm:ss from an hour."""
-    seconds = int(round(seconds))
-    h, rest = divmod(seconds, 3600)
-    m, s = divmod(rest, 60)
-    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
-
 
 class TrialProgress:
     """A progress line over trials on stderr (only on a terminal):
