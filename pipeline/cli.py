@@ -13,6 +13,7 @@
                          [--force STAGE] [--cache DIR] --out DIR
     marionette show STAGE --out DIR [--cache DIR]
     marionette inspect FILE [--units mm|m] [--up x|y|z]
+    marionette markers check SET TRIAL [--units mm|m] [--up x|y|z] [--static FILE]
     marionette clean [--cache DIR] [--stage STAGE]
 
 Run setup (the stage registry and its hooks, a trial's run inputs, the run config, the
@@ -168,6 +169,17 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("file", metavar="FILE")
     inspect.add_argument("--units", choices=("mm", "m"))
     inspect.add_argument("--up", choices=("x", "y", "z"))
+    markers = sub.add_parser("markers", help="marker sets: check one against a trial")
+    msub = markers.add_subparsers(dest="markers_command", metavar="ACTION", required=True)
+    check = msub.add_parser(
+        "check", help="per segment the markers a trial has, their rigidity, markers that "
+                      "slide or swap, segments left without a frame")
+    check.add_argument("set", metavar="SET", help="built-in marker set or a marker-set TOML")
+    check.add_argument("trial", metavar="TRIAL", help="marker file (.c3d or .trc)")
+    check.add_argument("--units", choices=("mm", "m"))
+    check.add_argument("--up", choices=("x", "y", "z"))
+    check.add_argument("--static", metavar="FILE",
+                       help="a static trial of the subject (markers it adds are named as fixes)")
     clean = sub.add_parser("clean", help="delete cached results")
     clean.add_argument("--cache", metavar="DIR", help="cache folder")
     clean.add_argument("--stage", metavar="STAGE", help="only this stage's entries")
@@ -322,6 +334,25 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_trial_file(path: Path, units: str | None, up: str | None) -> Any:
+    from mocap.io.trial import read_trial
+
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
+    return read_trial(path, units=units, up=up)
+
+
+def _cmd_markers(args: argparse.Namespace) -> int:
+    from mocap.marker_check import check_markers, format_check
+    from mocap.markers import load_marker_set
+
+    marker_set = load_marker_set(args.set)
+    trial = _read_trial_file(Path(args.trial), args.units, args.up)
+    static = _read_trial_file(Path(args.static), args.units, args.up) if args.static else None
+    print(format_check(check_markers(marker_set, trial, static)))
+    return 0
+
+
 def _cmd_clean(args: argparse.Namespace) -> int:
     cache = Cache(resolve_cache_dir(args.cache))
     count = cache.clean(args.stage)
@@ -388,7 +419,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 COMMANDS = {"run": _cmd_run, "status": _cmd_status, "batch": _cmd_batch,
             "calibrate": _cmd_calibrate, "show": _cmd_show, "inspect": _cmd_inspect,
-            "clean": _cmd_clean}
+            "clean": _cmd_clean, "markers": _cmd_markers}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
