@@ -32,8 +32,7 @@ SPREAD_PERCENTILES = (5.0, 95.0)
 MIN_PAIR_FRAMES = 10
 # Typical pair spread [mm] of a segment, by which it is called rigid / soft: markers on a bone
 # under noise of about 1 mm and skin motion spread 3-8 mm (CMU 01_01: feet 7, forearms 5); the
-# CMU thorax (sternum against spine, breathing)
-# spreads 10-20 mm; more than SOFT is a cluster on more than one bone or bad labels.
+# CMU thorax (sternum against spine, breathing) spreads 10-20 mm; more than SOFT is a cluster on more than one bone or bad labels.
 RIGID_SPREAD_MM = 8.0
 SOFT_SPREAD_MM = 15.0
 # A marker slides when the median spread of its pairs exceeds SLIDE_SPREAD_MM and is more than
@@ -42,9 +41,11 @@ SOFT_SPREAD_MM = 15.0
 # pairs spread < 5 mm; soft clusters (all pairs spread alike) do not count as sliding.
 SLIDE_SPREAD_MM = 10.0
 SLIDE_RATIO = 2.5
-# Swaps: from one frame to the next, marker A lands nearer B's previous position than its own
-# and B nearer A's. To be told from noise, each of the two must jump more than MIN_SWAP_JUMP_M
-# and land within SWAP_MARGIN of that jump from the other's previous position.
+# Swaps: from one frame to the next, marker A lands nearer B's predicted position than its own
+# and B nearer A's (predicted at constant velocity from the two frames before: a wrist moves
+# 30-50 mm per frame at 120 Hz, as far as its neighbour is). To be told from noise, each of
+# the two must land more than MIN_SWAP_JUMP_M off its own prediction and within SWAP_MARGIN
+# of that from the other's.
 MIN_SWAP_JUMP_M = 0.010
 SWAP_MARGIN = 0.5
 # Frames per block of the swap search (bounds memory to ~ block * markers^2).
@@ -249,16 +250,28 @@ def _segment_check(marker_set: MarkerSet, trial: MarkerTrial, segment: str,
                         _sliding(present, pairs), framed, frame, fixes)
 
 
+def _predicted(pos: np.ndarray) -> np.ndarray:
+    """(T, M, 3) each frame's position predicted from the two before at constant velocity
+    (from the one before where the earlier is not seen; NaN on frame 0)."""
+    pred = np.full_like(pos, np.nan)
+    pred[1:] = pos[:-1]
+    if pos.shape[0] > 2:
+        moved = 2 * pos[1:-1] - pos[:-2]
+        pred[2:] = np.where(np.isnan(moved), pos[1:-1], moved)
+    return pred
+
+
 def _swaps(trial: MarkerTrial, names: Sequence[str]) -> tuple[Swap, ...]:
     cols = [trial.names.index(m) for m in names]
     pos = trial.positions_m[:, cols]
+    pred = _predicted(pos)
     t_total = pos.shape[0]
     crossings: dict[tuple[int, int], list[int]] = {}
     for start in range(1, t_total, _SWAP_BLOCK):
         stop = min(start + _SWAP_BLOCK, t_total)
-        cur, prev = pos[start:stop], pos[start - 1:stop - 1]
-        jump = np.linalg.norm(cur - prev, axis=2)  # (t, m)
-        cross = np.linalg.norm(cur[:, :, None] - prev[:, None, :], axis=3)  # (t, a, b)
+        cur, want = pos[start:stop], pred[start:stop]
+        jump = np.linalg.norm(cur - want, axis=2)  # (t, m): off its own prediction
+        cross = np.linalg.norm(cur[:, :, None] - want[:, None, :], axis=3)  # (t, a, b)
         with np.errstate(invalid="ignore"):
             near = (cross < SWAP_MARGIN * jump[:, :, None]) & (jump[:, :, None] > MIN_SWAP_JUMP_M)
         both = near & near.transpose(0, 2, 1)
