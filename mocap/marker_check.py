@@ -32,7 +32,8 @@ SPREAD_PERCENTILES = (5.0, 95.0)
 MIN_PAIR_FRAMES = 10
 # Typical pair spread [mm] of a segment, by which it is called rigid / soft: markers on a bone
 # under noise of about 1 mm and skin motion spread 3-8 mm (CMU 01_01: feet 7, forearms 5); the
-# CMU thorax (sternum against spine, breathing) spreads 10-20 mm; more than SOFT is a cluster on more than one bone or bad labels.
+# CMU thorax (sternum against spine, breathing) spreads 10-20 mm; more than SOFT is a cluster
+# on more than one bone, or bad labels.
 RIGID_SPREAD_MM = 8.0
 SOFT_SPREAD_MM = 15.0
 # A marker slides when the median spread of its pairs exceeds SLIDE_SPREAD_MM and is more than
