@@ -256,7 +256,8 @@ def _check_inputs(inputs: EstimateInputs, config: EstimateConfig, *, fit: bool =
         if inputs.static is not None:
             where += f" and the static trial {inputs.static.source}"
         log.warning("marker set %r names %d markers that %s lack(s) (%s): they are left out; "
-                    "their segments follow the template unless other markers frame them",
+                    "their segments follow the template unless other markers frame them "
+                    "(`marionette markers check SET TRIAL` shows the set against the trial)",
                     marker_set.name, len(missing), where,
                     ", ".join(missing[:10]) + (f" and {len(missing) - 10} more"
                                                 if len(missing) > 10 else ""))

@@ -432,14 +432,16 @@ class MarkerSet:
         """This set and the trial restricted to the markers both have.
 
         Markers of the trial that the set does not name are ignored with a note in the log.
-        Markers of the set that the trial lacks are an error listing them and what the trial has.
+        Markers of the set that the trial lacks are an error listing them and what the trial has
+        (at most 10 names of each).
         """
         missing = [n for n in self.names if n not in trial.names]
         if missing:
             raise MarkerSetError(
                 f"marker set {self.name!r} names markers missing from "
-                f"{trial.source or 'the trial'}: {missing}; the trial has: "
-                f"{format_choices(trial.names)}")
+                f"{trial.source or 'the trial'}: {_few(missing)}; the trial has: "
+                f"{_few(trial.names)} (`marionette markers check` compares a set with a "
+                "trial segment by segment)")
         ignored = [n for n in trial.names if n not in self.names]
         if ignored:
             log.info("ignoring %d markers not in marker set %r: %s", len(ignored), self.name,

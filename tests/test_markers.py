@@ -167,7 +167,8 @@ def test_fit_to_trial_lists_missing_markers() -> None:
     ms = MarkerSet("s", (MarkerSpec("A", "head"), MarkerSpec("Q", "head"),
                          MarkerSpec("R", "head")))
     with pytest.raises(mocap.MarkerSetError,
-                       match=r"missing from t.c3d: \['Q', 'R'\]; the trial has: A, B, C"):
+                       match=r"missing from t.c3d: Q, R; the trial has: A, B, C \(`marionette "
+                             r"markers check`"):
         ms.fit_to_trial(_trial(("A", "B", "C")))
 
 
@@ -199,3 +200,12 @@ def test_builtin_cmu_set() -> None:
     assert set(template.landmark_names) == set(CMU_MARKERS)
     for spec in ms.markers:
         assert template.landmark(spec.name).segment == spec.segment, spec.name
+
+
+def test_fit_to_trial_lists_at_most_ten_names_a_side() -> None:
+    names = tuple(f"M{k:02d}" for k in range(25))
+    ms = MarkerSet("s", tuple(MarkerSpec(n, "head") for n in names))
+    with pytest.raises(mocap.MarkerSetError) as info:
+        ms.fit_to_trial(_trial(("A", "B", "C")))
+    text = str(info.value)
+    assert "M09" in text and "M10" not in text and "and 15 more" in text
