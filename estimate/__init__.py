@@ -8,11 +8,11 @@ skeleton. `calibrate(CalibrateInputs(trials, marker_set, template), EstimateConf
 skeleton over several trials of one subject (`CalibrateOutput`, `CalibrateReport`).
 """
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from estimate._headline import headline
 from estimate.config import EstimateConfig
+from mocap._lazy import lazy_getattr
 
 if TYPE_CHECKING:
     from estimate.calibration import (
@@ -33,13 +33,7 @@ _LAZY = {**dict.fromkeys(("CalibrateInputs", "CalibrateOutput", "CalibrateReport
                           "run"), "estimate.stage")}
 
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 # Bumped by hand whenever the stage's results change.

@@ -8,9 +8,9 @@ actor's foot (and resting hand) contacts are held on the character's floor and b
 out smoothly. The output carries the contact schedule that simulate uses for planted feet.
 """
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from mocap._lazy import lazy_getattr
 from mocap.character import (
     SCALE_GROUPS,
     CharacterSpec,
@@ -36,13 +36,7 @@ _LAZY = dict.fromkeys(("LimbReport", "RetargetInputs", "RetargetOutput", "Retarg
                        "Status", "run"), "retarget.stage")
 
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 # Bumped by hand whenever the stage's results change.
 STAGE_VERSION = 1

@@ -99,9 +99,9 @@ bench/simulate.py; ../shared/MEASUREMENTS.md for the formulations):
   warnings go to the log while the stage runs instead of MUJOCO_LOG.TXT.
 """
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from mocap._lazy import lazy_getattr
 from simulate._headline import headline
 from simulate.config import SimulateConfig
 
@@ -114,13 +114,7 @@ _LAZY = dict.fromkeys(("SimulateInputs", "SimulateOutput", "SimulateReport", "St
                       "simulate.stage")
 
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 # Bumped by hand whenever the stage's results change.
