@@ -161,12 +161,10 @@ SUBJECT_MASSES = ("Bodymass",)
 JOINT_REGRESSIONS = ("hara2016", "harrington2007", "davis1991", "rab2002")
 # The regressions of the shoulder (the others place the hip from the pelvis markers).
 SHOULDER_REGRESSIONS = ("rab2002",)
-_THORAX_ROLES = ("c7", "clav", "t10", "strn")
 _DEFAULT_THORAX = {"c7": "C7", "clav": "CLAV", "t10": "T10", "strn": "STRN"}
-# Directions an `offset` rule can take, in the rest-aligned frame of the marker's segment
-# (x forward, y left, z up); medial and lateral depend on the side of the joint's segment.
+# Directions an `offset` rule can take, the body's axes (the estimate reads them in the pelvis
+# frame); medial and lateral depend on the side of the joint's segment.
 OFFSET_DIRECTIONS = ("medial", "lateral", "anterior", "posterior", "up", "down")
-_PELVIS_ROLES = ("lasi", "rasi", "lpsi", "rpsi", "sacr")
 _DEFAULT_PELVIS = {"lasi": "LASI", "rasi": "RASI", "lpsi": "LPSI", "rpsi": "RPSI",
                    "sacr": "SACR"}
 _RULE_KINDS = ("midpoint", "chord", "offset", "regression")
@@ -199,8 +197,8 @@ class JointRule:
         kind: "midpoint" (of two markers), "chord" (Plug-in Gait's chord: at `distance` from
             a marker, in the plane of the marker, a wand marker and the parent joint's centre,
             at a right angle to the parent joint), "offset" (a marker moved by a distance
-            along a direction of its segment's rest-aligned frame) or "regression" (a
-            published hip regression from the pelvis markers).
+            along a body direction, read in the pelvis frame) or "regression" (a published
+            hip or shoulder regression).
         markers: the markers it reads: midpoint (a, b); chord (marker, wand); offset (marker,);
             regression: the pelvis markers in the order lasi, rasi, lpsi, rpsi, sacr ("" when
             not named).
@@ -284,6 +282,18 @@ class JointRule:
         return tuple(dict.fromkeys(n for n in (prefix + self.width, self.width) if n))
 
 
+def _roles(value: Mapping[str, Any], key: str, defaults: Mapping[str, str], where: str
+           ) -> tuple[str, ...]:
+    """The marker names of a regression's roles (`value[key]` renames some of `defaults`), in
+    the defaults' order."""
+    given = value.get(key, {})
+    if not isinstance(given, Mapping) or sorted(set(given) - set(defaults)):
+        raise MarkerSetError(f"{where}: {key} maps roles {list(defaults)} to marker names; "
+                             f"got {given!r}")
+    names = {**defaults, **{k: str(v) for k, v in given.items()}}
+    return tuple(names[r] for r in defaults)
+
+
 def _rule_from_dict(segment: str, value: Mapping[str, Any], where: str) -> JointRule:
     kinds = [k for k in _RULE_KINDS if k in value]
     if len(kinds) != 1:
@@ -335,24 +345,13 @@ def _rule_from_dict(segment: str, value: Mapping[str, Any], where: str) -> Joint
                 not all(isinstance(m, str) and m for m in acromion):
             raise MarkerSetError(f"{where}: [joints] {segment}: acromion takes this side's and "
                                  f"the other side's acromion markers; got {acromion!r}")
-        thorax = dict(_DEFAULT_THORAX)
-        given = value.get("thorax", {})
-        if not isinstance(given, Mapping) or sorted(set(given) - set(_THORAX_ROLES)):
-            raise MarkerSetError(f"{where}: [joints] {segment}: thorax maps roles "
-                                 f"{list(_THORAX_ROLES)} to marker names; got {given!r}")
-        thorax.update({k: str(v) for k, v in given.items()})
-        markers = (acromion[0], acromion[1], *(thorax[r] for r in _THORAX_ROLES))
+        thorax = _roles(value, "thorax", _DEFAULT_THORAX, f"{where}: [joints] {segment}")
+        markers = (acromion[0], acromion[1], *thorax)
         common["regression"] = str(value["regression"])
         default_sigma = DEFAULT_RULE_SIGMA_M[str(value["regression"])]
     else:
         name = value["regression"]
-        roles = dict(_DEFAULT_PELVIS)
-        given = value.get("pelvis", {})
-        if not isinstance(given, Mapping) or sorted(set(given) - set(_PELVIS_ROLES)):
-            raise MarkerSetError(f"{where}: [joints] {segment}: pelvis maps roles "
-                                 f"{list(_PELVIS_ROLES)} to marker names; got {given!r}")
-        roles.update({k: str(v) for k, v in given.items()})
-        markers = tuple(roles[r] for r in _PELVIS_ROLES)
+        markers = _roles(value, "pelvis", _DEFAULT_PELVIS, f"{where}: [joints] {segment}")
         common["regression"] = str(name)
         default_sigma = DEFAULT_RULE_SIGMA_M.get(str(name), 0.02)
     return JointRule(segment, kind, markers,
