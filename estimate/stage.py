@@ -429,8 +429,7 @@ class _RuleCentres:
 def _subject(trial: MarkerTrial, config: EstimateConfig) -> dict[str, float]:
     """Subject measurements: the trial's (C3D PROCESSING), then the configuration's."""
     found = trial.metadata.get("subject", {})
-    subject = {str(k): float(v) for k, v in found.items()} if isinstance(found, dict) or \
-        hasattr(found, "items") else {}
+    subject = {str(k): float(v) for k, v in found.items()} if hasattr(found, "items") else {}
     subject.update(config.subject)
     return subject
 
