@@ -34,8 +34,11 @@ __all__ = [
     "clean",
     "detect_feet_and_floor",
     "duration_frames",
+    "end_marker_names",
     "feet",
     "foot_contact_markers",
+    "foot_marker_names",
+    "hand_segments",
     "heights_above_sole_m",
     "hysteresis",
     "intervals",
@@ -168,36 +171,76 @@ def foot_contact_markers(skeleton: Skeleton, foot: Foot) -> ContactMarkers | Non
     return ContactMarkers(f"{foot.side}_foot", idx, tuple(range(len(idx))), foot.ankle_segment)
 
 
-# A landmark of the segment above a foot (the shank) counts as an ankle marker when it sits
-# this close to the ankle joint at rest, as a fraction of that segment's bone length: the
-# lateral malleolus (ANK, 5-6 cm from the ankle centre on a 40 cm shank) is one, a shin
-# marker half-way down is not.
-ANKLE_MARKER_REACH = 0.3
+# A landmark of the segment above a foot or hand (shank, forearm) counts as one of its markers
+# when it sits in the last quarter of that segment's bone, measured along the bone at rest: the
+# lateral malleolus (ANK) and the wrist bar (WRA/WRB) do, whatever their sideways offset; a shin
+# or forearm marker half-way along does not.
+END_MARKER_FRACTION = 0.75
+
+
+def end_marker_names(skeleton: Skeleton, segment: str) -> tuple[str, ...]:
+    """The markers of a limb's end (a foot, a hand): the landmarks on `segment`'s subtree (or
+    on its parent's, when it carries none: an unmarked toe segment), in the skeleton's order,
+    then those of the segment above in the last part of its bone (`END_MARKER_FRACTION`, along
+    the bone at rest); () when there are none."""
+
+    def marked(name: str) -> bool:
+        return any(lm.segment == name for lm in skeleton.landmarks)
+
+    carrier: str | None = segment
+    if not marked(segment):
+        carrier = skeleton.segment(segment).parent  # one up at most: toes -> foot
+        if carrier is None or not marked(carrier):
+            return ()
+    assert carrier is not None
+    below = set(skeleton.subtree_names(carrier))
+    on_end = tuple(lm.marker for lm in skeleton.landmarks if lm.segment in below)
+    above = skeleton.segment(carrier).parent
+    if above is None:
+        return on_end
+    joints = skeleton.rest_positions_m()
+    start, end = joints[skeleton.index(above)], joints[skeleton.index(carrier)]
+    bone = end - start
+    length2 = float(bone @ bone)
+    if length2 <= 0.0:
+        return on_end
+    rest = skeleton.rest_landmarks_m()
+    at_joint = tuple(lm.marker for i, lm in enumerate(skeleton.landmarks)
+                     if lm.segment == above
+                     and float((rest[i] - start) @ bone) / length2 >= END_MARKER_FRACTION)
+    return on_end + at_joint
 
 
 def foot_marker_names(skeleton: Skeleton, foot: Foot) -> tuple[str, ...]:
-    """The markers that tell whether a foot stands on the floor: the landmarks on the foot's
-    segments (in the skeleton's order), then those of the segment above it that sit at the
-    ankle (within `ANKLE_MARKER_REACH` of the foot segment's joint offset from the ankle joint
-    at rest); () when the foot and its leg carry none."""
-    # The segment that carries the foot's markers: the ankle segment, or the first segment
-    # above it that has landmarks (when `feet` took an unmarked toe segment for the foot).
-    carrier: str | None = foot.ankle_segment
-    while carrier is not None and not any(lm.segment == carrier for lm in skeleton.landmarks):
-        carrier = skeleton.segment(carrier).parent
-    if carrier is None:
-        return ()
-    below = set(skeleton.subtree_names(carrier))
-    on_foot = tuple(lm.marker for lm in skeleton.landmarks if lm.segment in below)
-    above = skeleton.segment(carrier).parent
-    if above is None:
-        return on_foot
-    ankle = skeleton.rest_positions_m()[skeleton.index(carrier)]
-    reach = ANKLE_MARKER_REACH * float(np.linalg.norm(skeleton.segment(carrier).offset_m))
-    rest = skeleton.rest_landmarks_m()
-    at_ankle = tuple(lm.marker for i, lm in enumerate(skeleton.landmarks)
-                     if lm.segment == above and float(np.linalg.norm(rest[i] - ankle)) <= reach)
-    return on_foot + at_ankle
+    """The markers that tell whether a foot stands on the floor (`end_marker_names` of its
+    ankle segment: LHEE, LTOE, LMT5, LANK with the CMU set)."""
+    return end_marker_names(skeleton, foot.ankle_segment)
+
+
+def hand_segments(skeleton: Skeleton) -> tuple[str | None, str | None]:
+    """The left and right hand: on each side (+Y is left), the leaf segment furthest from the
+    root at rest outside the legs (`feet`); None on a side that has no such leaf."""
+    joints = skeleton.rest_positions_m()
+    parents = skeleton.parent_indices()
+    has_child = np.zeros(len(skeleton.segments), dtype=bool)
+    has_child[parents[parents >= 0]] = True
+    legs: set[str] = set()
+    for foot in feet(skeleton):
+        hip: str | None = foot.ankle_segment
+        while hip is not None and skeleton.segment(hip).parent not in (None,
+                                                                       skeleton.segment_names[0]):
+            hip = skeleton.segment(hip).parent
+        if hip is not None:
+            legs.update(skeleton.subtree_names(hip))
+    found: list[str | None] = []
+    for sign in (1.0, -1.0):
+        leaves = [j for j in range(len(skeleton.segments))
+                  if not has_child[j] and sign * joints[j, 1] > 1e-6
+                  and skeleton.segments[j].name not in legs]
+        far = max(leaves, key=lambda j: float(np.linalg.norm(joints[j] - joints[0])),
+                  default=None)
+        found.append(None if far is None else skeleton.segments[far].name)
+    return found[0], found[1]
 
 
 @dataclass(frozen=True)

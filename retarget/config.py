@@ -76,7 +76,10 @@ class RetargetConfig:
         bridge_s: breaks between contacts up to this long [s] (a step's swing, a jump's flight)
             interpolate the correction from one contact to the next instead of ramping to 0.
         detect_hand_contacts: look for hands resting on something.
-        left_hand_markers, right_hand_markers: markers of each hand; () for none.
+        left_hand_markers, right_hand_markers: markers of each hand; None (the default) takes
+            them from the actor: the landmarks on each hand found by
+            `mocap.contacts.hand_segments`, then those at its wrist (LFIN, LWRA, LWRB with the
+            CMU set; none when the actor's hands carry no markers); () for none.
         hand_speed_m_per_s: a hand is still once all its markers are slower than this [m/s] ...
         hand_release_speed_m_per_s: ... and while they stay slower than this [m/s].
         hand_min_contact_s: a hand rests when it is still at least this long [s] and, during
@@ -108,8 +111,8 @@ class RetargetConfig:
     blend_s: float = 0.15
     bridge_s: float = 1.0
     detect_hand_contacts: bool = True
-    left_hand_markers: tuple[str, ...] = ("LFIN", "LWRA", "LWRB")
-    right_hand_markers: tuple[str, ...] = ("RFIN", "RWRA", "RWRB")
+    left_hand_markers: tuple[str, ...] | None = None
+    right_hand_markers: tuple[str, ...] | None = None
     hand_speed_m_per_s: float = 0.08
     hand_release_speed_m_per_s: float = 0.15
     hand_min_contact_s: float = 0.3
@@ -159,7 +162,7 @@ class RetargetConfig:
         for name in ("left_foot_markers", "right_foot_markers", "left_hand_markers",
                      "right_hand_markers"):
             value = getattr(self, name)
-            if value is None and name.endswith("foot_markers"):
+            if value is None:
                 continue
             if isinstance(value, str) or not isinstance(value, tuple | list) or not all(
                     isinstance(m, str) and m for m in value):

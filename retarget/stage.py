@@ -16,8 +16,8 @@ import numpy as np
 
 from mocap._frozen import frozen_mapping
 from mocap.character import CharacterSpec
+from mocap.contacts import end_marker_names, foot_marker_names, hand_segments
 from mocap.contacts import feet as find_feet
-from mocap.contacts import foot_marker_names
 from mocap.errors import MotionError, RetargetError, SkeletonError
 from mocap.io.artifact import (
     motion_from_arrays,
@@ -317,6 +317,11 @@ def _limbs(actor: Skeleton, config: RetargetConfig
         left, right = find_feet(actor)
         derived = {"left_foot_markers": foot_marker_names(actor, left),
                    "right_foot_markers": foot_marker_names(actor, right)}
+    if config.detect_hand_contacts and (config.left_hand_markers is None
+                                        or config.right_hand_markers is None):
+        for setting, hand in zip(("left_hand_markers", "right_hand_markers"),
+                                 hand_segments(actor), strict=True):
+            derived[setting] = () if hand is None else end_marker_names(actor, hand)
 
     def make(name: str, is_foot: bool, setting: str) -> _contacts.Limb | None:
         markers = getattr(config, setting)

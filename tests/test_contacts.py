@@ -104,3 +104,16 @@ def test_foot_markers_come_from_the_skeleton() -> None:
     left, right = mocap.feet(actor)
     assert mocap.contacts.foot_marker_names(actor, left) == ("LHEE", "LTOE", "LMT5", "LANK")
     assert mocap.contacts.foot_marker_names(actor, right) == ("RHEE", "RTOE", "RMT5", "RANK")
+
+
+def test_hand_markers_come_from_the_skeleton() -> None:
+    actor = mocap.human_template()
+    assert mocap.contacts.hand_segments(actor) == ("l_hand", "r_hand")
+    assert mocap.contacts.end_marker_names(actor, "l_hand") == ("LFIN", "LWRA", "LWRB")
+    assert mocap.contacts.end_marker_names(actor, "r_hand") == ("RFIN", "RWRA", "RWRB")
+    # A lower-body actor's hands carry no markers: no hand contacts, no error.
+    legs_only = mocap.Skeleton(actor.name, actor.segments,
+                               tuple(lm for lm in actor.landmarks
+                                     if lm.segment in {"pelvis", "l_thigh", "l_shank", "l_foot",
+                                                       "r_thigh", "r_shank", "r_foot"}))
+    assert mocap.contacts.end_marker_names(legs_only, "l_hand") == ()
