@@ -13,7 +13,8 @@ _MM_PER_M = 1e3
 
 
 def headline(report: Mapping[str, Any]) -> tuple[Figure, ...]:
-    """Marker residuals (median and p95 of the per-frame RMS) [mm], the held-out-marker error
+    """Marker residuals (median and p95 of the per-frame RMS, rejected samples left out) [mm],
+    how many samples were rejected, the held-out-marker error
     (median over samples) [mm], the skeleton fit's status and pass one's speed [frames/s];
     None where the report does not hold one.
 
@@ -26,6 +27,8 @@ def headline(report: Mapping[str, Any]) -> tuple[Figure, ...]:
                scaled(residuals, "median_frame_rms_m", _MM_PER_M), "mm", ".1f"),
         Figure("residual_p95_frame_rms_mm", "marker residual, p95 frame RMS",
                scaled(residuals, "p95_frame_rms_m", _MM_PER_M), "mm", ".1f"),
+        Figure("residual_rejected_samples", "marker samples rejected (mislabels, ghosts)",
+               number(table(residuals, "rejected"), "samples"), "", ",.0f"),
         Figure("held_out_median_mm", "held-out marker error, median",
                scaled(table(report, "held_out"), "median_m", _MM_PER_M), "mm", ".1f"),
         Figure("fit_status", "skeleton fit", text(table(report, "fit"), "status")),

@@ -204,14 +204,14 @@ def calibrate(inputs: CalibrateInputs, config: EstimateConfig
     motion = state_to_motion(sf.top, skeleton, sf.fit.state, sf.fit.theta, rate_hz)
     fitted = landmark_positions(skeleton, motion)
     observed = np.concatenate([p.observed for p in prepared])[sf.frames]
-    residuals = _residuals(fitted, observed, names)
+    residuals = _residuals(fitted, observed, names, config.rejected_beyond_m)
     frame_rms = np.asarray(residuals["per_frame_rms_m"])
     has = np.isfinite(np.linalg.norm(fitted - observed, axis=2)).any(axis=1)
     owner = np.searchsorted(np.asarray(sf.starts), sf.frames, side="right") - 1
     per_trial = []
     for i, trial in enumerate(trials):
         mine = owner == i
-        sub = _residuals(fitted[mine], observed[mine], names)
+        sub = _residuals(fitted[mine], observed[mine], names, config.rejected_beyond_m)
         per_trial.append({"source": trial.source, "frames": trial.n_frames,
                           "fit_frames": int(mine.sum()),
                           "rms_m": sub["rms_m"], "max_m": sub["max_m"],

@@ -33,6 +33,12 @@ class EstimateConfig:
             rejected and then filled like a gap.
         huber_delta_m: marker residual length where the Huber loss turns from quadratic to
             linear [m]; a mislabeled or sliding marker pulls with a bounded force beyond it.
+        rejected_beyond_m: a marker sample farther than this from its fitted landmark [m] is
+            reported as rejected (a mislabel, swap, ghost or a marker that came off: soft
+            tissue moves skin markers up to 2-3 cm, Leardini et al. 2005) and left out of the
+            residual figures; the report names them per marker with their frames and keeps
+            the figures over all samples (`residuals.all_samples`). Only the report depends
+            on it (pass one is robust through `huber_delta_m`).
         n_fit_frames: how many frames the skeleton fit uses [frames] (chosen to span the range
             of motion); fewer when the trial has fewer usable frames.
         min_fit_frames: the fewest usable frames the skeleton fit accepts [frames].
@@ -65,6 +71,7 @@ class EstimateConfig:
     cutoff_hz: float | None = None
     spike_speed_m_per_s: float = 20.0
     huber_delta_m: float = 0.01
+    rejected_beyond_m: float = 0.04
     n_fit_frames: int = 200
     min_fit_frames: int = 50
     symmetry_weight: float = 1.0
@@ -94,8 +101,8 @@ class EstimateConfig:
             _check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                    f"{name} must be an integer >= 1; got {value!r}")
 
-        for name in ("spike_speed_m_per_s", "huber_delta_m", "fit_rel_tolerance",
-                     "ik_step_tolerance_rad"):
+        for name in ("spike_speed_m_per_s", "huber_delta_m", "rejected_beyond_m",
+                     "fit_rel_tolerance", "ik_step_tolerance_rad"):
             finite_positive(name)
         for name in ("max_gap_s", "symmetry_weight", "prior_weight"):
             non_negative(name)

@@ -495,17 +495,39 @@ def _with_rule_points(top: Topology, markers: np.ndarray, weights: np.ndarray,
 
 # --- report helpers -------------------------------------------------------------------------------
 
-def _residuals(landmarks_m: np.ndarray, observed_m: np.ndarray, names: tuple[str, ...]
-               ) -> dict[str, Any]:
-    err = np.linalg.norm(landmarks_m - observed_m, axis=2)  # NaN where not observed
+def _runs(frames: np.ndarray, limit: int = 5) -> list[list[int]]:
+    """[[first, last], ...] of the runs of consecutive frame indices (the first `limit`)."""
+    if frames.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(frames) > 1)
+    starts = np.concatenate([[frames[0]], frames[breaks + 1]])
+    ends = np.concatenate([frames[breaks], [frames[-1]]])
+    return [[int(a), int(b)] for a, b in zip(starts[:limit], ends[:limit], strict=True)]
+
+
+def _frame_stats(err: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-frame RMS and max of (T, M) errors (NaN = no sample), and which frames have one."""
     seen = np.isfinite(err)
     e0 = np.where(seen, err, 0.0)
     n_frame = seen.sum(axis=1)
-    frame_rms = np.sqrt((e0**2).sum(axis=1) / np.maximum(n_frame, 1))
-    frame_max = e0.max(axis=1)
+    return np.sqrt((e0**2).sum(axis=1) / np.maximum(n_frame, 1)), e0.max(axis=1), n_frame > 0
+
+
+def _residuals(landmarks_m: np.ndarray, observed_m: np.ndarray, names: tuple[str, ...],
+               rejected_beyond_m: float) -> dict[str, Any]:
+    """Marker residuals; samples farther than `rejected_beyond_m` from their landmark are
+    rejected (named per marker with their frames) and left out of every figure but
+    `all_samples`."""
+    err_all = np.linalg.norm(landmarks_m - observed_m, axis=2)  # NaN where not observed
+    far = np.isfinite(err_all) & (err_all > rejected_beyond_m)
+    err = np.where(far, np.nan, err_all)
+    seen = np.isfinite(err)
+    e0 = np.where(seen, err, 0.0)
+    frame_rms, frame_max, has = _frame_stats(err)
+    all_rms, _, all_has = _frame_stats(err_all)
     n_marker = seen.sum(axis=0)
     marker_rms = np.sqrt((e0**2).sum(axis=0) / np.maximum(n_marker, 1))
-    has = n_frame > 0
+    n_seen_all = int(np.isfinite(err_all).sum())
     return {
         "per_marker": {n: {"rms_m": float(marker_rms[i]), "max_m": float(e0[:, i].max()),
                            "samples": int(n_marker[i])} for i, n in enumerate(names)},
@@ -516,6 +538,19 @@ def _residuals(landmarks_m: np.ndarray, observed_m: np.ndarray, names: tuple[str
         "p95_frame_rms_m": float(np.percentile(frame_rms[has], 95)) if has.any() else 0.0,
         "rms_m": float(np.sqrt((e0**2).sum() / max(int(seen.sum()), 1))),
         "max_m": float(e0.max()) if e0.size else 0.0,
+        "rejected": {
+            "beyond_m": rejected_beyond_m,
+            "samples": int(far.sum()),
+            "fraction": float(far.sum() / max(n_seen_all, 1)),
+            "per_marker": {n: {"samples": int(far[:, i].sum()),
+                               "frames": _runs(np.flatnonzero(far[:, i]))}
+                           for i, n in enumerate(names) if far[:, i].any()},
+        },
+        "all_samples": {
+            "median_frame_rms_m": float(np.median(all_rms[all_has])) if all_has.any() else 0.0,
+            "p95_frame_rms_m": float(np.percentile(all_rms[all_has], 95))
+            if all_has.any() else 0.0,
+        },
     }
 
 
@@ -778,7 +813,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         status=_worse(fit.status, ik.status).value,
         fit=_fit_summary(fit, sf.warm, sf.frames),
         pass_one=_pass_one_summary(ik, trial.n_frames, timings["pass_one"]),
-        residuals=_residuals(landmarks, prepared.observed, names),
+        residuals=_residuals(landmarks, prepared.observed, names, config.rejected_beyond_m),
         bone_lengths_m=skeleton.bone_lengths_m(),
         joint_centres=_joint_report(template, guess,
                                     centre_uncertainty_m(top, fit, trial.duration_s,
@@ -830,7 +865,7 @@ def _run_given(inputs: EstimateInputs, config: EstimateConfig
         status=ik.status.value,
         fit=_given.fit_summary(skeleton),
         pass_one=_pass_one_summary(ik, trial.n_frames, timings["pass_one"]),
-        residuals=_residuals(landmarks, prepared.observed, names),
+        residuals=_residuals(landmarks, prepared.observed, names, config.rejected_beyond_m),
         bone_lengths_m=skeleton.bone_lengths_m(),
         joint_centres=_given.joint_report(skeleton),
         fell_back=tuple(notes),

@@ -47,7 +47,7 @@ from pipeline.engine import run as run_pipeline
 from pipeline.engine import status as pipeline_status
 from pipeline.lock import LOCK_NAME, read_lock
 from pipeline.progress import stage_progress
-from pipeline.summary import format_run_summary, headlines, undetermined_warning
+from pipeline.summary import estimate_warnings, format_run_summary, headlines
 
 __all__ = ["build_parser", "main"]
 
@@ -233,8 +233,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
           f"{', ...' if any(s.name.startswith('export') for s in result.stages) else ''})")
     for s in result.stages:
         if s.name in ("estimate", "calibrate"):
-            warning = undetermined_warning(s.report)
-            if warning:
+            for warning in estimate_warnings(s.report):
                 print(f"marionette: warning: {warning}", file=sys.stderr)
     return 0
 
@@ -411,8 +410,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
               "(median frame RMS of its fitted frames)")
     print(f"\nwrote {result.out_dir}/ (actor_skeleton.json, report.json, run.lock.json); use "
           f"it with `marionette run --skeleton {Path(result.out_dir) / 'actor_skeleton.json'}`")
-    warning = undetermined_warning(report)
-    if warning:
+    for warning in estimate_warnings(report):
         print(f"marionette: warning: {warning}", file=sys.stderr)
     return 0
 

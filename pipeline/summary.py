@@ -15,10 +15,12 @@ from pipeline.engine import StageDef
 
 __all__ = [
     "Headline",
+    "estimate_warnings",
     "format_run_summary",
     "headline_columns",
     "headline_lines",
     "headlines",
+    "rejected_warning",
     "undetermined_joints",
     "undetermined_warning",
 ]
@@ -113,6 +115,31 @@ def undetermined_joints(estimate_report: Mapping[str, Any]) -> list[str]:
             continue  # the trial has no markers there at all (a lower-body capture's arms)
         found.append(label)
     return found
+
+
+def rejected_warning(estimate_report: Mapping[str, Any]) -> str | None:
+    """One warning line naming the markers with rejected samples (farther from their landmark
+    than soft tissue moves a marker: mislabels, swaps, ghosts), or None."""
+    rejected = (estimate_report.get("residuals") or {}).get("rejected") or {}
+    per_marker = rejected.get("per_marker") or {}
+    if not per_marker:
+        return None
+    worst = sorted(per_marker.items(), key=lambda kv: -kv[1]["samples"])[:10]
+    named = ", ".join(
+        f"{name} ({row['samples']} in frames "
+        f"{' '.join(f'{a}-{b}' if b > a else str(a) for a, b in row['frames'][:3])}"
+        f"{' ...' if len(row['frames']) > 3 else ''})" for name, row in worst)
+    more = f" and {len(per_marker) - 10} more markers" if len(per_marker) > 10 else ""
+    return (f"{rejected['samples']} marker samples lie more than "
+            f"{rejected['beyond_m'] * 1e3:.0f} mm from their landmarks and were left out of the "
+            f"residual: {named}{more}; likely mislabelled or swapped there (check with "
+            "`marionette markers check`)")
+
+
+def estimate_warnings(estimate_report: Mapping[str, Any]) -> list[str]:
+    """The command line's warnings about an estimate or calibrate report."""
+    return [w for w in (undetermined_warning(estimate_report), rejected_warning(estimate_report))
+            if w]
 
 
 def undetermined_warning(estimate_report: Mapping[str, Any]) -> str | None:

@@ -32,6 +32,13 @@ PAIRED = ("clavicle", "upperarm", "forearm", "thigh", "shank", "foot")
 ASF_BONES = {"l_thigh": ("lfemur",), "r_thigh": ("rfemur",), "l_shank": ("ltibia",),
              "r_shank": ("rtibia",), "l_upperarm": ("lhumerus",), "r_upperarm": ("rhumerus",),
              "l_forearm": ("lradius", "lwrist"), "r_forearm": ("rradius", "rwrist")}
+# Issue 10: CMU 01_01 stays at <= 4 / 7 mm (median / p95 per-frame RMS) over the accepted
+# samples; the rejected ones (farther than `rejected_beyond_m` from their landmark) are the
+# capture's own mislabels: RFHD in frames 995-1079 and RBHD in 945-965 sit 8-10 cm from the
+# other head markers' layout there. 107 of 112,761 samples were rejected when measured.
+CMU_MEDIAN_RMS_MAX_M = 0.004
+CMU_P95_RMS_MAX_M = 0.007
+CMU_REJECTED_FRACTION_MAX = 0.002
 ASF_CHECKED = ("l_thigh", "r_thigh", "l_shank", "r_shank", "l_upperarm", "r_upperarm")
 
 
@@ -65,6 +72,17 @@ def _check_fit(report: dict, name: str) -> None:
     for part in PAIRED:
         left, right = bones[f"l_{part}"], bones[f"r_{part}"]
         assert abs(left - right) <= LEFT_RIGHT_RTOL * max(left, right), (part, left, right)
+
+
+def test_cmu_01_01_residual_with_its_mislabels_rejected(cmu) -> None:
+    _, report = cmu
+    res = report["residuals"]
+    assert res["median_frame_rms_m"] <= CMU_MEDIAN_RMS_MAX_M
+    assert res["p95_frame_rms_m"] <= CMU_P95_RMS_MAX_M
+    rejected = res["rejected"]
+    assert rejected["fraction"] <= CMU_REJECTED_FRACTION_MAX
+    assert {"RFHD", "RBHD"} <= set(rejected["per_marker"])
+    assert res["all_samples"]["p95_frame_rms_m"] > res["p95_frame_rms_m"]
 
 
 def test_cmu_01_01_fits_its_markers(cmu) -> None:

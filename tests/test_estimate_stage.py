@@ -149,6 +149,23 @@ def test_a_mislabeled_marker_does_not_bend_the_skeleton(planted: SyntheticCase) 
     errors = {b: got[b] - truth[b] for b, _, _ in _checked_bones(rep)}
     assert {"l_thigh", "l_shank"} <= set(errors)
     assert max(abs(e) for e in errors.values()) <= BONE_ATOL_M, errors
+    # The swapped samples are the ones the report rejects, named with their frames, and the
+    # residual figures leave them out (the figures over all samples keep them).
+    rejected = rep["residuals"]["rejected"]
+    assert set(rejected["per_marker"]) == {"LKNE", "LSHN"}
+    for name in ("LKNE", "LSHN"):
+        runs = rejected["per_marker"][name]["frames"]
+        assert [a for a, _ in runs] == [100, 400, 700, 1000], runs
+        assert all(b - a <= 29 for a, b in runs), runs
+    assert rejected["samples"] <= 2 * frames.size
+    everything = rep["residuals"]["all_samples"]["p95_frame_rms_m"]
+    assert rep["residuals"]["p95_frame_rms_m"] < everything
+
+
+def test_a_clean_trial_rejects_no_sample(solved) -> None:
+    # 5 mm soft tissue and 1 mm noise stay far inside the 40 mm rejection distance.
+    _, report = solved
+    assert report.to_dict()["residuals"]["rejected"]["samples"] == 0
 
 
 def test_hinge_knees_get_their_sara_axis() -> None:

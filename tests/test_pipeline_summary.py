@@ -89,3 +89,18 @@ def test_undetermined_key_joints_are_named_with_the_fixes() -> None:
     assert warning is not None and "left knee" in warning
     assert "--static" in warning and "calibrate" in warning and "[joints]" in warning
     assert undetermined_warning({"joint_centres": {}}) is None
+
+
+def test_rejected_samples_are_named_with_their_frames() -> None:
+    from pipeline.summary import estimate_warnings, rejected_warning
+
+    report = {"residuals": {"rejected": {"beyond_m": 0.04, "samples": 300, "per_marker": {
+        "RFHD": {"samples": 260, "frames": [[948, 963], [998, 1078], [1174, 1214]]},
+        "CLAV": {"samples": 40, "frames": [[1143, 1182]]}}}}}
+    warning = rejected_warning(report)
+    assert warning is not None
+    assert warning.index("RFHD (260 in frames 948-963 998-1078 1174-1214)") < warning.index(
+        "CLAV (40 in frames 1143-1182)")
+    assert "40 mm" in warning and "markers check" in warning
+    assert rejected_warning({"residuals": {"rejected": {"per_marker": {}}}}) is None
+    assert estimate_warnings({}) == []
