@@ -42,6 +42,14 @@ class RetargetConfig:
         segment_map: actor segment -> character segment, for characters named otherwise (an
             MJCF or BVH skeleton). Actor segments not listed map to the character segment of
             the same name. Every actor segment that carries a landmark must map somewhere.
+            Several actor segments may map onto one character body (a robot's torso for the
+            actor's thorax, head and clavicles): the one nearest the actor's root drives the
+            body, the others' landmarks keep their offsets from it, in the body's frame.
+        unmapped_links: how a character segment no actor segment maps to turns: "parent"
+            (default: it keeps its rest pose relative to its parent) or "child" (one with a
+            single child turns with the mapped segment below it, so a robot's chain of hinge
+            links, as a shoulder's pitch, roll and yaw links, pivots at its top joint as the
+            actor's joint does; see `retarget._mapping`).
         contact_anchor: "follow" (default: the character's planted point follows the actor's,
             carried through the world scaling, so only the slip the proportion change would add
             is removed and retargeting onto the actor is exactly the identity; simulate's
@@ -94,6 +102,7 @@ class RetargetConfig:
     """
 
     segment_map: Mapping[str, str] = field(default_factory=dict)
+    unmapped_links: str = "parent"
     contact_anchor: str = ContactAnchor.FOLLOW.value
     correct_contacts: bool = True
     floor_height_m: float | None = None
@@ -127,12 +136,9 @@ class RetargetConfig:
                 for k, v in seg_map.items()):
             _fail(f"segment_map must map actor segment names to character segment names "
                   f"(non-empty strings); got {seg_map!r}")
-        targets = list(seg_map.values())
-        dupes = sorted({v for v in targets if targets.count(v) > 1})
-        if dupes:
-            _fail(f"segment_map sends several actor segments to {dupes}; each character "
-                  "segment can stand for one actor segment")
         object.__setattr__(self, "segment_map", ReadOnlyDict(sorted(seg_map.items())))
+        if self.unmapped_links not in ("parent", "child"):
+            _fail(f"unmapped_links must be 'parent' or 'child'; got {self.unmapped_links!r}")
         anchors = [a.value for a in ContactAnchor]
         if self.contact_anchor not in anchors:
             _fail(f"contact_anchor must be one of {anchors}; got {self.contact_anchor!r}")

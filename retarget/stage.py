@@ -400,7 +400,8 @@ def run(inputs: RetargetInputs, config: RetargetConfig) -> tuple[RetargetOutput,
     actor_poses = forward_kinematics(actor, motion)
     mismatch = _landmark_mismatch_m(actor, motion, actor_poses, fitted, config)
 
-    mapping = build_mapping(actor, character, config.segment_map)
+    mapping = build_mapping(actor, character, config.segment_map,
+                            pivot_chains=config.unmapped_links == "child")
     # Contacts first: the floor is needed by the world scaling.
     feet, hands = _limbs(actor, config)
     floor, floor_estimated, masks, bases = _detect_contacts(actor, fitted, actor_poses, rate,

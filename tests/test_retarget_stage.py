@@ -581,7 +581,7 @@ def test_config_is_json_and_validated() -> None:
                        ({"hand_release_speed_m_per_s": 0.01}, "hysteresis"),
                        ({"left_foot_markers": "LHEE"}, "tuple of marker names"),
                        ({"left_foot_markers": ("LHEE", "LHEE")}, "duplicates"),
-                       ({"segment_map": {"l_foot": "foot", "r_foot": "foot"}}, "several"),
+                       ({"segment_map": {"l_foot": "", "r_foot": "foot"}}, "segment_map must map"),
                        ({"segment_map": {"l_foot": 3}}, "segment_map must map"),
                        ({"correct_contacts": 1}, "true or false")):
         with pytest.raises(ConfigError, match=match):
