@@ -257,6 +257,10 @@ def run_inputs(markers: str | Path, *, marker_set: str | None, character: str | 
             raise PipelineError(f"--character {character!r}: this stage registry cannot load "
                                 "characters (pipeline.stages has no character_input)")
         inputs.append(make(str(character)))
+        robot = getattr(registry, "robot_input", None)  # a robot's own MJCF, for simulate
+        extra = robot(str(character)) if robot is not None else None
+        if extra is not None:
+            inputs.append(extra)
     return inputs
 
 

@@ -28,7 +28,7 @@ from pipeline import export
 from pipeline.engine import RunInput, StageDef
 
 __all__ = ["CALIBRATE_STAGES", "DEFAULT_CHARACTER", "OPTIONAL_INPUTS", "STAGES",
-           "character_input", "load_character"]
+           "character_input", "load_character", "robot_input"]
 
 DEFAULT_CHARACTER = "actor"
 
@@ -84,7 +84,7 @@ def _simulate_inputs(deps: Mapping[str, Any]) -> simulate.SimulateInputs:
                if m.name in rt.character.landmark_names}
     return simulate.SimulateInputs(character=rt.character, targets=rt.targets,
                                    marker_weights=weights, planted=rt.planted,
-                                   floor_height_m=rt.floor_height_m)
+                                   floor_height_m=rt.floor_height_m, robot=deps.get("robot"))
 
 
 def _pass_through(deps: Mapping[str, Any]) -> Mapping[str, Any]:
@@ -130,8 +130,10 @@ STAGES: tuple[StageDef, ...] = (
 
 
 # Run inputs a stage reads only when the run is given them (`pipeline.setup`).
+# "robot": a character from the user's own MJCF (`robot_input`), simulated on that model.
 OPTIONAL_INPUTS: Mapping[str, tuple[str, ...]] = {"estimate": ("skeleton", "static"),
-                                                  "calibrate": ("static",)}
+                                                  "calibrate": ("static",),
+                                                  "simulate": ("robot",)}
 
 # `marionette calibrate`: one skeleton over a subject's trials, and its file. The calibrate
 # stage reads the estimate's settings ([estimate]) and changes with the estimate's version.
@@ -163,3 +165,18 @@ def character_input(name_or_path: str) -> RunInput:
     params: dict[str, Any] = {"builtin": source.builtin} if source.builtin else {}
     return RunInput("character", functools.partial(load_character, name_or_path), source.files,
                     params)
+
+
+def _load_robot(path: str) -> Any:
+    from mocap.io.robot_mjcf import load_robot  # mujoco: only for a robot
+
+    return load_robot(path)
+
+
+def robot_input(name_or_path: str) -> RunInput | None:
+    """The run input "robot" for a character from the user's own MJCF (`.xml`/`.mjcf`): the
+    simulate stage runs on that model. None for the other characters."""
+    source = character.locate_character(name_or_path)
+    if source.kind != "mjcf":
+        return None
+    return RunInput("robot", functools.partial(_load_robot, str(source.path)), source.files, {})

@@ -138,6 +138,10 @@ class SimulateConfig:
         ik_damping: Levenberg damping of those iterations [m^2 per unit step^2].
         initial_ik_iterations: iterations fitting the first frames, which the physics starts
             from.
+        max_joint_speed_rad_per_s: robots (a character from the user's own MJCF): the report
+            counts frames where a joint turns faster than this [rad/s].
+        rest_keyframe: robots: the model's keyframe the rest-pose servos pull toward; None
+            for `qpos0`.
     """
 
     method: str = "physics"
@@ -184,6 +188,8 @@ class SimulateConfig:
     ik_iterations: int = 2
     ik_damping: float = 1e-4
     initial_ik_iterations: int = 40
+    max_joint_speed_rad_per_s: float = 3.0 * math.pi
+    rest_keyframe: str | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -215,7 +221,7 @@ class SimulateConfig:
                     "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
                     "recovery_rollback_s", "recovery_damping_factor",
-                    "pin_still_speed_m_per_s")
+                    "pin_still_speed_m_per_s", "max_joint_speed_rad_per_s")
         non_negative = ("servo_frequency_hz", "pin_tag_margin_s", "planted_snap_m",
                         "body_damping_per_s", "friction_planted", "inertia_floor",
                         "friction_body",
@@ -228,6 +234,10 @@ class SimulateConfig:
             if f.name in non_negative and not (isinstance(v, int | float) and math.isfinite(v)
                                                and v >= 0):
                 raise ConfigError(f"[simulate] {f.name} must be >= 0; got {v!r}")
+        if self.rest_keyframe is not None and not (isinstance(self.rest_keyframe, str)
+                                                   and self.rest_keyframe):
+            raise ConfigError(f"[simulate] rest_keyframe must be a keyframe name or unset; got "
+                              f"{self.rest_keyframe!r}")
         if self.marker_lead_s is not None and not (math.isfinite(self.marker_lead_s)
                                                    and self.marker_lead_s >= 0):
             raise ConfigError(f"[simulate] marker_lead_s must be >= 0 or None; got "

@@ -24,6 +24,7 @@ from mocap.errors import SimulateError, format_choices
 from mocap.io.artifact import motion_from_arrays, motion_to_arrays
 from mocap.markers import MarkerTrial
 from mocap.motion import Motion, forward_kinematics, landmark_positions
+from mocap.robot import RobotModel
 from mocap.skeleton import Skeleton
 from simulate import _contacts, _metrics, _model, _physics
 from simulate._ik import IKSolver, rigid_fit_root
@@ -60,6 +61,9 @@ class SimulateInputs:
         planted: (T, 2) bool left / right foot contact schedule, or None to detect it from the
             targets.
         floor_height_m: floor height [m], or None to estimate it from the planted foot markers.
+        robot: the user's own MuJoCo model the character was read from (a robot): the
+            mapping runs on it (`simulate._robot_model`) instead of a model built from the
+            skeleton's capsules; None for the built-in and other characters.
     """
 
     character: Skeleton
@@ -67,6 +71,7 @@ class SimulateInputs:
     marker_weights: Mapping[str, float] = field(default_factory=dict)
     planted: np.ndarray | None = None
     floor_height_m: float | None = None
+    robot: RobotModel | None = None
 
     def __post_init__(self) -> None:
         if not self.character.landmarks:
@@ -125,6 +130,9 @@ class SimulateOutput:
         marker_names: (M,) landmark / marker names.
         planted: (T, 2) bool left / right foot tags used.
         floor_height_m: the floor height used [m].
+        robot_layout: robots only: {"dof_names": the hinge joints in the model's order,
+            "dof_qpos_adr": their qpos addresses, "root_qpos_adr": the free root's (-1
+            without)}; None for other characters.
     """
 
     motion: Motion
@@ -136,6 +144,7 @@ class SimulateOutput:
     marker_names: tuple[str, ...]
     planted: np.ndarray
     floor_height_m: float
+    robot_layout: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         for name in ("qpos", "joint_positions_m", "landmarks_m", "targets_m"):
@@ -154,6 +163,7 @@ class SimulateOutput:
         return (same_motion and self.mjcf_xml == other.mjcf_xml
                 and self.marker_names == other.marker_names
                 and self.floor_height_m == other.floor_height_m
+                and self.robot_layout == other.robot_layout
                 and all(np.array_equal(getattr(self, k), getattr(other, k), equal_nan=True)
                         for k in ("qpos", "joint_positions_m", "landmarks_m", "targets_m",
                                   "planted")))
@@ -175,8 +185,10 @@ class SimulateOutput:
             "floor_height_m": np.array(self.floor_height_m),
             **motion_to_arrays(self.motion, prefix="motion_"),
         }
-        doc = {"schema": ARTIFACT_SCHEMA, "mjcf_xml": self.mjcf_xml,
-               "floor_height_m": self.floor_height_m}
+        doc: dict[str, Any] = {"schema": ARTIFACT_SCHEMA, "mjcf_xml": self.mjcf_xml,
+                               "floor_height_m": self.floor_height_m}
+        if self.robot_layout is not None:
+            doc["robot_layout"] = dict(self.robot_layout)
         return arrays, doc
 
     @classmethod
@@ -195,6 +207,7 @@ class SimulateOutput:
             marker_names=tuple(str(n) for n in arrays["marker_names"]),
             planted=np.asarray(arrays["planted"], dtype=bool),
             floor_height_m=float(arrays["floor_height_m"]),
+            robot_layout=doc.get("robot_layout"),
         )
 
 
@@ -238,6 +251,8 @@ class SimulateReport:
             "smaller_step", "damping" or "ik_reseed"), in frame order.
         ignored_markers: target markers without a landmark; unpulled_landmarks: landmarks
             without a target or with weight 0.
+        robot: robots only: the robot checks (`simulate._robot_metrics`: joint limits,
+            joint speed, self and floor penetration, sole skate, torques); None otherwise.
     """
 
     status: str
@@ -266,9 +281,10 @@ class SimulateReport:
     recovered_frames: tuple[Recovered, ...] = ()
     ignored_markers: tuple[str, ...] = ()
     unpulled_landmarks: tuple[str, ...] = ()
+    robot: Mapping[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        doc = {
             "status": self.status,
             "method": self.method,
             "physics_form": self.physics_form,
@@ -298,6 +314,9 @@ class SimulateReport:
             "ignored_markers": list(self.ignored_markers),
             "unpulled_landmarks": list(self.unpulled_landmarks),
         }
+        if self.robot is not None:
+            doc["robot"] = dict(self.robot)
+        return doc
 
 
 def _fill_occluded(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -379,6 +398,8 @@ def run(inputs: SimulateInputs, config: SimulateConfig) -> tuple[SimulateOutput,
 
 def _run(inputs: SimulateInputs, config: SimulateConfig
          ) -> tuple[SimulateOutput, SimulateReport]:
+    if inputs.robot is not None:
+        return _run_robot(inputs, config)
     ch = inputs.character
     rate = inputs.targets.rate_hz
     period = 1.0 / rate
@@ -633,3 +654,98 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
                                        config.marker_time_constant_s,
                                        config.marker_damping_ratio)
     return result, landing, time.perf_counter() - start
+
+
+# --- robots: the mapping on the user's own model ----------------------------------------------
+
+def _run_robot(inputs: SimulateInputs, config: SimulateConfig
+               ) -> tuple[SimulateOutput, SimulateReport]:
+    """The mapping of a character read from the user's own MJCF on that model
+    (`simulate._robot_model`): the native physical form or IK, with the robot checks
+    (`simulate._robot_metrics`). The model's joint ranges always apply."""
+    from simulate import _robot_metrics, _robot_model
+
+    assert inputs.robot is not None
+    ch = inputs.character
+    physics = config.method == "physics"
+    if physics and config.physics_form != "native":
+        raise SimulateError(
+            f"robot {inputs.robot.name!r}: physics_form {config.physics_form!r} is not "
+            "available on a robot's own model; use physics_form = 'native' (or method = 'ik')")
+    rate = inputs.targets.rate_hz
+    period = 1.0 / rate
+    targets, weights, visible, ignored, unpulled = _targets_in_landmark_order(inputs)
+    pulled = np.where(visible[..., None], targets, np.nan)
+    floor, floor_source, planted, planted_source = _floor_and_planted(inputs, pulled, visible)
+    steps = config.steps_for(rate) if physics else 1
+    params = _model.ModelParams(
+        timestep_s=period / steps, servo_frequency_hz=config.servo_frequency_hz,
+        servo_damping_ratio=config.servo_damping_ratio,
+        body_damping_per_s=config.body_damping_per_s, total_mass_kg=None,
+        contact_time_constant_s=config.contact_time_constant_s,
+        contact_damping_ratio=config.contact_damping_ratio,
+        friction_sliding=config.friction_sliding, joint_limits=True, gravity=config.gravity,
+        contact_impedance=config.contact_impedance, body_contacts=True,
+        friction_body=config.friction_body)
+    cm, parts = _robot_model.build_robot(inputs.robot, ch, floor, params, config.rest_keyframe)
+    w_norm = _normalised_weights(weights)
+    if physics:
+        tcs = config.marker_time_constant_s / np.sqrt(np.where(w_norm > 0, w_norm, 1.0))
+        _model.add_marker_targets(cm, tcs, config.marker_damping_ratio, config.marker_impedance)
+    filled = _fill_occluded(targets, ch.rest_landmarks_m())
+    solver = IKSolver(cm.model, cm.site_ids, w_norm, config.ik_damping)
+    q0, qvel0 = _initial_state(cm, solver, filled, visible, config.initial_ik_iterations,
+                               period)
+    _robot_model.clamp_to_ranges(q0, parts)
+    lead = config.lead_for(period / steps) if physics else 0.0
+    step_lag = 1.0 if physics and config.marker_lead_s is None else 0.0
+    schedule = _physics.Schedule(filled, visible, planted, period, lead, step_lag)
+    start = time.perf_counter()
+    recovered: list[Recovered] = []
+    if physics:
+        ladder = Ladder(max_retries=config.max_retries,
+                        rollback_frames=max(1, round(config.recovery_rollback_s * rate)),
+                        damping_factor=config.recovery_damping_factor, character=ch.name)
+        result = _physics.run_native(
+            cm, schedule, q0, qvel0, np.full(len(filled), steps, dtype=int),
+            config.friction_planted, config.friction_sliding, ladder,
+            _physics.Reseed(solver, config.initial_ik_iterations))
+        qpos, recovered = result.qpos, result.recovered
+    else:
+        qpos = _robot_model.run_ik(cm, parts, solver, filled, visible, q0, config.ik_iterations)
+    elapsed = time.perf_counter() - start
+    motion, joints = _robot_model.kinematics_of(cm, qpos, rate)
+    metrics, checks = _robot_metrics.compute(
+        parts, parts.dynamics, qpos, cm.site_ids, pulled, planted, floor, rate,
+        cm.foot_geom_ids, config.max_joint_speed_rad_per_s)
+    hinge = parts.hinge
+    layout = {"dof_names": [n for n, h in zip(parts.joint_names, hinge, strict=True) if h],
+              "dof_qpos_adr": [int(a) for a in parts.joint_qpos[hinge]],
+              "root_qpos_adr": int(parts.root_qpos)}
+    output = SimulateOutput(
+        motion=motion, qpos=qpos, mjcf_xml=cm.mjcf_xml, joint_positions_m=joints,
+        landmarks_m=landmark_positions(ch, motion), targets_m=pulled,
+        marker_names=ch.landmark_names, planted=planted, floor_height_m=floor,
+        robot_layout=layout)
+    report = SimulateReport(
+        status=(Status.RECOVERED if any(r.diverged for r in recovered) else Status.OK).value,
+        method=config.method, physics_form=config.physics_form if physics else "",
+        n_frames=inputs.targets.n_frames, rate_hz=rate,
+        timestep_s=period / steps if physics else 0.0,
+        steps_per_frame=steps if physics else 0,
+        floor_height_m=floor, floor_source=floor_source, planted_source=planted_source,
+        planted_fraction=(float(planted[:, 0].mean()), float(planted[:, 1].mean())),
+        marker_error_mm=metrics.marker_error_mm, skate_mm_per_frame=metrics.skate_mm_per_frame,
+        joint_skate_mm_per_frame=metrics.joint_skate_mm_per_frame,
+        skate_weighted_mm_per_frame=metrics.skate_weighted_mm_per_frame,
+        penetration_mm=metrics.penetration_mm, floating_mm=metrics.floating_mm,
+        body_penetration_mm=metrics.body_penetration_mm,
+        jitter_m_per_s3=metrics.jitter_m_per_s3,
+        data_jitter_m_per_s3=metrics.data_jitter_m_per_s3, limb_reach_deg={},
+        frames_per_s=inputs.targets.n_frames / elapsed if elapsed > 0 else float("inf"),
+        recovered_frames=tuple(recovered), ignored_markers=ignored,
+        unpulled_landmarks=unpulled, robot=checks.to_dict())
+    log.info("simulate %s on robot %r: marker error %.2f mm mean, sole skate %.3f mm/frame, "
+             "%.0f frames/s", config.method, inputs.robot.name, metrics.marker_error_mm.mean,
+             metrics.skate_mm_per_frame.mean, report.frames_per_s)
+    return output, report

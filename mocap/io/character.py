@@ -127,7 +127,10 @@ def load_character(name_or_path: str | Path) -> CharacterSpec | Skeleton:
         return _read_toml(source)
     if source.kind == "mjcf":
         from mocap.io.mjcf_character import character_from_mjcf  # mujoco: only for MJCF
+        from mocap.io.robot_mjcf import check_robot_mjcf
 
+        if source.path.is_file():
+            check_robot_mjcf(source.path)  # missing meshes, slide or extra free joints
         return character_from_mjcf(source.path)
     skeleton, _ = read_bvh(source.path)
     return character_from_skeleton(skeleton)
