@@ -73,12 +73,15 @@ class ExportConfig:
             "render" (the character's geoms, the floor and the marker targets rendered by
             MuJoCo, headless with `MUJOCO_GL=egl`; where no OpenGL backend starts, the stick
             figure is drawn instead, with a note in the log and the report).
+        rate_hz: robots (a character from the user's own MJCF): the rate of `robot.npz`
+            [Hz]; None keeps the capture rate.
     """
 
     bvh_units: str = "cm"
     preview: bool = True
     preview_fps: float = 30.0
     preview_style: str = "stick"
+    rate_hz: float | None = None
 
     def __post_init__(self) -> None:
         _check_units(self.bvh_units, "export.bvh_units")
@@ -87,6 +90,10 @@ class ExportConfig:
                               f"{', '.join(repr(s) for s in PREVIEW_STYLES)}")
         if not 1.0 <= self.preview_fps <= 240.0:
             raise ConfigError(f"export.preview_fps must be in [1, 240] Hz; got {self.preview_fps}")
+        if self.rate_hz is not None and not (isinstance(self.rate_hz, int | float)
+                                             and 0.0 < self.rate_hz <= 10000.0):
+            raise ConfigError(f"export.rate_hz must be in (0, 10000] Hz or unset; got "
+                              f"{self.rate_hz!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -182,6 +189,13 @@ def run_export(inputs: Mapping[str, Any], config: ExportConfig, out_dir: Path
         "planted": np.asarray(sim.planted, dtype=bool),
     })
     files = ["character.xml", "character.bvh", "motion.npz"]
+    layout = getattr(sim, "robot_layout", None)
+    if layout is not None:
+        from pipeline.export_robot import robot_arrays
+
+        save_npz(out_dir / "robot.npz", robot_arrays(np.asarray(sim.qpos), layout,
+                                                     motion.rate_hz, config.rate_hz))
+        files.append("robot.npz")
     if not config.preview:
         return None, ExportReport(tuple(files))
     style, note = config.preview_style, None

@@ -28,7 +28,6 @@ model, the sites, the floor, the contacts and the servos. Its `nq` is the user's
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import mujoco
@@ -402,26 +401,6 @@ def clamp_to_ranges(qpos: np.ndarray, parts: RobotParts) -> None:
     idx = parts.joint_qpos[parts.hinge & parts.limited]
     rng = parts.joint_range[parts.hinge & parts.limited]
     qpos[..., idx] = np.clip(qpos[..., idx], rng[:, 0], rng[:, 1])
-
-
-def motion_arrays(parts: RobotParts, qpos: np.ndarray, rate_hz: float
-                  ) -> Mapping[str, np.ndarray]:
-    """The robot outputs of (T, nq) qpos at `rate_hz` [Hz]: root_pos_m (T, 3), root_quat_wxyz
-    (T, 4) (identity and zeros without a free root), dof_pos (T, n), dof_vel (T, n) [rad/s]
-    (central differences; one-sided at the ends)."""
-    n_frames = qpos.shape[0]
-    if parts.root_qpos >= 0:
-        a = parts.root_qpos
-        root_pos, root_quat = qpos[:, a:a + 3], qpos[:, a + 3:a + 7]
-    else:
-        root_pos = np.zeros((n_frames, 3))
-        root_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n_frames, 1))
-    hinge_qpos = parts.joint_qpos[parts.hinge]
-    dof_pos = qpos[:, hinge_qpos]
-    dof_vel = np.gradient(dof_pos, 1.0 / rate_hz, axis=0) if n_frames > 1 \
-        else np.zeros_like(dof_pos)
-    return {"root_pos_m": np.array(root_pos), "root_quat_wxyz": np.array(root_quat),
-            "dof_pos": np.array(dof_pos), "dof_vel": np.array(dof_vel)}
 
 
 def kinematics_of(cm: CharacterModel, qpos: np.ndarray, rate_hz: float
