@@ -21,7 +21,7 @@ class RobotModel:
 
     Attributes:
         name: the model's name (the file's stem), as the character's skeleton is named.
-        xml: the model's MJCF text, as MuJoCo's `MjSpec.to_xml` writes it.
+        xml: the model's MJCF text (the file's own).
         assets: file name -> bytes of every file the model reads (meshes, height fields).
         source: where it was read from (for messages).
     """

@@ -98,4 +98,5 @@ def load_robot(path: str | Path) -> RobotModel:
         spec.compile()
     except ValueError as exc:
         raise RetargetError(f"{path}: MuJoCo cannot compile it: {exc}") from None
-    return RobotModel(path.stem, spec.to_xml(), assets, str(path))
+    # The file's own text: MuJoCo writes numbers back with 6 significant digits.
+    return RobotModel(path.stem, path.read_text(encoding="utf-8"), assets, str(path))

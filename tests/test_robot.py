@@ -1,0 +1,291 @@
+"""Issue 13: humanoid robots from the user's own MJCF (the shared Unitree G1).
+
+Many actor segments onto one body (retarget), the model's own checks of what it cannot take
+(mocap.io.robot_mjcf), the simulation on the robot's own model with qpos of its nq (planted
+truth: targets made by the model's own kinematics from a known joint trajectory), the robot
+checks and `robot.npz`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import tomllib
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+import mocap
+import retarget
+import simulate
+from mocap.errors import RetargetError, SimulateError
+from mocap.io.character import load_character
+from mocap.io.robot_mjcf import load_robot
+from pipeline.export_robot import robot_arrays
+from tests.test_retarget_stage import FLOOR_M, walking_actor
+
+ROOT = Path(__file__).resolve().parents[1]
+G1 = ROOT.parent / "shared" / "robots" / "g1_collision.xml"
+needs_g1 = pytest.mark.skipif(not G1.is_file(), reason=f"{G1} is absent")
+RATE_HZ = 120.0
+# IK on targets the model itself produced (every joint within range) converges to this [m].
+IK_EXACT_M = 1e-4
+# The physical mapping trails moving targets by its springs' lag and sinks into the floor by
+# its soft contacts [m] (millimetres on a slow planted-truth motion).
+PHYSICS_FIT_M = 0.01
+
+
+@pytest.fixture(scope="module")
+def walk() -> tuple[mocap.Skeleton, mocap.Motion, np.ndarray]:
+    actor, motion, _ = walking_actor()
+    return actor, motion, mocap.landmark_positions(actor, motion)
+
+
+def test_several_actor_segments_onto_one_body_keep_their_offsets(walk: tuple) -> None:
+    """A character without neck and head: the head's markers ride on the thorax. With the
+    actor's own proportions the ride is rigid, so at rest the head markers sit where the actor's
+    do relative to the thorax joint, and the targets are the actor's landmarks."""
+    actor, motion, landmarks = walk
+    segments = tuple(s for s in actor.segments if s.name not in ("neck", "head"))
+    character = mocap.Skeleton("headless", segments)
+    out, _ = retarget.run(
+        retarget.RetargetInputs(actor, motion, landmarks, None, character),
+        retarget.RetargetConfig(segment_map={"head": "thorax"}, floor_height_m=FLOOR_M))
+    rest_a = actor.rest_positions_m()
+    thorax = rest_a[actor.index("thorax")]
+    head = rest_a[actor.index("head")]
+    for lm in out.character.landmarks:
+        if lm.marker in ("LFHD", "RFHD", "LBHD", "RBHD"):
+            assert lm.segment == "thorax"
+            own = next(a for a in actor.landmarks if a.marker == lm.marker)
+            np.testing.assert_allclose(lm.offset_m, head - thorax + own.offset_m, atol=1e-12)
+    # Measured from the thorax joint at the actor's proportions, every target is the actor's
+    # own landmark, the head's included (the data, not the robot, says where the head is).
+    np.testing.assert_allclose(out.targets.positions_m, landmarks, atol=1e-9)
+
+
+def test_unmapped_actor_segments_without_markers_are_dropped_with_a_note(
+        walk: tuple, caplog: pytest.LogCaptureFixture) -> None:
+    actor, motion, landmarks = walk
+    segments = tuple(s for s in actor.segments if s.name not in ("neck", "head"))
+    with caplog.at_level("INFO", logger="retarget._mapping"):
+        retarget.run(retarget.RetargetInputs(actor, motion, landmarks, None,
+                                             mocap.Skeleton("headless", segments)),
+                     retarget.RetargetConfig(segment_map={"head": "thorax"},
+                                             floor_height_m=FLOOR_M))
+    assert "'neck'" in caplog.text and "dropped" in caplog.text
+
+
+@needs_g1
+def test_g1_example_maps_onto_existing_bodies() -> None:
+    config = tomllib.loads((ROOT / "examples/g1.toml").read_text())
+    seg_map = config["retarget"]["segment_map"]
+    bodies = set(load_character(G1).segment_names)
+    assert set(seg_map.values()) <= bodies
+    assert list(seg_map.values()).count("torso_link") == 4  # thorax, head, both clavicles
+    retarget.RetargetConfig(**config["retarget"])
+    simulate.SimulateConfig(**config["simulate"])
+
+
+@needs_g1
+def test_segment_map_naming_a_missing_body_names_the_file_and_the_choices(
+        walk: tuple) -> None:
+    actor, motion, landmarks = walk
+    g1 = load_character(G1)
+    with pytest.raises(RetargetError, match=r"\['torso'\].*'g1_collision' lacks.*torso_link"):
+        retarget.run(retarget.RetargetInputs(actor, motion, landmarks, None, g1),
+                     retarget.RetargetConfig(segment_map={"thorax": "torso"}))
+
+
+def _edited(tmp_path: Path, old: str, new: str, name: str = "robot.xml") -> Path:
+    text = G1.read_text()
+    assert old in text
+    path = tmp_path / name
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@needs_g1
+@pytest.mark.parametrize(("old", "new", "match"), [
+    ('<joint name="left_knee_joint" class="knee"/>',
+     '<joint name="left_knee_joint" type="slide" axis="0 0 1"/>',
+     r"robot\.xml: body 'left_knee_link' has a slide joint 'left_knee_joint'.*make it a "
+     r"hinge"),
+    ('<joint name="left_knee_joint" class="knee"/>', '<freejoint name="knee_free"/>',
+     r"robot\.xml: bodies \['pelvis', 'left_knee_link'\] each have a free joint.*keep the free "
+     r"joint of the robot's root"),
+    ('<worldbody>', '<asset><mesh name="foot" file="meshes/foot.stl"/></asset><worldbody>',
+     r"robot\.xml: mesh 'foot' reads 'meshes/foot.stl', which is not on disk.*put the file "
+     r"there"),
+])
+def test_what_the_robot_path_cannot_take_is_refused_clearly(tmp_path: Path, old: str,
+                                                            new: str, match: str) -> None:
+    path = _edited(tmp_path, old, new)
+    with pytest.raises(RetargetError, match=match):
+        load_character(path)
+    with pytest.raises(RetargetError, match=match):
+        load_robot(path)
+
+
+@needs_g1
+def test_a_mesh_geom_names_its_body(tmp_path: Path) -> None:
+    path = _edited(tmp_path, '<geom name="left_foot_box_collision" class="foot_box"/>',
+                   '<geom name="sole" type="mesh" mesh="foot"/>')
+    path.write_text(path.read_text().replace(
+        "<worldbody>", '<asset><mesh name="foot" file="foot.stl"/></asset><worldbody>', 1))
+    with pytest.raises(RetargetError, match=r"used by geoms \['sole'\] of bodies "
+                                            r"\['left_ankle_roll_link'\]"):
+        load_robot(path)
+
+
+# --- the simulation on the robot's own model, on planted truth ------------------------------
+
+# Bodies the synthetic markers ride on, three per body (a rigid frame each).
+MARKED = ("pelvis", "torso_link", "left_hip_yaw_link", "left_knee_link", "left_ankle_roll_link",
+          "right_hip_yaw_link", "right_knee_link", "right_ankle_roll_link",
+          "left_shoulder_yaw_link", "left_wrist_roll_link", "right_shoulder_yaw_link",
+          "right_wrist_roll_link")
+OFFSETS_M = np.array([[0.06, 0.0, 0.0], [0.0, 0.06, 0.02], [0.0, -0.05, -0.04]])
+
+
+def _planted_truth(n_frames: int = 90) -> tuple[mocap.Skeleton, mocap.MarkerTrial, float,
+                                                 np.ndarray]:
+    """The G1 with markers on MARKED bodies, and their targets from the model's kinematics of
+    a slow knee bend with arm swing, feet flat, root lowered to keep the soles on the floor."""
+    skeleton = load_character(G1)
+    landmarks = tuple(mocap.Landmark(f"{b}_{k}", b, OFFSETS_M[k]) for b in MARKED
+                      for k in range(3))
+    skeleton = skeleton.with_landmarks(landmarks)
+    model = mujoco.MjModel.from_xml_path(str(G1))
+    data = mujoco.MjData(model)
+    t = np.arange(n_frames) / RATE_HZ
+    bend = 0.25 * (1.0 - np.cos(2.0 * np.pi * t / (n_frames / RATE_HZ)))
+    qpos = np.tile(model.qpos0, (n_frames, 1))
+
+    def adr(name: str) -> int:
+        return int(model.jnt_qposadr[model.joint(name).id])
+
+    for side in ("left", "right"):
+        qpos[:, adr(f"{side}_hip_pitch_joint")] = -bend
+        qpos[:, adr(f"{side}_knee_joint")] = 2.0 * bend
+        qpos[:, adr(f"{side}_ankle_pitch_joint")] = -bend
+        qpos[:, adr(f"{side}_elbow_joint")] = 0.5 + bend
+    positions = np.empty((n_frames, len(landmarks), 3))
+    sole = np.empty(n_frames)
+    rest = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, rest)
+    for i in range(n_frames):
+        data.qpos[:] = qpos[i]
+        mujoco.mj_kinematics(model, data)
+        sole[i] = data.geom_xpos[model.geom("left_foot_box_collision").id][2]
+        for k, lm in enumerate(landmarks):
+            b = model.body(lm.segment).id
+            # Landmark offsets are in world axes at qpos0.
+            local = rest.xmat[b].reshape(3, 3).T @ lm.offset_m
+            positions[i, k] = data.xpos[b] + data.xmat[b].reshape(3, 3) @ local
+    # Keep the soles where they stood at rest: lower the whole body by the foot's rise.
+    drop = sole - sole[0]
+    positions[:, :, 2] -= drop[:, None]
+    qpos[:, 2] -= drop
+    floor = float(sole[0] - 0.029 - 0.008 + 0.0)  # the foot box's bottom at rest
+    trial = mocap.MarkerTrial(skeleton.landmark_names, positions, RATE_HZ, source="g1 truth")
+    return skeleton, trial, floor, qpos
+
+
+@pytest.fixture(scope="module")
+def g1_truth() -> tuple[mocap.Skeleton, mocap.MarkerTrial, float, np.ndarray]:
+    if not G1.is_file():
+        pytest.skip(f"{G1} is absent")
+    return _planted_truth()
+
+
+def _simulate(truth: tuple, **config: object) -> tuple[simulate.SimulateOutput,
+                                                       simulate.SimulateReport]:
+    skeleton, trial, floor, _ = truth
+    planted = np.ones((trial.n_frames, 2), dtype=bool)
+    return simulate.run(
+        simulate.SimulateInputs(skeleton, trial, planted=planted, floor_height_m=floor,
+                                robot=load_robot(G1)),
+        simulate.SimulateConfig(**config))  # type: ignore[arg-type]
+
+
+@needs_g1
+def test_ik_on_the_robot_recovers_the_planted_joint_trajectory(g1_truth: tuple) -> None:
+    out, report = _simulate(g1_truth, method="ik", ik_iterations=10)
+    model = mujoco.MjModel.from_xml_path(str(G1))
+    assert out.qpos.shape == (g1_truth[1].n_frames, model.nq)
+    assert report.marker_error_mm.max < IK_EXACT_M * 1000
+    # The markers fix every marked body; qpos plays on the user's own model.
+    hinge = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+    legs = [model.jnt_qposadr[j] for j in hinge if "leg" in model.joint(j).name
+            or "knee" in model.joint(j).name or "hip_pitch" in model.joint(j).name]
+    np.testing.assert_allclose(out.qpos[:, legs], g1_truth[3][:, legs], atol=1e-3)
+    robot = report.to_dict()["robot"]
+    assert robot["joint_limits"]["violation_frames"] == 0
+    assert out.robot_layout is not None
+    assert out.robot_layout["dof_names"] == [model.joint(j).name for j in hinge]
+
+
+@needs_g1
+def test_physics_on_the_robot_keeps_its_own_model_and_stands(g1_truth: tuple) -> None:
+    out, report = _simulate(g1_truth)
+    model = mujoco.MjModel.from_xml_path(str(G1))
+    assert out.qpos.shape[1] == model.nq
+    assert report.marker_error_mm.mean < PHYSICS_FIT_M * 1000
+    own = mujoco.MjModel.from_xml_string(out.mjcf_xml)
+    # The model's own joints, ranges, armature, friction loss and inertias are kept.
+    for name in ("left_knee_joint", "waist_pitch_joint", "right_wrist_yaw_joint"):
+        a, b = model.joint(name), own.joint(name)
+        # MuJoCo writes MJCF numbers with 6 significant digits.
+        for field in ("range", "armature", "frictionloss"):
+            np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=1e-6)
+    np.testing.assert_allclose(model.body_mass, own.body_mass[:model.nbody], rtol=1e-6)
+    np.testing.assert_allclose(model.body_inertia, own.body_inertia[:model.nbody], rtol=1e-6)
+    assert own.geom("floor").type == mujoco.mjtGeom.mjGEOM_PLANE
+    robot = report.to_dict()["robot"]
+    assert robot["self_penetration_mm"]["self_collision"] == "added"
+    assert robot["floor_penetration_mm"]["max"] < 10.0
+    assert 0.0 <= robot["torque"]["frames_within_fraction"] <= 1.0
+    # The artifact round-trips with its layout.
+    back = simulate.SimulateOutput.from_artifact(*out.to_artifact())
+    assert back == out
+
+
+@needs_g1
+def test_unknown_keyframe_and_explicit_form_are_refused(g1_truth: tuple) -> None:
+    with pytest.raises(SimulateError, match=r"no keyframe 'crouch'.*keyframes: none"):
+        _simulate(g1_truth, rest_keyframe="crouch")
+    with pytest.raises(SimulateError, match=r"physics_form 'explicit' is not available"):
+        _simulate(g1_truth, physics_form="explicit")
+
+
+def test_robot_arrays_resample_to_the_asked_rate() -> None:
+    """Planted truth: a root moving at 1 m/s and a joint at 2 rad/s, linear in time, resample
+    exactly; the quaternion stays unit; the speed is the planted one."""
+    n = 121
+    t = np.arange(n) / RATE_HZ
+    qpos = np.zeros((n, 8))
+    qpos[:, 0] = t
+    qpos[:, 3] = 1.0
+    qpos[:, 7] = 2.0 * t
+    layout = {"dof_names": ["knee"], "dof_qpos_adr": [7], "root_qpos_adr": 0}
+    out = robot_arrays(qpos, layout, RATE_HZ, 50.0)
+    assert out["rate_hz"] == 50.0 and out["dof_pos"].shape == (51, 1)
+    np.testing.assert_allclose(out["root_pos_m"][:, 0], out["time_s"], atol=1e-12)
+    np.testing.assert_allclose(out["dof_pos"][:, 0], 2.0 * out["time_s"], atol=1e-12)
+    np.testing.assert_allclose(out["dof_vel"], 2.0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(out["root_quat_wxyz"], axis=1), 1.0)
+    same = robot_arrays(qpos, layout, RATE_HZ, None)
+    np.testing.assert_array_equal(same["dof_pos"][:, 0], qpos[:, 7])
+    assert re.fullmatch(r"<U\d+", same["dof_names"].dtype.str)
+
+
+def test_retarget_config_accepts_several_segments_onto_one() -> None:
+    config = retarget.RetargetConfig(segment_map={"thorax": "torso", "head": "torso"},
+                                     unmapped_links="child")
+    assert dict(config.segment_map) == {"head": "torso", "thorax": "torso"}
+    with pytest.raises(mocap.errors.ConfigError, match="unmapped_links"):
+        retarget.RetargetConfig(unmapped_links="sideways")
+    assert dataclasses.asdict(config)["unmapped_links"] == "child"
