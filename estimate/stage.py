@@ -29,7 +29,18 @@ from typing import Any
 
 import numpy as np
 
-from estimate import _fit, _gaps, _given, _held_out, _ik, _joint_centres, _rules, _static, _unknown
+from estimate import (
+    _fit,
+    _gaps,
+    _given,
+    _held_out,
+    _ik,
+    _joint_centres,
+    _rules,
+    _static,
+    _twist,
+    _unknown,
+)
 from estimate._model import (
     HINGE,
     RELAY,
@@ -186,6 +197,10 @@ class EstimateReport:
             observed position [m] (`median_m`, `p95_m`, `per_marker_median_m`,
             `fitted_median_m`), `samples`, `frames_used`, `seconds`, `share_of_stage` and
             more (`_held_out.HeldOut.to_report`).
+        knee_frames: per knee (keyed by the shank) how its thigh and shank frames were
+            turned about their bones, when the marker set asks for the flexion axis
+            (`_twist`): the SARA axis and its quality, the flexion range, the turns [deg], or
+            why they were left as fitted; empty otherwise.
     """
 
     status: str
@@ -200,6 +215,7 @@ class EstimateReport:
     scale: float
     hinge_axes: dict[str, str] = field(default_factory=dict)
     held_out: dict[str, Any] = field(default_factory=dict)
+    knee_frames: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (floats, ints, strings, bools, lists, dicts)."""
@@ -216,6 +232,7 @@ class EstimateReport:
             "scale": self.scale,
             "hinge_axes": self.hinge_axes,
             "held_out": self.held_out,
+            "knee_frames": self.knee_frames,
         })
 
 
@@ -729,6 +746,17 @@ def fit_trials(template: Skeleton, marker_set: MarkerSet, prepared: Sequence[Pre
                        tpl_landmarks, notes, starts, virtual, rules)
 
 
+def knee_frames_of(marker_set: MarkerSet, sf: SkeletonFit, skeleton: Skeleton,
+                   motion: Motion) -> tuple[Skeleton, Motion, dict[str, Any]]:
+    """The skeleton and motion with the thigh and shank frames turned onto each knee's
+    flexion axis, found over the skeleton fit's frames, when the marker set asks for it
+    (`MarkerSet.knee_frames`, `_twist`), and the report of it; unchanged otherwise."""
+    if marker_set.knee_frames != "flexion_axis":
+        return skeleton, motion, {}
+    fit_motion = state_to_motion(sf.top, skeleton, sf.fit.state, sf.fit.theta, motion.rate_hz)
+    return _twist.align_knee_twist(skeleton, motion, fit_motion)
+
+
 def assemble(template: Skeleton, marker_set: MarkerSet, sf: SkeletonFit) -> tuple[
         Skeleton, list[str]]:
     """The actor's skeleton of a fit (`fit_trials`), and the notes where the template decided."""
@@ -805,6 +833,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     # Outputs.
     skeleton, assemble_notes = assemble(template, marker_set, sf)
     motion = state_to_motion(top, skeleton, ik.state, fit.theta, trial.rate_hz)
+    skeleton, motion, knee_frames = knee_frames_of(marker_set, sf, skeleton, motion)
     landmarks = landmark_positions(skeleton, motion)  # skeleton.landmarks == marker set order
     output = EstimateOutput(skeleton, motion, landmarks, names)
     timings["total"] = time.perf_counter() - t_start
@@ -824,6 +853,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         scale=guess.scale,
         hinge_axes=dict(guess.hinge_axes),
         held_out=held.to_report(sf.model_names, timings["total"]),
+        knee_frames=knee_frames,
     )
     return output, report
 

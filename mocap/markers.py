@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -373,6 +373,10 @@ def _rules_from_table(table: Any, where: str) -> tuple[JointRule, ...]:
     return tuple(rules)
 
 
+# How a marker set's thigh and shank frames are turned about their bones (`MarkerSet`).
+KNEE_FRAMES = ("markers", "flexion_axis")
+
+
 @dataclass(frozen=True)
 class MarkerSet:
     """Which segment each marker of a capture protocol is stuck to, and the anatomical rules
@@ -383,11 +387,18 @@ class MarkerSet:
         markers: one spec per marker.
         joints: rules from the `[joints]` table (several may place one joint: they are
             combined by their uncertainty); every marker they read is one of `markers`.
+        knee_frames: how the thigh and shank frames are turned about their bones (which sets
+            the knee's and hip's rotation and ab/adduction, not the flexion):
+            "markers" as the marker layout has it (Plug-in Gait's thigh wand is placed for
+            that: it defines the knee's plane), or "flexion_axis", onto the knee's flexion
+            axis found from the motion (for sets whose thigh and shin markers sit anywhere
+            round the bone, as CMU's).
     """
 
     name: str
     markers: tuple[MarkerSpec, ...]
     joints: tuple[JointRule, ...] = ()
+    knee_frames: str = "markers"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "markers", tuple(self.markers))
@@ -398,6 +409,9 @@ class MarkerSet:
             raise MarkerSetError(f"marker set {self.name!r}: duplicate markers {dupes}")
         if not self.markers:
             raise MarkerSetError(f"marker set {self.name!r} has no markers")
+        if self.knee_frames not in KNEE_FRAMES:
+            raise MarkerSetError(f"marker set {self.name!r}: knee_frames must be one of "
+                                 f"{list(KNEE_FRAMES)}; got {self.knee_frames!r}")
         known = set(names)
         for rule in self.joints:
             unknown = [m for m in rule.markers if m and m not in known]
@@ -468,7 +482,7 @@ class MarkerSet:
         rules = tuple(r for r in self.joints
                       if all(m in names for m in (r.markers[:2] if r.kind == "regression"
                                                   else r.markers) if m))
-        return MarkerSet(self.name, kept, rules), lost
+        return replace(self, markers=kept, joints=rules), lost
 
     @classmethod
     def from_toml(cls, path: str | Path, name: str | None = None) -> MarkerSet:
@@ -496,10 +510,10 @@ class MarkerSet:
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any], name: str, source: str = "") -> MarkerSet:
         where = source or f"marker set {name!r}"
-        unknown = sorted(set(doc) - {"markers", "name", "joints"})
+        unknown = sorted(set(doc) - {"markers", "name", "joints", "knee_frames"})
         if unknown:
             raise MarkerSetError(f"{where}: unknown tables {unknown}; valid: ['joints', "
-                                 "'markers', 'name']")
+                                 "'knee_frames', 'markers', 'name']")
         table = doc.get("markers")
         if not isinstance(table, Mapping) or not table:
             raise MarkerSetError(f"{where}: needs a non-empty [markers] table")
@@ -520,7 +534,11 @@ class MarkerSet:
                     f"{where}: marker {marker!r} must be a segment name or a table; "
                     f"got {value!r}")
         rules = _rules_from_table(doc.get("joints", {}), where)
-        return cls(str(doc.get("name", name)), tuple(specs), rules)
+        knee_frames = doc.get("knee_frames", "markers")
+        if knee_frames not in KNEE_FRAMES:
+            raise MarkerSetError(f"{where}: knee_frames must be one of {list(KNEE_FRAMES)}; "
+                                 f"got {knee_frames!r}")
+        return cls(str(doc.get("name", name)), tuple(specs), rules, knee_frames)
 
 
 def _few(names: Sequence[str], most: int = 10) -> str:
