@@ -1,0 +1,451 @@
+"""Template segments for the clusters of a cluster tree: trunk, head, limbs, sides, bones.
+
+- Limbs come in pairs: two branches at one node of the tree that hold alike numbers of
+  markers and reach alike far (>= MIN_LIMB_REACH_M). The two best disjoint pairs are the legs
+  and the arms; the legs are the pair whose far ends are lower (or, when the body lies, the
+  pair that reaches farther: hip to toe is longer than shoulder to finger). The legs' node is
+  the pelvis, the arms' node the thorax; what hangs off the thorax away from the pelvis and
+  the arms is the head; the rest of the trunk is pelvis or thorax by which is nearer.
+- Left and right: the body's own axes on every frame (up: pelvis to thorax, or feet to
+  pelvis; forward: the feet's heel-to-toe direction), left = up x forward; the side of each
+  limb of a pair is where its root joint lies on that axis, on most frames. Names
+  (LASI/RASI, L_IAS, Knee_L, ...) are a second opinion.
+- Within a limb, the chain of clusters from the trunk is cut at the joints that move most
+  (knee and ankle; elbow, and wrist and shoulder where they have clusters of their own), the
+  pieces named in order; a marker at a joint (rigid with the piece above as with its own:
+  LKNE, LANK, LELB) goes to the bone above, whose end it marks; without a piece of their own,
+  markers near the shoulder centre are the clavicle's and markers beyond the wrist the hand's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mocap.draft._tree import ClusterTree
+
+# A limb reaches at least this far [m] from its root joint (a leg about 0.9 m, an arm from
+# the shoulder 0.6 m; the head 0.2-0.3 m).
+MIN_LIMB_REACH_M = 0.35
+# The two branches of a limb pair: marker counts and reaches within these ratios.
+PAIR_COUNT_RATIO = 0.5
+PAIR_REACH_RATIO = 0.7
+# The clusters a pair hangs from: at most this many along the tree (one, or two touching, or
+# three in a row).
+HUB_SPAN = 3
+# The head's clusters: within this much [m] of the farthest cluster from the pelvis of the
+# branch the head is on (what lies lower on it, C7 and CLAV clustered apart, is thorax).
+HEAD_DEPTH_M = 0.12
+# Far ends this much lower [m] (median height) make a pair the legs.
+LEGS_LOWER_M = 0.15
+# A chain is cut at a joint whose pieces move this many times the trial's rigid spread
+# against each other (median spread of the pairs across it).
+CUT_RATIO = 2.5
+# A marker goes to the bone above when it is at most this many times less rigid with it than
+# with its own piece (median spreads): a joint marker is about as rigid with both.
+JOINT_MARKER_RATIO = 1.1
+# Markers within this distance [m] of the shoulder centre, without a clavicle piece, are the
+# clavicle's (the acromion marker sits 4-6 cm above the centre; an upper-arm marker 10+ cm).
+CLAVICLE_NEAR_M = 0.08
+# A shoulder (acromion) marker lies this far [m] or more to the side of the thorax's midline
+# (template: 0.19 m; a back marker such as RBAC 0.09 m).
+SHOULDER_LATERAL_M = 0.13
+# The forearm is this fraction of the upper arm (template: 0.26 / 0.29); a marker farther than
+# that plus HAND_BEYOND_M from the elbow, without a hand piece, is the hand's.
+FOREARM_PER_UPPERARM = 0.9
+HAND_BEYOND_M = 0.05
+# Confidence below which a choice is marked for review.
+REVIEW_BELOW = 0.7
+
+LEG_SEGMENTS = ("thigh", "shank", "foot")
+ARM_SEGMENTS = ("clavicle", "upperarm", "forearm", "hand")
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The segment drafted for one marker.
+
+    Attributes:
+        segment: template segment name.
+        evidence: why, in a few words.
+        confidence: 0-1.
+    """
+
+    segment: str
+    evidence: str
+    confidence: float
+
+
+@dataclass
+class _Limb:
+    hub: int
+    root: int
+    nodes: list[int]
+    reach_m: float
+    end_height_m: float
+    side: str = ""
+    side_confidence: float = 0.0
+    side_evidence: str = ""
+    kind: str = ""
+    groups: list[list[int]] = field(default_factory=list)
+
+
+def _centroid(p: np.ndarray, cols: list[int]) -> np.ndarray:
+    with np.errstate(invalid="ignore"):
+        return np.nanmean(p[:, cols], axis=1) if cols else np.full((p.shape[0], 3), np.nan)
+
+
+def _nanmedian(x: np.ndarray, default: float = np.inf) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else default
+
+
+def _markers(tree: ClusterTree, nodes: list[int]) -> list[int]:
+    return sorted(c for n in nodes for c in tree.clusters[n])
+
+
+def _reach(p: np.ndarray, tree: ClusterTree, hub: int, root: int) -> float:
+    centre = tree.joint(hub, root).centre_m
+    cols = _markers(tree, tree.subtree(root, hub))
+    d = np.linalg.norm(p[:, cols] - centre[:, None], axis=2)
+    with np.errstate(all="ignore"):
+        far = np.nanmax(np.where(np.isnan(d), -np.inf, d), axis=1)
+    return _nanmedian(np.where(np.isfinite(far), far, np.nan), 0.0)
+
+
+def _limb_pairs(p: np.ndarray, tree: ClusterTree) -> list[tuple[float, _Limb, _Limb]]:
+    """Candidate limb pairs, best first (score: the shorter reach).
+
+    The two limbs of a pair hang from one cluster or from clusters at most HUB_SPAN apart
+    (a soft thorax falls into pieces, each arm hanging from its own).
+    """
+    branches = []
+    for hub in range(len(tree.clusters)):
+        for v in tree.neighbours(hub):
+            reach = _reach(p, tree, hub, v)
+            if reach < MIN_LIMB_REACH_M:
+                continue
+            nodes = tree.subtree(v, hub)
+            cols = _markers(tree, nodes)
+            low = float(np.min(np.nan_to_num(np.nanmedian(p[:, cols, 2], axis=0), nan=np.inf)))
+            branches.append(_Limb(hub, v, nodes, reach, low))
+    out = []
+    for i, la in enumerate(branches):
+        for lb in branches[i + 1:]:
+            if set(la.nodes) & set(lb.nodes):
+                continue
+            path = tree.path(la.hub, lb.hub)
+            if len(path) > HUB_SPAN or set(path) & (set(la.nodes) | set(lb.nodes)):
+                continue
+            na, nb = len(_markers(tree, la.nodes)), len(_markers(tree, lb.nodes))
+            if min(na, nb) < PAIR_COUNT_RATIO * max(na, nb):
+                continue
+            if min(la.reach_m, lb.reach_m) < PAIR_REACH_RATIO * max(la.reach_m, lb.reach_m):
+                continue
+            out.append((min(la.reach_m, lb.reach_m) / len(path), la, lb))
+    out.sort(key=lambda x: -x[0])
+    return out
+
+
+def _hubs(tree: ClusterTree, pair: tuple[float, _Limb, _Limb]) -> list[int]:
+    return tree.path(pair[1].hub, pair[2].hub)
+
+
+def _disjoint(tree: ClusterTree, x: tuple[float, _Limb, _Limb],
+              y: tuple[float, _Limb, _Limb]) -> bool:
+    a = set(x[1].nodes) | set(x[2].nodes)
+    b = set(y[1].nodes) | set(y[2].nodes)
+    return not (a & b) and not (set(_hubs(tree, x)) & (b | set(_hubs(tree, y)))) and \
+        not (set(_hubs(tree, y)) & a)
+
+
+def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
+               sides_from_names: list[str] | None = None
+               ) -> tuple[dict[int, Choice], list[str]]:
+    """Segments for the markers of the tree (by column), and notes for the draft's header.
+
+    Args:
+        p: (F, M, 3) sampled positions [m].
+        spread_m: (M, M) pair spreads [m].
+        tree: the cluster tree.
+        sides_from_names: per column 'l', 'r' or '' from the names (None: names not used).
+
+    Raises:
+        ValueError: no pair of limbs found.
+    """
+    notes: list[str] = []
+    pairs = _limb_pairs(p, tree)
+    if not pairs:
+        raise ValueError("no pair of limbs found (two alike branches of the cluster tree "
+                         f"reaching >= {MIN_LIMB_REACH_M} m)")
+    first = pairs[0]
+    second = next((q for q in pairs[1:] if _disjoint(tree, first, q)), None)
+    legs, arms = first, second
+    if second is not None:
+        h1 = min(first[1].end_height_m, first[2].end_height_m)
+        h2 = min(second[1].end_height_m, second[2].end_height_m)
+        if h2 < h1 - LEGS_LOWER_M or (abs(h2 - h1) <= LEGS_LOWER_M and
+                                      min(second[1].reach_m, second[2].reach_m) >
+                                      min(first[1].reach_m, first[2].reach_m)):
+            legs, arms = second, first
+    else:
+        notes.append("one pair of limbs found: taken as the legs")
+    pelvis = _hubs(tree, legs)
+    thorax = _hubs(tree, arms) if arms is not None else []
+    limbs = [legs[1], legs[2]] + ([arms[1], arms[2]] if arms is not None else [])
+    for limb in limbs[:2]:
+        limb.kind = "leg"
+    for limb in limbs[2:]:
+        limb.kind = "arm"
+
+    choices: dict[int, Choice] = {}
+    in_limbs = {n for limb in limbs for n in limb.nodes}
+    pelvis_cols = _markers(tree, pelvis)
+    thorax_cols = _markers(tree, thorax)
+    for c in pelvis_cols:
+        choices[c] = Choice("pelvis", "the cluster both legs hang from", 0.95)
+    head_nodes: set[int] = set()
+    if thorax:
+        between = tree.path(thorax[0], pelvis[0])
+        spurs = [tree.subtree(v, t) for t in thorax for v in tree.neighbours(t)
+                 if v not in in_limbs and v not in thorax and v not in between]
+        if spurs:
+            branch = max(spurs, key=lambda b: len(_markers(tree, b)))
+            pel = _centroid(p, _markers(tree, pelvis))
+            up = {n: _nanmedian(np.linalg.norm(_centroid(p, list(tree.clusters[n])) - pel,
+                                               axis=1), 0.0) for n in branch}
+            top = max(up.values())
+            head_nodes.update(n for n in branch if up[n] >= top - HEAD_DEPTH_M)
+        for c in thorax_cols:
+            if c not in choices:
+                choices[c] = Choice("thorax", "the cluster both arms hang from", 0.9)
+    pel_c = _centroid(p, pelvis_cols)
+    tho_c = _centroid(p, thorax_cols) if thorax else None
+    for n in range(len(tree.clusters)):
+        if n in in_limbs or n in pelvis or n in thorax:
+            continue
+        if n in head_nodes:
+            seg, why, conf = "head", "beyond the thorax, away from the pelvis and the arms", 0.85
+        elif tho_c is None:
+            seg, why, conf = "thorax", "on the trunk above the pelvis (no arms found)", 0.5
+        else:
+            here = _centroid(p, list(tree.clusters[n]))
+            d_p = _nanmedian(np.linalg.norm(here - pel_c, axis=1))
+            d_t = _nanmedian(np.linalg.norm(here - tho_c, axis=1))
+            seg = "thorax" if d_t <= d_p else "pelvis"
+            why, conf = f"on the trunk, nearer the {seg} cluster", 0.75
+        for c in tree.clusters[n]:
+            choices[c] = Choice(seg, why, conf)
+    if thorax and not head_nodes:
+        notes.append("no head cluster found")
+
+    left = _sides(p, tree, limbs, pel_c, tho_c, sides_from_names)
+    for limb in limbs:
+        _segment_limb(p, spread_m, tree, limb, choices)
+    if thorax:
+        _trunk_fixes(p, tree, limbs[2:], thorax_cols, left, choices)
+    return choices, notes
+
+
+def _trunk_fixes(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], thorax: list[int],
+                 left: np.ndarray, choices: dict[int, Choice]) -> None:
+    """Shoulder markers are the clavicle's wherever they were clustered: a thorax (or head)
+    marker that lies SHOULDER_LATERAL_M or more to one side of
+    the thorax's midline; an arm's nearest marker nearer the midline is the thorax's (a back
+    marker clustered with a shoulder marker)."""
+    centre = _centroid(p, [c for c in thorax if choices[c].segment == "thorax"] or thorax)
+    by_side = {arm.side: arm for arm in arms}
+
+    def lateral(c: int) -> float:
+        return _nanmedian(np.sum((p[:, c] - centre) * left, axis=1), 0.0)
+
+    for c, choice in list(choices.items()):
+        seg = choice.segment
+        if seg == "thorax" or seg.endswith("_clavicle"):
+            x = lateral(c)
+            side = "l" if x > 0 else "r"
+            if seg == "thorax" and abs(x) >= SHOULDER_LATERAL_M and side in by_side:
+                arm = by_side[side]
+                choices[c] = Choice(f"{side}_clavicle",
+                                    f"{abs(x) * 1000:.0f} mm to the {side} of the thorax's "
+                                    f"midline, at the shoulder; {arm.side_evidence}",
+                                    round(0.75 * arm.side_confidence, 2))
+            elif seg.endswith("_clavicle") and abs(x) < SHOULDER_LATERAL_M:
+                choices[c] = Choice("thorax", f"{abs(x) * 1000:.0f} mm from the thorax's "
+                                    "midline, too near it for a shoulder", 0.5)
+
+
+# --- sides -------------------------------------------------------------------------------------
+
+def _chain(tree: ClusterTree, limb: _Limb, p: np.ndarray) -> list[int]:
+    """The limb's nodes from its root to its farthest node (its main chain)."""
+    centre = tree.joint(limb.hub, limb.root).centre_m
+    far, best = limb.root, -1.0
+    for n in limb.nodes:
+        d = np.linalg.norm(_centroid(p, list(tree.clusters[n])) - centre, axis=1)
+        med = _nanmedian(d, -1.0)
+        if med > best:
+            far, best = n, med
+    return tree.path(limb.root, far)
+
+
+def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray,
+           tho: np.ndarray | None, names: list[str] | None) -> np.ndarray:
+    """Sets each limb's side; returns the body's unit left axis per frame (F, 3)."""
+    legs = limbs[:2]
+    if tho is not None:
+        up = tho - pel
+    else:
+        ends = [_centroid(p, list(tree.clusters[_chain(tree, leg, p)[-1]])) for leg in legs]
+        up = pel - 0.5 * (ends[0] + ends[1])
+    forward = np.zeros_like(up)
+    for leg in legs:
+        chain = _chain(tree, leg, p)
+        foot = list(tree.clusters[chain[-1]])
+        hip = tree.joint(leg.hub, leg.root).centre_m
+        d = np.linalg.norm(p[:, _markers(tree, leg.nodes)] - hip[:, None], axis=2)
+        toe = _markers(tree, leg.nodes)[int(np.argmax(np.nanmedian(d, axis=0)))]
+        heel_side = _centroid(p, foot)
+        if len(chain) >= 2:
+            heel_side = tree.joint(chain[-2], chain[-1]).centre_m
+        forward += np.nan_to_num(p[:, toe] - heel_side)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up_n = up / np.linalg.norm(up, axis=1, keepdims=True)
+        forward -= np.sum(forward * up_n, axis=1, keepdims=True) * up_n
+        left = np.cross(up_n, forward)
+    pairs = [(limbs[0], limbs[1])] + ([(limbs[2], limbs[3])] if len(limbs) == 4 else [])
+    for a, b in pairs:
+        ra = tree.joint(a.hub, a.root).centre_m
+        rb = tree.joint(b.hub, b.root).centre_m
+        s = np.sum((ra - rb) * left, axis=1)
+        s = s[np.isfinite(s) & (s != 0)]
+        frac = float(np.mean(s > 0)) if s.size else 0.5
+        geo_conf = abs(2.0 * frac - 1.0)
+        a_left = frac >= 0.5
+        evidence = f"body's left-right axis ({100 * max(frac, 1 - frac):.0f} % of frames)"
+        conf = 0.5 + 0.5 * geo_conf
+        if names is not None:
+            votes = {}
+            for limb in (a, b):
+                sides = [names[c] for c in _markers(tree, limb.nodes) if names[c]]
+                votes[id(limb)] = (sides.count("l") - sides.count("r")) / max(1, len(sides))
+            name_a_left = votes[id(a)] > votes[id(b)]
+            if votes[id(a)] != votes[id(b)]:
+                if name_a_left == a_left:
+                    evidence += " and the names"
+                    conf = max(conf, 0.95)
+                else:
+                    evidence = (f"the names (the body's axis says the other side on "
+                                f"{100 * max(frac, 1 - frac):.0f} % of frames)")
+                    a_left = name_a_left
+                    conf = 0.5
+        a.side, b.side = ("l", "r") if a_left else ("r", "l")
+        a.side_confidence = b.side_confidence = conf
+        a.side_evidence = b.side_evidence = evidence
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return left / np.linalg.norm(left, axis=1, keepdims=True)
+
+
+# --- within a limb -----------------------------------------------------------------------------
+
+# Where the bones of a limb meet, as fractions of the reach of its farthest marker from the
+# limb's root joint (the hip; the shoulder centre), in its most stretched poses (90th
+# percentile of each distance). Measured on CMU 01_01 and the two HDM05 takes (whole and 2 s):
+# from the hip LTHI 0.07-0.25, LKNE 0.42-0.47, LSHN 0.55-0.79, LANK 0.86-0.95, foot 0.89-1;
+# from the shoulder LSHO 0.04-0.19, LUPA 0.17-0.40, LELB 0.44-0.58, LFRM 0.55-0.79,
+# LWRA/LWRB 0.78-0.95, LFIN 1.
+LEG_EDGES = (0.535, 0.90)
+ARM_EDGES = (0.56, 0.97)
+# The ankle's zone: heel, ankle and toe markers lie at alike distances from the hip; only
+# their rigidity tells the foot from the shank (each goes to the bone whose sure markers it
+# keeps its distances to best; ties to the shank, whose end the ankle marker marks).
+ANKLE_ZONE = (0.80, 1.01)
+# Markers at least this far (reach fraction) are the foot's core in that comparison.
+FOOT_SURE = 0.97
+# The elbow's zone: the elbow marker (on the humerus, at the joint) and a forearm marker lie
+# at alike reach fractions; the one within ELBOW_NEAR_M of the elbow centre (fitted from a
+# forearm of three markers) is the upper arm's.
+ELBOW_ZONE = (0.44, 0.66)
+ELBOW_NEAR_M = 0.06
+# The arm's nearest marker within this reach fraction is the clavicle's (the acromion).
+CLAVICLE_REACH = 0.22
+# Percentile of a marker's distance from the root joint that stands for the stretched limb.
+STRETCHED_PERCENTILE = 90.0
+
+
+def _across(spread_m: np.ndarray, a: list[int], b: list[int]) -> float:
+    if not a or not b:
+        return np.inf
+    return _nanmedian(spread_m[np.ix_(a, b)].ravel())
+
+
+def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
+                  choices: dict[int, Choice]) -> None:
+    from mocap.draft._joints import cluster_frames, sphere_joint
+
+    cols = _markers(tree, limb.nodes)
+    root = tree.joint(limb.hub, limb.root).centre_m
+    d = np.linalg.norm(p[:, cols] - root[:, None], axis=2)
+    with np.errstate(all="ignore"):
+        far = np.nanpercentile(d, STRETCHED_PERCENTILE, axis=0)
+    reach = float(np.nanmax(far)) if np.isfinite(far).any() else 1.0
+    r = np.nan_to_num(far / reach, nan=0.0)
+    leg = limb.kind == "leg"
+    names = LEG_SEGMENTS if leg else ARM_SEGMENTS[1:]
+    band = np.searchsorted(np.array(LEG_EDGES if leg else ARM_EDGES), r, side="right")
+    conf = np.full(len(cols), 0.85)
+    why = [f"{100 * x:.0f} % of the {limb.kind}'s reach from its root joint" for x in r]
+    tip = int(np.argmax(r))
+    band[tip] = len(names) - 1
+    why[tip] += " (its farthest marker)"
+    if leg:
+        zone = [i for i in range(len(cols)) if ANKLE_ZONE[0] <= r[i] < ANKLE_ZONE[1] and
+                i != tip]
+        shank = [cols[i] for i in range(len(cols)) if band[i] == 1 and r[i] < ANKLE_ZONE[0]]
+        for i in zone:
+            core = shank or [cols[j] for j in range(len(cols)) if band[j] == 1 and j != i]
+            foot = [cols[j] for j in range(len(cols)) if (r[j] >= FOOT_SURE or j == tip)
+                    and j != i]
+            a = _across(spread_m, [cols[i]], core)
+            b = _across(spread_m, [cols[i]], foot)
+            if not np.isfinite(a) and not np.isfinite(b):
+                conf[i] = 0.5
+                continue
+            band[i] = 1 if a <= JOINT_MARKER_RATIO * b else 2
+            ratio = max(a, b) / max(min(a, b), 1e-6)
+            conf[i] = float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
+            why[i] += (f", at the ankle: distance spread {a * 1000:.0f} mm to the shank, "
+                       f"{b * 1000:.0f} mm to the foot")
+    else:
+        zone = [i for i in range(len(cols)) if ELBOW_ZONE[0] <= r[i] < ELBOW_ZONE[1]]
+        fore = [cols[i] for i in range(len(cols)) if ELBOW_ZONE[1] <= r[i]]
+        upper = [cols[i] for i in range(len(cols)) if r[i] < ELBOW_ZONE[0]]
+        frames = cluster_frames(p, fore) if upper else None
+        joint = sphere_joint(frames, p, upper) if frames is not None else None
+        lowest = min(zone, key=lambda i: r[i]) if len(zone) > 1 else None
+        for i in zone:
+            if joint is None:
+                if lowest is not None:
+                    band[i] = 0 if i == lowest else 1
+                    why[i] += ", the " + ("nearest" if i == lowest else "farther") + \
+                        " of the markers about the elbow"
+                conf[i] = 0.6
+                continue
+            near = _nanmedian(np.linalg.norm(p[:, cols[i]] - joint.centre_m, axis=1))
+            band[i] = 0 if near < ELBOW_NEAR_M else 1
+            conf[i] = 0.8
+            why[i] += f", {near * 1000:.0f} mm from the elbow centre"
+    side_conf = limb.side_confidence
+    prefix = f"{limb.side}_"
+    segs = [names[k] for k in band]
+    if not leg:
+        first = int(np.argmin(r))
+        if r[first] < CLAVICLE_REACH and len(cols) > 2:
+            segs[first] = "clavicle"
+            why[first] = (f"the arm's nearest marker ({100 * r[first]:.0f} % of its reach "
+                          "from the shoulder)")
+            conf[first] = 0.75
+    for i, c in enumerate(cols):
+        choices[c] = Choice(prefix + segs[i], f"{why[i]}; {limb.side_evidence}",
+                            round(float(min(conf[i], side_conf)), 2))

@@ -1,0 +1,41 @@
+"""Left and right from marker names: the usual conventions (LASI/RASI, L_IAS, L.Knee,
+LeftHip, Knee_L, knee.l), after the prefix every name of the trial shares is trimmed."""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Sequence
+
+# Leading and trailing side tokens; a bare L/R before an upper-case letter or a digit.
+_LEADING_EXACT = re.compile(r"^(?:(Left|LEFT|left|Right|RIGHT|right)|([LR])(?=[_.\- A-Z0-9])|"
+                            r"([lr])(?=[_.\- ]))")
+_TRAILING = re.compile(r"(?:[_.\- ](L|R|l|r|Left|Right|left|right|LEFT|RIGHT))$")
+
+
+def common_prefix(names: Sequence[str]) -> str:
+    """The prefix every name shares, cut back so that each name keeps two characters (a
+    capture's subject letter, `LRFHD` `LLFHD` -> `L`); '' for fewer than 3 names."""
+    if len(names) < 3:
+        return ""
+    prefix = os.path.commonprefix(list(names))
+    shortest = min(len(n) for n in names)
+    return prefix[: max(0, min(len(prefix), shortest - 2))]
+
+
+def name_side(name: str) -> str:
+    """'l', 'r' or '' (no side in the name)."""
+    m = _LEADING_EXACT.match(name)
+    if m:
+        token = next(g for g in m.groups() if g)
+        return "l" if token[0] in "lL" else "r"
+    m = _TRAILING.search(name)
+    if m:
+        return "l" if m.group(1)[0] in "lL" else "r"
+    return ""
+
+
+def name_sides(names: Sequence[str]) -> list[str]:
+    """The side of every name of a trial (after trimming the prefix they all share)."""
+    prefix = common_prefix(names)
+    return [name_side(n[len(prefix):]) for n in names]
