@@ -14,6 +14,8 @@
     marionette show STAGE --out DIR [--cache DIR]
     marionette inspect FILE [--units mm|m] [--up x|y|z]
     marionette markers check SET TRIAL [--units mm|m] [--up x|y|z] [--static FILE]
+    marionette markers draft TRIAL [--static FILE] [--out FILE.toml] [--no-names]
+                             [--units mm|m] [--up x|y|z]
     marionette clean [--cache DIR] [--stage STAGE]
 
 Run setup (the stage registry and its hooks, a trial's run inputs, the run config, the
@@ -169,7 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("file", metavar="FILE")
     inspect.add_argument("--units", choices=("mm", "m"))
     inspect.add_argument("--up", choices=("x", "y", "z"))
-    markers = sub.add_parser("markers", help="marker sets: check one against a trial")
+    markers = sub.add_parser("markers", help="marker sets: check one against a trial, or "
+                                             "draft one from a trial")
     msub = markers.add_subparsers(dest="markers_command", metavar="ACTION", required=True)
     check = msub.add_parser(
         "check", help="per segment the markers a trial has, their rigidity, markers that "
@@ -180,6 +183,19 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--up", choices=("x", "y", "z"))
     check.add_argument("--static", metavar="FILE",
                        help="a static trial of the subject (markers it adds are named as fixes)")
+    draft = msub.add_parser(
+        "draft", help="propose a marker set for a trial of an unknown layout (rigid clusters, "
+                      "the tree of their joints, sides from the body's axes)")
+    draft.add_argument("trial", metavar="TRIAL", help="marker file (.c3d or .trc) with motion")
+    draft.add_argument("--static", metavar="FILE",
+                       help="a static trial of the subject (markers only it has join their "
+                            "nearest drafted marker's segment, for review)")
+    draft.add_argument("--out", metavar="FILE.toml",
+                       help="write the drafted marker set here (default: print it)")
+    draft.add_argument("--no-names", action="store_true",
+                       help="sides from the body's own axes only (names not consulted)")
+    draft.add_argument("--units", choices=("mm", "m"))
+    draft.add_argument("--up", choices=("x", "y", "z"))
     clean = sub.add_parser("clean", help="delete cached results")
     clean.add_argument("--cache", metavar="DIR", help="cache folder")
     clean.add_argument("--stage", metavar="STAGE", help="only this stage's entries")
@@ -342,10 +358,31 @@ def _read_trial_file(path: Path, units: str | None, up: str | None) -> Any:
     return read_trial(path, units=units, up=up)
 
 
+def _cmd_markers_draft(args: argparse.Namespace) -> int:
+    from mocap.draft import draft_marker_set, format_draft
+
+    trial = _read_trial_file(Path(args.trial), args.units, args.up)
+    static = _read_trial_file(Path(args.static), args.units, args.up) if args.static else None
+    draft = draft_marker_set(trial, static, use_names=not args.no_names,
+                             name=f"{Path(args.trial).stem}_draft")
+    text = format_draft(draft)
+    if not args.out:
+        print(text, end="")
+        return 0
+    atomic_write(args.out, text.encode("utf-8"))
+    review = sum(m.review for m in draft.markers)
+    print(f"wrote {args.out}: {len(draft.markers)} markers on {len(draft.segments())} "
+          f"segments, {review} to review, {len(draft.left_out)} left out; check it with "
+          f"`marionette markers check {args.out} {args.trial}`")
+    return 0
+
+
 def _cmd_markers(args: argparse.Namespace) -> int:
     from mocap.marker_check import check_markers, format_check
     from mocap.markers import load_marker_set
 
+    if args.markers_command == "draft":
+        return _cmd_markers_draft(args)
     marker_set = load_marker_set(args.set)
     trial = _read_trial_file(Path(args.trial), args.units, args.up)
     static = _read_trial_file(Path(args.static), args.units, args.up) if args.static else None

@@ -1,2 +1,248 @@
-"""Draft a marker set from a trial (placeholder)."""
-__all__: list[str] = []
+"""Draft a marker set for a trial of an unknown layout (`marionette markers draft`).
+
+From the positions alone: markers grouped into rigid clusters by how constant their pairwise
+distances stay (`_clusters`, spectral clustering after Kirk et al. 2005), the clusters joined
+into a tree by the joints between them (`_joints`, `_tree`), the tree's parts named after the
+template's segments (`_label`: legs and arms as the two pairs of alike limbs, pelvis and
+thorax where they hang, the head beyond the thorax; left and right from the body's own axes
+and, when allowed, from the names; bones along each limb by where their markers lie and what
+they stay rigid with). Points seen too rarely, still in the room, or rigid with nothing are
+left out with a note. `format_draft` writes the result as a marker-set TOML with a comment
+per marker (segment, evidence, confidence; REVIEW below `REVIEW_BELOW`).
+
+Pure functions (no file I/O): `draft_marker_set(trial, static) -> MarkerDraft`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mocap.draft._toml import format_draft
+from mocap.errors import MarkerSetError
+from mocap.markers import MarkerSet, MarkerSpec, MarkerTrial
+
+if TYPE_CHECKING:
+    from mocap.draft._distances import PairStats
+    from mocap.draft._label import Choice
+
+__all__ = [
+    "MIN_FRAMES",
+    "MIN_MARKERS",
+    "REVIEW_BELOW",
+    "DraftedMarker",
+    "LeftOut",
+    "MarkerDraft",
+    "draft_marker_set",
+    "format_draft",
+]
+
+# Frames a trial needs: the spread of a distance needs poses to spread over (10 frames is
+# 0.1 s at 100 Hz; a joint has to move in them).
+MIN_FRAMES = 10
+# Markers a trial needs seen: two legs of one marker each and a pelvis of three.
+MIN_MARKERS = 6
+# A marker seen on fewer than this fraction of the frames (or fewer than MIN_FRAMES of the
+# frames sampled) is left out: too little to tell what it moves with.
+MIN_SEEN = 0.10
+# A marker whose most rigid partner spreads more than this [m] is rigid with nothing (a ghost,
+# a dropped wand): body markers keep one partner within 5-20 mm (finger to wrist, acromion to
+# sternum); a point still in the room spreads by the body's whole travel.
+GHOST_SPREAD_M = 0.04
+# A marker that moves less than this [m] (95th percentile distance from its median place)
+# while the trial's markers move more than BODY_MOVES_M is still in the room.
+STILL_IN_ROOM_M = 0.005
+BODY_MOVES_M = 0.05
+# Confidence below which a choice is marked REVIEW in the drafted file.
+REVIEW_BELOW = 0.7
+# A marker only the static trial has takes the segment of its nearest drafted marker when it
+# is at most this far [m] from it (in the static trial's median pose).
+STATIC_NEAREST_M = 0.15
+
+
+@dataclass(frozen=True)
+class DraftedMarker:
+    """One marker of a draft.
+
+    Attributes:
+        name: the trial's label.
+        segment: the template segment drafted.
+        evidence: why, in words.
+        confidence: 0-1 (below REVIEW_BELOW: review it).
+    """
+
+    name: str
+    segment: str
+    evidence: str
+    confidence: float
+
+    @property
+    def review(self) -> bool:
+        return self.confidence < REVIEW_BELOW
+
+
+@dataclass(frozen=True)
+class LeftOut:
+    """A point of the trial the draft leaves out, and why."""
+
+    name: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class MarkerDraft:
+    """A drafted marker set and what it rests on.
+
+    Attributes:
+        name: the set's name.
+        source: the trial it was drafted from.
+        markers: the drafted markers, in the trial's order.
+        left_out: the points left out.
+        notes: remarks on the whole draft (limbs not found, names not used, ...).
+        n_frames: frames of the trial.
+    """
+
+    name: str
+    source: str
+    markers: tuple[DraftedMarker, ...]
+    left_out: tuple[LeftOut, ...]
+    notes: tuple[str, ...]
+    n_frames: int
+
+    def marker_set(self) -> MarkerSet:
+        """The draft as a MarkerSet (what the drafted TOML loads as)."""
+        return MarkerSet(self.name, tuple(MarkerSpec(m.name, m.segment) for m in self.markers))
+
+    def segments(self) -> dict[str, tuple[str, ...]]:
+        """Segment -> its drafted markers."""
+        out: dict[str, list[str]] = {}
+        for m in self.markers:
+            out.setdefault(m.segment, []).append(m.name)
+        return {k: tuple(v) for k, v in out.items()}
+
+
+def _where(trial: MarkerTrial) -> str:
+    return trial.source or "the trial"
+
+
+def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
+                     use_names: bool = True, name: str = "draft") -> MarkerDraft:
+    """Propose which template segment each marker of `trial` is on.
+
+    Args:
+        trial: a motion trial (the joints must move: a walk, a jump, a range of motion).
+        static: a standing trial of the same subject and layout; markers only it has join the
+            segment of their nearest drafted marker (for review).
+        use_names: let the names' left/right conventions vote on sides (the body's own axes
+            decide alone when False).
+        name: the drafted set's name.
+
+    Raises:
+        MarkerSetError: too few frames or markers, or no pair of limbs found in the motion.
+    """
+    from mocap.draft._distances import pair_stats
+    from mocap.draft._names import name_sides
+
+    where = _where(trial)
+    if trial.n_frames < MIN_FRAMES:
+        raise MarkerSetError(f"{where}: {trial.n_frames} frames; drafting a marker set needs "
+                             f">= {MIN_FRAMES} frames of motion (joints moving)")
+    stats = pair_stats(trial.positions_m)
+    left_out: dict[int, str] = {}
+    sampled_seen = np.isfinite(stats.positions_m).all(axis=2).sum(axis=0)
+    for i, n in enumerate(trial.names):
+        if use_names and n.startswith("*"):
+            left_out[i] = "unlabelled point (its name starts with '*')"
+        elif stats.seen[i] < MIN_SEEN or sampled_seen[i] < MIN_FRAMES:
+            left_out[i] = (f"seen on {100 * stats.seen[i]:.0f} % of the frames (< "
+                           f"{100 * MIN_SEEN:.0f} %): too little to tell what it moves with")
+    _still_in_room(trial, left_out)
+    kept = [i for i in range(trial.n_markers) if i not in left_out]
+    spread = stats.spread_m.copy()
+    np.fill_diagonal(spread, np.inf)
+    for i in kept:
+        partners = [j for j in kept if j != i]
+        best = float(np.min(spread[i, partners])) if partners else np.inf
+        if best > GHOST_SPREAD_M:
+            left_out[i] = ("rigid with no other marker (its most rigid partner's distance "
+                           f"spreads {best * 1000:.0f} mm > {GHOST_SPREAD_M * 1000:.0f} mm): "
+                           "a ghost or a dropped marker")
+    kept = [i for i in range(trial.n_markers) if i not in left_out]
+    if len(kept) < MIN_MARKERS:
+        raise MarkerSetError(
+            f"{where}: {len(kept)} markers usable of {trial.n_markers}; drafting a marker set "
+            f"needs >= {MIN_MARKERS} markers seen on >= {100 * MIN_SEEN:.0f} % of the frames "
+            "and moving with the body")
+    choices, notes = _label(trial, stats, kept, use_names)
+    for i in kept:
+        if i not in choices:
+            left_out[i] = "on no limb or trunk part of the cluster tree"
+    markers = [DraftedMarker(trial.names[i], choices[i].segment, choices[i].evidence,
+                             choices[i].confidence) for i in kept if i in choices]
+    if not use_names:
+        notes.append("names not used: sides from the body's own axes only")
+    else:
+        sides = name_sides(trial.names)
+        if not any(sides):
+            notes.append("no left/right names found: sides from the body's own axes only")
+    if static is not None:
+        markers += _static_only(static, markers)
+    return MarkerDraft(name, trial.source, tuple(markers),
+                       tuple(LeftOut(trial.names[i], r) for i, r in sorted(left_out.items())),
+                       tuple(notes), trial.n_frames)
+
+
+def _still_in_room(trial: MarkerTrial, left_out: dict[int, str]) -> None:
+    p = trial.positions_m
+    with np.errstate(all="ignore"):
+        centre = np.nanmedian(p, axis=0)
+        moved = np.linalg.norm(p - centre, axis=2)
+        p95 = np.nanpercentile(moved, 95, axis=0)
+    fin = np.isfinite(p95)
+    if not fin.any() or np.nanmedian(p95) < BODY_MOVES_M:
+        return
+    for i in np.flatnonzero(fin & (p95 < STILL_IN_ROOM_M)):
+        left_out.setdefault(int(i), f"still in the room (moves {p95[i] * 1000:.1f} mm while "
+                                    "the body moves): not on the subject")
+
+
+def _label(trial: MarkerTrial, stats: PairStats, kept: list[int], use_names: bool
+           ) -> tuple[dict[int, Choice], list[str]]:
+    from mocap.draft._clusters import rigid_clusters
+    from mocap.draft._label import label_tree
+    from mocap.draft._names import name_sides
+    from mocap.draft._tree import cluster_tree
+
+    clusters = rigid_clusters(stats.spread_m, kept)
+    tree = cluster_tree(stats.positions_m, stats.spread_m, clusters)
+    sides = name_sides(trial.names) if use_names else None
+    try:
+        choices, notes = label_tree(stats.positions_m, stats.spread_m, tree, sides)
+    except ValueError as exc:
+        raise MarkerSetError(f"{_where(trial)}: cannot draft a marker set: {exc}; the trial "
+                             "must show a body moving its joints (a walk, a jump)") from None
+    return dict(choices), list(notes)
+
+
+def _static_only(static: MarkerTrial, drafted: list[DraftedMarker]) -> list[DraftedMarker]:
+    """Markers only the static trial has, on the segment of their nearest drafted marker."""
+    have = {m.name: m for m in drafted}
+    with np.errstate(all="ignore"):
+        pose = np.nanmedian(static.positions_m, axis=0)
+    out = []
+    for i, n in enumerate(static.names):
+        if n in have or n.startswith("*") or not np.isfinite(pose[i]).all():
+            continue
+        best, dist = None, np.inf
+        for j, m in enumerate(static.names):
+            if m in have and np.isfinite(pose[j]).all():
+                d = float(np.linalg.norm(pose[i] - pose[j]))
+                if d < dist:
+                    best, dist = m, d
+        if best is not None and dist <= STATIC_NEAREST_M:
+            out.append(DraftedMarker(n, have[best].segment,
+                                     f"only in the static trial {static.source or ''}: beside "
+                                     f"{best} ({dist * 1000:.0f} mm)".replace("  ", " "), 0.5))
+    return out
