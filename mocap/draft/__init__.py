@@ -175,7 +175,7 @@ def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
             f"{where}: {len(kept)} markers usable of {trial.n_markers}; drafting a marker set "
             f"needs >= {MIN_MARKERS} markers seen on >= {100 * MIN_SEEN:.0f} % of the frames "
             "and moving with the body")
-    choices, notes = _label(trial, stats, kept, use_names)
+    choices, notes = _choose(trial, stats, kept, use_names)
     for i in kept:
         if i not in choices:
             left_out[i] = "on no limb or trunk part of the cluster tree"
@@ -208,7 +208,7 @@ def _still_in_room(trial: MarkerTrial, left_out: dict[int, str]) -> None:
                                     "the body moves): not on the subject")
 
 
-def _label(trial: MarkerTrial, stats: PairStats, kept: list[int], use_names: bool
+def _choose(trial: MarkerTrial, stats: PairStats, kept: list[int], use_names: bool
            ) -> tuple[dict[int, Choice], list[str]]:
     from mocap.draft._clusters import rigid_clusters
     from mocap.draft._label import label_tree

@@ -101,7 +101,11 @@ def sphere_joint(frames: ClusterFrames, positions_m: np.ndarray, others: list[in
         a[:, :3] = 2.0 * pts
         a[np.arange(len(pts)), 3 + which] = 1.0
         b = np.sum(pts**2, axis=1)
-        sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+        # Normal equations (3 + K unknowns; a tiny ridge keeps a hinge's line of centres
+        # from making them singular).
+        ata = a.T @ a
+        ata[np.diag_indices_from(ata)] += 1e-9 * np.trace(ata)
+        sol = np.linalg.solve(ata, a.T @ b)
         centre = sol[:3]
         dist = np.linalg.norm(pts - centre, axis=1)
         radius = np.array([np.median(dist[which == j]) if (which == j).any() else 0.0

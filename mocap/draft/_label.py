@@ -37,6 +37,9 @@ HUB_SPAN = 3
 # The head's clusters: within this much [m] of the farthest cluster from the pelvis of the
 # branch the head is on (what lies lower on it, C7 and CLAV clustered apart, is thorax).
 HEAD_DEPTH_M = 0.12
+# Without a head cluster, thorax markers this far [m] above the shoulder centres (along the
+# body's up axis) are the head's (template: head markers 0.26 m above, C7 0.05 m, CLAV 0).
+HEAD_ABOVE_SHOULDERS_M = 0.12
 # Far ends this much lower [m] (median height) make a pair the legs.
 LEGS_LOWER_M = 0.15
 # A chain is cut at a joint whose pieces move this many times the trial's rigid spread
@@ -245,7 +248,37 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         _segment_limb(p, spread_m, tree, limb, choices)
     if thorax:
         _trunk_fixes(p, tree, limbs[2:], thorax_cols, left, choices)
+        if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices):
+            notes.remove("no head cluster found")
     return choices, notes
+
+
+def _head_above(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarray,
+                choices: dict[int, Choice]) -> bool:
+    """Thorax markers well above the shoulders are the head's (a head that moved little with
+    respect to the thorax clusters with it); True when some were found."""
+    shoulders = np.nanmean(np.stack([tree.joint(a.hub, a.root).centre_m for a in arms]), axis=0)
+    up = shoulders - pel
+    clavicles = [c for c, ch in choices.items() if ch.segment.endswith("_clavicle")]
+    if clavicles:
+        acromia = _centroid(p, clavicles)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = up / np.linalg.norm(up, axis=1, keepdims=True)
+        lift = _nanmedian(np.sum((acromia - shoulders) * u, axis=1), 0.0)
+        if lift > 0:
+            shoulders = shoulders + lift * u
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+    found = False
+    for c, choice in list(choices.items()):
+        if choice.segment != "thorax":
+            continue
+        above = _nanmedian(np.sum((p[:, c] - shoulders) * up, axis=1), 0.0)
+        if above > HEAD_ABOVE_SHOULDERS_M:
+            choices[c] = Choice("head", f"{above * 1000:.0f} mm above the shoulder centres "
+                                "(clustered with the thorax)", 0.7)
+            found = True
+    return found
 
 
 def _trunk_fixes(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], thorax: list[int],
