@@ -181,6 +181,8 @@ def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
             left_out[i] = "on no limb or trunk part of the cluster tree"
     markers = [DraftedMarker(trial.names[i], choices[i].segment, choices[i].evidence,
                              choices[i].confidence) for i in kept if i in choices]
+    if use_names:
+        markers = _mirror_consistent(markers)
     if not use_names:
         notes.append("names not used: sides from the body's own axes only")
     else:
@@ -192,6 +194,56 @@ def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
     return MarkerDraft(name, trial.source, tuple(markers),
                        tuple(LeftOut(trial.names[i], r) for i, r in sorted(left_out.items())),
                        tuple(notes), trial.n_frames)
+
+
+def _mirror_consistent(markers: list[DraftedMarker]) -> list[DraftedMarker]:
+    """Mirror-named pairs (L_FTC and R_FTC) on mirror segments: where the two sides' drafts
+    differ, both take the more confident side's bone (for review)."""
+    from mocap.draft._names import common_prefix, name_side
+
+    names = [m.name for m in markers]
+    prefix = common_prefix(names)
+    by_name = {m.name: k for k, m in enumerate(markers)}
+    out = list(markers)
+
+    def bone(segment: str) -> str:
+        return segment[2:] if segment[:2] in ("l_", "r_") else segment
+
+    def stem(name: str) -> str:
+        short = name[len(prefix):]
+        side = name_side(short)
+        if not side:
+            return ""
+        for token in ("Left", "Right", "left", "right", "LEFT", "RIGHT"):
+            if short.startswith(token):
+                return "<" + short[len(token):]
+            if short.endswith(token):
+                return short[: -len(token)] + ">"
+        if short[:1] in "LRlr" and name_side(short[:1] + "X" + short[1:]) and \
+                not short.rstrip("LRlr").endswith(("_", ".", "-", " ")):
+            return "<" + short[1:]
+        return short[:-1] + ">" if short[-1:] in "LRlr" else "<" + short[1:]
+
+    stems: dict[str, dict[str, int]] = {}
+    for n in names:
+        s = stem(n)
+        if s:
+            stems.setdefault(s, {})[name_side(n[len(prefix):])] = by_name[n]
+    for pair in stems.values():
+        if set(pair) != {"l", "r"}:
+            continue
+        a, b = out[pair["l"]], out[pair["r"]]
+        if bone(a.segment) == bone(b.segment) or not (a.segment[:2] in ("l_", "r_") or
+                                                       b.segment[:2] in ("l_", "r_")):
+            continue
+        keep, other = (a, b) if a.confidence >= b.confidence else (b, a)
+        seg = bone(keep.segment)
+        side = "l" if other is a else "r"
+        new = f"{side}_{seg}" if keep.segment[:2] in ("l_", "r_") else seg
+        out[by_name[other.name]] = DraftedMarker(
+            other.name, new, f"as its mirror {keep.name} ({keep.segment}); the motion alone "
+            f"said {other.segment}: {other.evidence}", min(0.65, other.confidence))
+    return out
 
 
 def _still_in_room(trial: MarkerTrial, left_out: dict[int, str]) -> None:

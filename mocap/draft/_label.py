@@ -390,6 +390,9 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
 # LWRA/LWRB 0.78-0.95, LFIN 1.
 LEG_EDGES = (0.535, 0.90)
 ARM_EDGES = (0.56, 0.97)
+# The knee's zone: the knee marker (on the femur, at the joint) and markers just below the
+# knee lie at alike reach fractions; rigidity decides, ties to the thigh.
+KNEE_ZONE = (0.45, 0.62)
 # The ankle's zone: heel, ankle and toe markers lie at alike distances from the hip; only
 # their rigidity tells the foot from the shank (each goes to the bone whose sure markers it
 # keeps its distances to best; ties to the shank, whose end the ankle marker marks).
@@ -413,6 +416,29 @@ def _across(spread_m: np.ndarray, a: list[int], b: list[int]) -> float:
     return _nanmedian(spread_m[np.ix_(a, b)].ravel())
 
 
+def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.ndarray,
+               conf: np.ndarray, why: list[str]) -> None:
+    """Markers about the knee go to the bone whose sure markers they are more rigid with (a
+    tibial tuberosity marker just below the knee is the shank's; ties, the knee marker
+    itself, to the thigh)."""
+    thigh = [cols[j] for j in range(len(cols)) if r[j] < KNEE_ZONE[0]]
+    shank = [cols[j] for j in range(len(cols)) if KNEE_ZONE[1] <= r[j] < ANKLE_ZONE[0]]
+    if not thigh or not shank:
+        return
+    for i in range(len(cols)):
+        if not KNEE_ZONE[0] <= r[i] < KNEE_ZONE[1]:
+            continue
+        a = _across(spread_m, [cols[i]], thigh)
+        b = _across(spread_m, [cols[i]], shank)
+        if not (np.isfinite(a) and np.isfinite(b)):
+            continue
+        band[i] = 0 if a <= JOINT_MARKER_RATIO * b else 1
+        ratio = max(a, b) / max(min(a, b), 1e-6)
+        conf[i] = float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
+        why[i] += (f", at the knee: distance spread {a * 1000:.0f} mm to the thigh, "
+                   f"{b * 1000:.0f} mm to the shank")
+
+
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
                   choices: dict[int, Choice]) -> None:
     from mocap.draft._joints import cluster_frames, sphere_joint
@@ -433,6 +459,7 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     band[tip] = len(names) - 1
     why[tip] += " (its farthest marker)"
     if leg:
+        _knee_zone(spread_m, cols, r, band, conf, why)
         zone = [i for i in range(len(cols)) if ANKLE_ZONE[0] <= r[i] < ANKLE_ZONE[1] and
                 i != tip]
         shank = [cols[i] for i in range(len(cols)) if band[i] == 1 and r[i] < ANKLE_ZONE[0]]
@@ -457,6 +484,9 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
         frames = cluster_frames(p, fore) if upper else None
         joint = sphere_joint(frames, p, upper) if frames is not None else None
         lowest = min(zone, key=lambda i: r[i]) if len(zone) > 1 else None
+        if joint is not None and zone and min(_nanmedian(np.linalg.norm(
+                p[:, cols[i]] - joint.centre_m, axis=1)) for i in zone) >= ELBOW_NEAR_M:
+            joint = None  # no marker at the fitted centre: the fit missed the elbow
         for i in zone:
             if joint is None:
                 if lowest is not None:
