@@ -55,6 +55,10 @@ GHOST_SPREAD_M = 0.04
 # while the trial's markers move more than BODY_MOVES_M is still in the room.
 STILL_IN_ROOM_M = 0.005
 BODY_MOVES_M = 0.05
+# Two markers this close [m] on every frame (median and spread) are one point recorded twice
+# (HDM05's `*0`-`*2` repeat LFWT, CLAV, LFHD; hybrid systems record each marker once per
+# system).
+COPY_M = 0.001
 # Confidence below which a choice is marked REVIEW in the drafted file.
 REVIEW_BELOW = 0.7
 # A marker only the static trial has takes the segment of its nearest drafted marker when it
@@ -175,12 +179,21 @@ def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
             f"{where}: {len(kept)} markers usable of {trial.n_markers}; drafting a marker set "
             f"needs >= {MIN_MARKERS} markers seen on >= {100 * MIN_SEEN:.0f} % of the frames "
             "and moving with the body")
-    choices, notes = _choose(trial, stats, kept, use_names)
+    twins = _copies(stats, kept)
+    choices, notes = _choose(trial, stats, [i for i in kept if i not in twins], use_names)
     for i in kept:
-        if i not in choices:
+        if i not in choices and i not in twins:
             left_out[i] = "on no limb or trunk part of the cluster tree"
-    markers = [DraftedMarker(trial.names[i], choices[i].segment, choices[i].evidence,
-                             choices[i].confidence) for i in kept if i in choices]
+    markers = []
+    for i in kept:
+        if i in choices:
+            c = choices[i]
+            markers.append(DraftedMarker(trial.names[i], c.segment, c.evidence, c.confidence))
+        elif i in twins and twins[i] in choices:
+            c = choices[twins[i]]
+            markers.append(DraftedMarker(trial.names[i], c.segment,
+                                         f"a copy of {trial.names[twins[i]]} (the same point "
+                                         "on every frame)", c.confidence))
     if use_names:
         markers = _mirror_consistent(markers)
     if not use_names:
@@ -194,6 +207,20 @@ def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
     return MarkerDraft(name, trial.source, tuple(markers),
                        tuple(LeftOut(trial.names[i], r) for i, r in sorted(left_out.items())),
                        tuple(notes), trial.n_frames)
+
+
+def _copies(stats: PairStats, kept: list[int]) -> dict[int, int]:
+    """Markers that are copies of another (the same point, within COPY_M, on every frame
+    seen together) -> the first of their kind: they take its segment and stay out of the
+    clustering."""
+    out: dict[int, int] = {}
+    for k, i in enumerate(kept):
+        if i in out:
+            continue
+        for j in kept[k + 1:]:
+            if j not in out and stats.median_m[i, j] < COPY_M and stats.spread_m[i, j] < COPY_M:
+                out[j] = i
+    return out
 
 
 def _mirror_consistent(markers: list[DraftedMarker]) -> list[DraftedMarker]:

@@ -1,0 +1,90 @@
+"""`marionette markers draft`: agreement with the `cmu` set and drafting time (issue 14).
+
+On the CMU and HDM05 trials of ../shared/data the draft is made from the unlabelled positions
+(markers shuffled and renamed M00, M01, ...; the names are used only to score), and each
+marker's drafted segment is compared with the `cmu` set's. Printed per trial: whole, every
+2 s slice, and with unlabelled extra points (the HDM05 files' own `*0 *1 *2` and synthetic
+ghosts: a point still in the room, a random walk, a flicker seen on 5 % of the frames, a marker
+that falls off a foot). Then the time to draft a 2,000-frame trial (CMU 01_01's first 2,000
+frames; best of 3).
+
+    python bench/marker_draft.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+
+from mocap.draft import draft_marker_set  # noqa: E402
+from draft_eval import (  # noqa: E402
+    cmu_segments,
+    hidden,
+    score,
+    synthetic_ghosts,
+    with_raw_unlabelled,
+)
+from mocap.io.trial import read_trial  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data"
+TRIALS = ("cmu_mocap/01_01.c3d", "cmu_mocap/85_02.c3d", "hdm05/HDM_bd_05-01_01_120.c3d",
+          "hdm05/HDM_mm_01-02_03_120.c3d")
+SLICE_S = 2.0
+TARGET = 0.95  # issue 14: >= 95 % of markers on the `cmu` set's segment
+
+
+def _agreement(trial, seed: int = 0) -> float:
+    anonymous, truth = hidden(trial, np.random.default_rng(seed))
+    draft = draft_marker_set(anonymous, use_names=False)
+    return score(draft, truth, cmu_segments())
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="every third slice only")
+    args = parser.parse_args()
+    if not DATA.is_dir():
+        print(f"{DATA} is absent: nothing to measure")
+        return 0
+    print(f"{'trial':34s} {'whole':>6s} {'ghosts':>7s}  2 s slices: n, >= 95 %, median, worst")
+    for rel in TRIALS:
+        path = DATA / rel
+        trial = read_trial(path)
+        whole = _agreement(trial)
+        ghosts = with_raw_unlabelled(trial, path)
+        ghosts = synthetic_ghosts(ghosts, np.random.default_rng(1))
+        anonymous, truth = hidden(ghosts, np.random.default_rng(0))
+        draft = draft_marker_set(anonymous, use_names=False)
+        with_ghosts = score(draft, truth, cmu_segments())
+        n = int(round(SLICE_S * trial.rate_hz))
+        starts = list(range(0, trial.n_frames - n + 1, n))[:: 3 if args.quick else 1]
+        slices = []
+        for s in starts:
+            try:
+                slices.append(_agreement(trial.frames(s, s + n)))
+            except Exception as exc:  # a slice the draft refuses counts as 0
+                print(f"  {rel} [{s}:{s + n}]: {exc}")
+                slices.append(0.0)
+        ok = sum(a >= TARGET for a in slices)
+        print(f"{rel:34s} {100 * whole:5.1f}% {100 * with_ghosts:6.1f}%  {len(slices)}, {ok}, "
+              f"{100 * float(np.median(slices)):.1f}%, {100 * min(slices):.1f}%")
+    trial = read_trial(DATA / TRIALS[0]).frames(0, 2000)
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        draft_marker_set(trial)
+        times.append(time.perf_counter() - t0)
+    print(f"drafting {trial.n_frames} frames x {trial.n_markers} markers: {min(times):.2f} s "
+          f"(best of 3; issue 14: <= 5 s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
