@@ -23,7 +23,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from mocap.draft import draft_marker_set  # noqa: E402
 from draft_eval import (  # noqa: E402
     cmu_segments,
     hidden,
@@ -31,6 +30,8 @@ from draft_eval import (  # noqa: E402
     synthetic_ghosts,
     with_raw_unlabelled,
 )
+
+from mocap.draft import draft_marker_set  # noqa: E402
 from mocap.io.trial import read_trial  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"

@@ -15,6 +15,7 @@ Pure functions (no file I/O): `draft_marker_set(trial, static) -> MarkerDraft`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -146,6 +147,14 @@ def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
     Raises:
         MarkerSetError: too few frames or markers, or no pair of limbs found in the motion.
     """
+    with warnings.catch_warnings():
+        # Markers unseen on a frame make NaN means and medians there: expected, not news.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _draft(trial, static, use_names, name)
+
+
+def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name: str
+           ) -> MarkerDraft:
     from mocap.draft._distances import pair_stats
     from mocap.draft._names import name_sides
 

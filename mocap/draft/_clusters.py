@@ -93,16 +93,16 @@ def _split(spread_m: np.ndarray, group: list[int], floor: float) -> list[list[in
     best: tuple[float, int] | None = None
     total = deg.sum()
     for k in range(1, len(group)):
-        a, b = order[:k], order[k:]
-        cut = w[np.ix_(a, b)].sum()
-        vol_a = deg[a].sum()
+        ia, ib = order[:k], order[k:]
+        cut = w[np.ix_(ia, ib)].sum()
+        vol_a = deg[ia].sum()
         ncut = cut / vol_a + cut / (total - vol_a)
         if best is None or ncut < best[0]:
             best = (ncut, k)
     assert best is not None
     k = best[1]
-    a = sorted(group[i] for i in order[:k])
-    b = sorted(group[i] for i in order[k:])
+    a = sorted(group[int(i)] for i in order[:k])
+    b = sorted(group[int(i)] for i in order[k:])
     across = _median_across(spread_m, a, b)
     if not fin.size or float(np.percentile(fin, 90)) > RIGID_MAX_M:
         return [a, b] if across >= MIN_CROSS_M else None

@@ -10,16 +10,20 @@
   pelvis; forward: the feet's heel-to-toe direction), left = up x forward; the side of each
   limb of a pair is where its root joint lies on that axis, on most frames. Names
   (LASI/RASI, L_IAS, Knee_L, ...) are a second opinion.
-- Within a limb, the chain of clusters from the trunk is cut at the joints that move most
-  (knee and ankle; elbow, and wrist and shoulder where they have clusters of their own), the
-  pieces named in order; a marker at a joint (rigid with the piece above as with its own:
-  LKNE, LANK, LELB) goes to the bone above, whose end it marks; without a piece of their own,
-  markers near the shoulder centre are the clavicle's and markers beyond the wrist the hand's.
+- Within a limb, its bones by where each marker lies along it: its distance from the limb's
+  root joint (hip, shoulder centre) in the limb's stretched poses, as a fraction of the
+  farthest marker's, against the template's proportions (`LEG_EDGES`, `ARM_EDGES`). About a
+  joint, where proportions cannot tell, rigidity decides: a marker goes to the bone whose sure
+  markers it keeps its distances to; a joint marker, about as rigid with both (LKNE, LANK),
+  goes to the bone above, whose end it marks; the elbow marker is the one at the elbow centre
+  fitted from the forearm. The arm's nearest marker is the clavicle's (the acromion), and
+  thorax markers at the shoulders too; markers well above the shoulders are the head's.
+- Pairs of markers named as mirrors (L_FTC, R_FTC) are made to agree (`mocap.draft`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,24 +46,13 @@ HEAD_DEPTH_M = 0.12
 HEAD_ABOVE_SHOULDERS_M = 0.12
 # Far ends this much lower [m] (median height) make a pair the legs.
 LEGS_LOWER_M = 0.15
-# A chain is cut at a joint whose pieces move this many times the trial's rigid spread
-# against each other (median spread of the pairs across it).
-CUT_RATIO = 2.5
-# A marker goes to the bone above when it is at most this many times less rigid with it than
-# with its own piece (median spreads): a joint marker is about as rigid with both.
+# About a joint, a marker goes to the bone above when it is at most this many times less rigid
+# with that bone's sure markers than with the bone below's (median spreads): a joint marker is
+# about as rigid with both.
 JOINT_MARKER_RATIO = 1.1
-# Markers within this distance [m] of the shoulder centre, without a clavicle piece, are the
-# clavicle's (the acromion marker sits 4-6 cm above the centre; an upper-arm marker 10+ cm).
-CLAVICLE_NEAR_M = 0.08
 # A shoulder (acromion) marker lies this far [m] or more to the side of the thorax's midline
 # (template: 0.19 m; a back marker such as RBAC 0.09 m).
 SHOULDER_LATERAL_M = 0.13
-# The forearm is this fraction of the upper arm (template: 0.26 / 0.29); a marker farther than
-# that plus HAND_BEYOND_M from the elbow, without a hand piece, is the hand's.
-FOREARM_PER_UPPERARM = 0.9
-HAND_BEYOND_M = 0.05
-# Confidence below which a choice is marked for review.
-REVIEW_BELOW = 0.7
 
 LEG_SEGMENTS = ("thigh", "shank", "foot")
 ARM_SEGMENTS = ("clavicle", "upperarm", "forearm", "hand")
@@ -91,7 +84,6 @@ class _Limb:
     side_confidence: float = 0.0
     side_evidence: str = ""
     kind: str = ""
-    groups: list[list[int]] = field(default_factory=list)
 
 
 def _centroid(p: np.ndarray, cols: list[int]) -> np.ndarray:

@@ -1,0 +1,191 @@
+"""`marionette markers draft` (issue 14): a marker set drafted from a trial's motion.
+
+Targets: from unlabelled positions (markers shuffled and renamed; names used only to score)
+>= 95 % of the markers on the segment the `cmu` set gives them, on planted-truth trials, CMU
+and HDM05 captures, a short trial and with ghosts present; the drafted TOML loads as the
+draft; bad input fails naming the file and what is needed.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from draft_eval import (
+    GHOST_PREFIX,
+    cmu_segments,
+    ghosts_kept,
+    hidden,
+    score,
+    synthetic_ghosts,
+    with_raw_unlabelled,
+)
+from synthetic import make_synthetic_trial
+
+from mocap.draft import MIN_FRAMES, MIN_MARKERS, draft_marker_set, format_draft
+from mocap.draft._names import common_prefix, name_side, name_sides
+from mocap.errors import MarkerSetError
+from mocap.io.trial import read_trial
+from mocap.markers import MarkerTrial, load_marker_set
+from pipeline.cli import main
+
+AGREEMENT_MIN = 0.95  # issue 14: >= 95 % of markers on the `cmu` set's segment
+CMU = "cmu_mocap/01_01.c3d"
+HDM = "hdm05/HDM_mm_01-02_03_120.c3d"
+# A 2 s slice of CMU 01_01 in which the subject jumps (every joint moves; 2 s slices in which
+# the subject stands still cannot be drafted from motion, see README).
+MOVING_SLICE = (1000, 1240)
+
+
+def _agreement(trial: MarkerTrial, seed: int = 0) -> float:
+    anonymous, truth = hidden(trial, np.random.default_rng(seed))
+    return score(draft_marker_set(anonymous, use_names=False), truth, cmu_segments())
+
+
+# --- planted truth ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_planted_truth_segments_and_sides(seed: int) -> None:
+    case = make_synthetic_trial(seed)
+    anonymous, truth = hidden(case.trial, np.random.default_rng(seed))
+    draft = draft_marker_set(anonymous, use_names=False)
+    planted = {m.name: m.segment for m in case.marker_set.markers}
+    assert score(draft, truth, planted) >= AGREEMENT_MIN
+    # Sides come from the body's own axes alone: no marker on the wrong side.
+    names = {f"M{k:02d}": t for k, t in enumerate(truth)}
+    for m in draft.markers:
+        want = planted[names[m.name]]
+        if m.segment[:2] in ("l_", "r_") and want[:2] in ("l_", "r_"):
+            assert m.segment[:2] == want[:2], (names[m.name], m.segment)
+
+
+def test_planted_truth_mirrored_subject_swaps_sides() -> None:
+    """Mirroring the capture (y -> -y) swaps every side: the sides follow the body."""
+    case = make_synthetic_trial(0)
+    p = case.trial.positions_m * [1.0, -1.0, 1.0]
+    anonymous, truth = hidden(MarkerTrial(case.trial.names, p, case.trial.rate_hz),
+                              np.random.default_rng(0))
+    draft = draft_marker_set(anonymous, use_names=False)
+    names = {f"M{k:02d}": t for k, t in enumerate(truth)}
+    sided = [m for m in draft.markers if m.segment[:2] in ("l_", "r_")]
+    flipped = sum(m.segment[0] != names[m.name][0].lower() for m in sided)
+    assert flipped >= AGREEMENT_MIN * len(sided)
+
+
+# --- real captures ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("rel", [CMU, HDM])
+def test_real_capture_relabelled(shared_data: Path, rel: str) -> None:
+    assert _agreement(read_trial(shared_data / rel)) >= AGREEMENT_MIN
+
+
+def test_short_trial(shared_data: Path) -> None:
+    trial = read_trial(shared_data / CMU).frames(*MOVING_SLICE)
+    assert trial.duration_s == pytest.approx(2.0)
+    assert _agreement(trial) >= AGREEMENT_MIN
+
+
+def test_ghosts_left_out(shared_data: Path) -> None:
+    path = shared_data / HDM
+    trial = synthetic_ghosts(with_raw_unlabelled(read_trial(path), path),
+                             np.random.default_rng(1))
+    assert {"*0", "*1", "*2"} <= set(trial.names)
+    anonymous, truth = hidden(trial, np.random.default_rng(0))
+    draft = draft_marker_set(anonymous, use_names=False)
+    assert score(draft, truth, cmu_segments()) >= AGREEMENT_MIN
+    # The synthetic ghosts are left out; HDM05's `*N` repeat a marker exactly (copies), so
+    # without names they may stay, on their twin's segment.
+    assert [g for g in ghosts_kept(draft, truth) if g.startswith(GHOST_PREFIX)] == []
+    # With names, `*N` points are left out by name.
+    named = draft_marker_set(trial)
+    assert {"*0", "*1", "*2"} <= {o.name for o in named.left_out}
+
+
+# --- bad input --------------------------------------------------------------------------------
+
+def test_too_few_frames() -> None:
+    case = make_synthetic_trial(0, n_frames=MIN_FRAMES - 1, gap_fraction=0.0)
+    with pytest.raises(MarkerSetError, match=rf"synthetic\(seed=0\): {MIN_FRAMES - 1} frames"
+                                             rf".*>= {MIN_FRAMES} frames"):
+        draft_marker_set(case.trial)
+
+
+def test_too_few_markers() -> None:
+    case = make_synthetic_trial(0, gap_fraction=0.0)
+    trial = case.trial.select(["LFWT", "RFWT", "LBWT", "LKNE"])
+    with pytest.raises(MarkerSetError, match=rf"4 markers usable.*>= {MIN_MARKERS} markers"):
+        draft_marker_set(trial)
+
+
+def test_no_motion_is_refused() -> None:
+    """A subject standing still shows no joints: the draft says so instead of guessing."""
+    case = make_synthetic_trial(0, gap_fraction=0.0)
+    still = np.repeat(case.trial.positions_m[:1], 200, axis=0)
+    still = still + np.random.default_rng(0).normal(0.0, 0.0005, still.shape)
+    with pytest.raises(MarkerSetError, match="no pair of limbs found"):
+        draft_marker_set(MarkerTrial(case.trial.names, still, 120.0, "still"))
+
+
+def test_cli_unreadable_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "broken.c3d"
+    bad.write_bytes(b"not a c3d file")
+    assert main(["markers", "draft", str(bad), "--out", str(tmp_path / "d.toml")]) == 2
+    assert "broken.c3d" in capsys.readouterr().err
+    assert not (tmp_path / "d.toml").exists()
+    assert main(["markers", "draft", str(tmp_path / "absent.c3d")]) == 2
+    assert "absent.c3d: no such file" in capsys.readouterr().err
+
+
+# --- the file ---------------------------------------------------------------------------------
+
+def test_toml_round_trip(tmp_path: Path) -> None:
+    case = make_synthetic_trial(1)
+    names = [n if n != "RTOE" else "R.TOE" for n in case.trial.names]  # a key to quote
+    trial = MarkerTrial(tuple(names), case.trial.positions_m, 120.0, "synthetic")
+    draft = draft_marker_set(trial, name="lab")
+    path = tmp_path / "lab.toml"
+    path.write_text(format_draft(draft))
+    assert load_marker_set(path) == draft.marker_set()
+    assert load_marker_set(path)["R.TOE"].segment == "r_foot"
+    text = path.read_text()
+    assert all(f"# {m.confidence:.2f}" in text or "REVIEW" in text for m in draft.markers)
+
+
+def test_cli_writes_a_set_and_prints_without_out(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    case = make_synthetic_trial(2)
+    from mocap.io.trc import write_trc
+
+    trc = tmp_path / "lab.trc"
+    write_trc(trc, case.trial)
+    out = tmp_path / "sets" / "lab.toml"
+    out.parent.mkdir()
+    assert main(["markers", "draft", str(trc), "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert sorted(p.name for p in out.parent.iterdir()) == ["lab.toml"]  # nothing half-written
+    drafted = load_marker_set(out)
+    assert drafted.name == "lab_draft"
+    assert main(["markers", "draft", str(trc)]) == 0
+    printed = tomllib.loads(capsys.readouterr().out)
+    assert printed["markers"] == tomllib.loads(out.read_text())["markers"]
+
+
+def test_static_only_markers_join_their_neighbour() -> None:
+    case = make_synthetic_trial(0, gap_fraction=0.0)
+    motion = case.trial.select([n for n in case.trial.names if n != "LFIN"])
+    static = case.trial.frames(0, 20)
+    draft = draft_marker_set(motion, static)
+    lfin = next(m for m in draft.markers if m.name == "LFIN")
+    assert lfin.review and lfin.segment.startswith("l_")
+
+
+# --- names ------------------------------------------------------------------------------------
+
+def test_name_sides() -> None:
+    assert [name_side(n) for n in ("LASI", "RASI", "L_IAS", "R.TO", "LeftHip", "Knee_L",
+                                   "knee.r", "C7", "STRN", "SACRUM", "M07")] == \
+        ["l", "r", "l", "r", "l", "l", "r", "", "", "", ""]
+    assert common_prefix(["LRFHD", "LLFHD", "LCLAV"]) == "L"
+    assert name_sides(["LRFHD", "LLFHD", "LCLAV", "LL_IPS"]) == ["r", "l", "", "l"]
