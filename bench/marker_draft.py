@@ -5,8 +5,8 @@ On the CMU and HDM05 trials of ../shared/data the draft is made from the unlabel
 marker's drafted segment is compared with the `cmu` set's. Printed per trial: whole, every
 2 s slice, and with unlabelled extra points (the HDM05 files' own `*0 *1 *2` and synthetic
 ghosts: a point still in the room, a random walk, a flicker seen on 5 % of the frames, a marker
-that falls off a foot). Then the time to draft a 2,000-frame trial (CMU 01_01's first 2,000
-frames; best of 3).
+that falls off a foot; "kept": the synthetic ghosts the draft kept). Then the time to draft
+a 2,000-frame trial (CMU 01_01's first 2,000 frames; best of 3).
 
     python bench/marker_draft.py [--quick]
 """
@@ -24,7 +24,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from draft_eval import (  # noqa: E402
+    GHOST_PREFIX,
     cmu_segments,
+    ghosts_kept,
     hidden,
     score,
     synthetic_ghosts,
@@ -54,7 +56,8 @@ def main() -> int:
     if not DATA.is_dir():
         print(f"{DATA} is absent: nothing to measure")
         return 0
-    print(f"{'trial':34s} {'whole':>6s} {'ghosts':>7s}  2 s slices: n, >= 95 %, median, worst")
+    print(f"{'trial':34s} {'whole':>6s} {'ghosts':>7s} {'kept':>4s}  2 s slices: n, >= 95 %, "
+          "median, worst")
     for rel in TRIALS:
         path = DATA / rel
         trial = read_trial(path)
@@ -64,6 +67,7 @@ def main() -> int:
         anonymous, truth = hidden(ghosts, np.random.default_rng(0))
         draft = draft_marker_set(anonymous, use_names=False)
         with_ghosts = score(draft, truth, cmu_segments())
+        kept = [g for g in ghosts_kept(draft, truth) if g.startswith(GHOST_PREFIX)]
         n = int(round(SLICE_S * trial.rate_hz))
         starts = list(range(0, trial.n_frames - n + 1, n))[:: 3 if args.quick else 1]
         slices = []
@@ -74,7 +78,8 @@ def main() -> int:
                 print(f"  {rel} [{s}:{s + n}]: {exc}")
                 slices.append(0.0)
         ok = sum(a >= TARGET for a in slices)
-        print(f"{rel:34s} {100 * whole:5.1f}% {100 * with_ghosts:6.1f}%  {len(slices)}, {ok}, "
+        print(f"{rel:34s} {100 * whole:5.1f}% {100 * with_ghosts:6.1f}% {len(kept):4d}  "
+              f"{len(slices)}, {ok}, "
               f"{100 * float(np.median(slices)):.1f}%, {100 * min(slices):.1f}%")
     trial = read_trial(DATA / TRIALS[0]).frames(0, 2000)
     times = []
