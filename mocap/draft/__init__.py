@@ -22,8 +22,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mocap.draft._toml import format_draft
+from mocap.draft._types import REVIEW_BELOW, DraftedMarker, LeftOut, MarkerDraft
 from mocap.errors import MarkerSetError
-from mocap.markers import MarkerSet, MarkerSpec, MarkerTrial
+from mocap.markers import MarkerTrial
 
 if TYPE_CHECKING:
     from mocap.draft._distances import PairStats
@@ -60,72 +61,9 @@ BODY_MOVES_M = 0.05
 # (HDM05's `*0`-`*2` repeat LFWT, CLAV, LFHD; hybrid systems record each marker once per
 # system).
 COPY_M = 0.001
-# Confidence below which a choice is marked REVIEW in the drafted file.
-REVIEW_BELOW = 0.7
 # A marker only the static trial has takes the segment of its nearest drafted marker when it
 # is at most this far [m] from it (in the static trial's median pose).
 STATIC_NEAREST_M = 0.15
-
-
-@dataclass(frozen=True)
-class DraftedMarker:
-    """One marker of a draft.
-
-    Attributes:
-        name: the trial's label.
-        segment: the template segment drafted.
-        evidence: why, in words.
-        confidence: 0-1 (below REVIEW_BELOW: review it).
-    """
-
-    name: str
-    segment: str
-    evidence: str
-    confidence: float
-
-    @property
-    def review(self) -> bool:
-        return self.confidence < REVIEW_BELOW
-
-
-@dataclass(frozen=True)
-class LeftOut:
-    """A point of the trial the draft leaves out, and why."""
-
-    name: str
-    reason: str
-
-
-@dataclass(frozen=True)
-class MarkerDraft:
-    """A drafted marker set and what it rests on.
-
-    Attributes:
-        name: the set's name.
-        source: the trial it was drafted from.
-        markers: the drafted markers, in the trial's order.
-        left_out: the points left out.
-        notes: remarks on the whole draft (limbs not found, names not used, ...).
-        n_frames: frames of the trial.
-    """
-
-    name: str
-    source: str
-    markers: tuple[DraftedMarker, ...]
-    left_out: tuple[LeftOut, ...]
-    notes: tuple[str, ...]
-    n_frames: int
-
-    def marker_set(self) -> MarkerSet:
-        """The draft as a MarkerSet (what the drafted TOML loads as)."""
-        return MarkerSet(self.name, tuple(MarkerSpec(m.name, m.segment) for m in self.markers))
-
-    def segments(self) -> dict[str, tuple[str, ...]]:
-        """Segment -> its drafted markers."""
-        out: dict[str, list[str]] = {}
-        for m in self.markers:
-            out.setdefault(m.segment, []).append(m.name)
-        return {k: tuple(v) for k, v in out.items()}
 
 
 def _where(trial: MarkerTrial) -> str:

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import json
 import re
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from mocap.draft import MarkerDraft
+from mocap.draft._types import REVIEW_BELOW, MarkerDraft
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -23,8 +21,6 @@ def _comment(text: str) -> str:
 def format_draft(draft: MarkerDraft) -> str:
     """The marker-set TOML of a draft (loads with `load_marker_set(path)` as
     `draft.marker_set()`)."""
-    from mocap.draft import REVIEW_BELOW
-
     review = [m.name for m in draft.markers if m.review]
     lines = [
         f"# Marker set drafted by `marionette markers draft` from {_comment(draft.source)} "
