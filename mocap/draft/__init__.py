@@ -16,7 +16,6 @@ Pure functions (no file I/O): `draft_marker_set(trial, static) -> MarkerDraft`.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
