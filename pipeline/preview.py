@@ -7,6 +7,8 @@ planted foot as a filled square on the floor line. The camera follows the root h
 from __future__ import annotations
 
 import contextlib
+import queue
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,13 +135,47 @@ def preview_frames(n_frames: int, rate_hz: float, fps: float) -> np.ndarray:
                              n_frames - 1))
 
 
+class _BackgroundWriter:
+    """Hands frames to an OpenCV writer running on its own thread (OpenCV drops the GIL while
+    it encodes), so drawing the next frame overlaps encoding this one; frames keep their order.
+    `write` re-raises the writer thread's error, `close` waits for the last frame."""
+
+    def __init__(self, writer: Any, depth: int = 8) -> None:
+        self._writer = writer
+        self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._drain, name="preview-encoder",
+                                        daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        while (frame := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._writer.write(frame)
+                except BaseException as exc:  # re-raised on the caller's thread
+                    self._error = exc
+
+    def write(self, frame: np.ndarray) -> None:
+        if self._error is not None:
+            raise self._error
+        self._queue.put(frame)
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+
+
 @contextlib.contextmanager
 def video_writer(path: Path, fps: float, size_px: tuple[int, int]) -> Iterator[Any]:
     """An mp4 writer (`write(bgr_frame)`) to a temporary name, renamed into `path` when the
-    block ends without an error, so no half-written video is left.
+    block ends without an error, so no half-written video is left. Frames are encoded on a
+    second thread while the caller draws the next (`_BackgroundWriter`).
 
-    OpenCV runs on one thread meanwhile: its colour conversion spread over threads costs
-    ~1.6x the CPU time for the same wall time on two cores (and a batch worker has one).
+    OpenCV runs on one thread per call meanwhile: its colour conversion spread over threads
+    costs ~1.6x the CPU time for the same wall time on two cores (and a batch worker has one).
     """
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
@@ -149,7 +185,11 @@ def video_writer(path: Path, fps: float, size_px: tuple[int, int]) -> Iterator[A
             try:
                 if not writer.isOpened():
                     raise FileFormatError(f"{path}: OpenCV cannot open an mp4 writer here")
-                yield writer
+                background = _BackgroundWriter(writer)
+                try:
+                    yield background
+                finally:
+                    background.close()
             finally:
                 writer.release()
     finally:

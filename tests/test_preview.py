@@ -144,3 +144,52 @@ def test_batch_draws_no_preview_unless_asked(tmp_path: Path) -> None:
     toml = tmp_path / "run.toml"
     toml.write_text("[export]\npreview = true\n")
     assert preview(toml, [])
+
+
+def test_the_background_encoder_writes_the_same_file_as_direct_writes(tmp_path, monkeypatch
+                                                                      ) -> None:
+    from pipeline import preview
+
+    scene = two_bone_scene(90)
+    render_preview(tmp_path / "threaded.mp4", scene)
+
+    class Direct:
+        def __init__(self, writer) -> None:
+            self.writer = writer
+
+        def write(self, frame) -> None:
+            self.writer.write(frame)
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(preview, "_BackgroundWriter", Direct)
+    render_preview(tmp_path / "direct.mp4", scene)
+    assert (tmp_path / "threaded.mp4").read_bytes() == (tmp_path / "direct.mp4").read_bytes()
+
+
+def test_an_encoder_error_reaches_the_caller_and_leaves_no_file(tmp_path) -> None:
+    from pipeline.preview import _BackgroundWriter
+
+    class Failing:
+        def write(self, frame) -> None:
+            raise OSError("disk full")
+
+    writer = _BackgroundWriter(Failing())
+    writer.write(np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(OSError, match="disk full"):
+        writer.close()
+
+    def broken_draw(*args, **kwargs):
+        raise RuntimeError("drawing failed")
+
+    import pipeline.preview as preview
+
+    original = preview._draw_view
+    preview._draw_view = broken_draw
+    try:
+        with pytest.raises(RuntimeError, match="drawing failed"):
+            render_preview(tmp_path / "half.mp4", two_bone_scene(10))
+    finally:
+        preview._draw_view = original
+    assert list(tmp_path.iterdir()) == []
