@@ -441,3 +441,60 @@ def run_ik(cm: CharacterModel, parts: RobotParts, solver: IKSolver, targets_m: n
             clamp_to_ranges(q, parts)
         qpos[t] = q
     return qpos
+
+
+# A pin's slider weighs this fraction of its foot body (as `simulate._model.add_foot_pins`).
+_PIN_SLIDER_MASS_FRACTION = 0.01
+_PIN_POINTS = ("heel", "ball")
+
+
+def add_robot_pins(cm: CharacterModel, parts: RobotParts, time_constant_s: float,
+                   damping_ratio: float, impedance: tuple[float, float, float]) -> None:
+    """The static-friction pins of `simulate._model.add_foot_pins` on the robot's soles: per
+    foot, a site at the heel and at the ball point of its sole (`RobotParts.sole_points_m`,
+    on the ankle body), a mocap anchor with a light vertical slider below it and a soft
+    `connect` between them, inactive until the stage pins the point; then recompile
+    `cm.model` (after `add_marker_targets`: the markers' mocap bodies stay first).
+
+    Args:
+        cm: the robot's model.
+        parts: its parts (`build_robot`).
+        time_constant_s, damping_ratio: solref of the pins [s, -].
+        impedance: solimp (d_min, d_max, width [m]).
+    """
+    spec = cm.spec
+    names = []
+    for side, foot in enumerate(cm.feet):
+        body_id = int(parts.sole_bodies[side])
+        body = spec.body(cm.model.body(body_id).name)
+        slider_mass = _PIN_SLIDER_MASS_FRACTION * float(cm.model.body_mass[body_id])
+        for point, p in zip(_PIN_POINTS, parts.sole_points_m[side], strict=True):
+            name = f"pin_{foot.side}_{point}"
+            body.add_site(name=name, pos=p.tolist(), size=[0.005, 0, 0])
+            anchor = spec.worldbody.add_body(name=name, mocap=True)
+            slider = anchor.add_body(name=f"{name}_slider", gravcomp=1.0)
+            slider.add_joint(name=f"{name}_slider", type=mujoco.mjtJoint.mjJNT_SLIDE,
+                             axis=[0.0, 0.0, 1.0])
+            slider.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.005, 0.0, 0.0],
+                            mass=slider_mass, contype=0, conaffinity=0)
+            slider.add_site(name=f"{name}_anchor", size=[0.005, 0, 0])
+            spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                              name=name, name1=name, name2=f"{name}_anchor", active=False,
+                              solref=[float(time_constant_s), float(damping_ratio)],
+                              solimp=[*impedance, 0.5, 2.0])
+            names.append((side, name))
+    model = _compile(spec, cm.character.name)
+    # The slider carries only the height: the pin's softness is the foot's alone.
+    for _, n in names:
+        model.body_invweight0[model.body(f"{n}_slider").id] = 0.0
+    cm.model = model
+    cm.site_ids = np.array([model.site(lm.marker).id for lm in cm.character.landmarks])
+    cm.pin_side = np.array([side for side, _ in names], dtype=int)
+    cm.pin_site_ids = np.array([model.site(n).id for _, n in names], dtype=int)
+    cm.pin_mocap_ids = np.array([model.body_mocapid[model.body(n).id] for _, n in names],
+                                dtype=int)
+    cm.pin_eq_ids = np.array([model.equality(n).id for _, n in names], dtype=int)
+    cm.pin_slider_qpos = np.array([model.jnt_qposadr[model.joint(f"{n}_slider").id]
+                                   for _, n in names], dtype=int)
+    cm.pin_slider_dof = np.array([model.jnt_dofadr[model.joint(f"{n}_slider").id]
+                                  for _, n in names], dtype=int)

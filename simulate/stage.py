@@ -663,7 +663,7 @@ def _run_robot(inputs: SimulateInputs, config: SimulateConfig
     """The mapping of a character read from the user's own MJCF on that model
     (`simulate._robot_model`): the native physical form or IK, with the robot checks
     (`simulate._robot_metrics`). The model's joint ranges always apply."""
-    from simulate import _robot_metrics, _robot_model
+    from simulate import _robot_metrics, _robot_model, _robot_physics
 
     assert inputs.robot is not None
     ch = inputs.character
@@ -692,6 +692,13 @@ def _run_robot(inputs: SimulateInputs, config: SimulateConfig
     if physics:
         tcs = config.marker_time_constant_s / np.sqrt(np.where(w_norm > 0, w_norm, 1.0))
         _model.add_marker_targets(cm, tcs, config.marker_damping_ratio, config.marker_impedance)
+    pins = None
+    if physics and config.pin_time_constant_s is not None:
+        _robot_model.add_robot_pins(cm, parts, config.pin_time_constant_s,
+                                    config.pin_damping_ratio, config.pin_impedance)
+        pins = _physics.PinSettings(floor, config.pin_touch_height_m,
+                                    config.pin_touch_speed_m_per_s,
+                                    config.pin_release_height_m, period / steps * steps)
     filled = _fill_occluded(targets, ch.rest_landmarks_m())
     solver = IKSolver(cm.model, cm.site_ids, w_norm, config.ik_damping)
     q0, qvel0 = _initial_state(cm, solver, filled, visible, config.initial_ik_iterations,
@@ -706,17 +713,21 @@ def _run_robot(inputs: SimulateInputs, config: SimulateConfig
         ladder = Ladder(max_retries=config.max_retries,
                         rollback_frames=max(1, round(config.recovery_rollback_s * rate)),
                         damping_factor=config.recovery_damping_factor, character=ch.name)
-        result = _physics.run_native(
+        limited = parts.hinge & parts.limited
+        stops = _robot_physics.HardStops(parts.joint_qpos[limited], parts.joint_dof[limited],
+                                         parts.joint_range[limited])
+        result = _robot_physics.run_robot_native(
             cm, schedule, q0, qvel0, np.full(len(filled), steps, dtype=int),
             config.friction_planted, config.friction_sliding, ladder,
-            _physics.Reseed(solver, config.initial_ik_iterations))
+            _physics.Reseed(solver, config.initial_ik_iterations), stops, pins)
         qpos, recovered = result.qpos, result.recovered
     else:
         qpos = _robot_model.run_ik(cm, parts, solver, filled, visible, q0, config.ik_iterations)
     elapsed = time.perf_counter() - start
     motion, joints = _robot_model.kinematics_of(cm, qpos, rate)
+    sites = np.array([parts.plain.site(lm.marker).id for lm in ch.landmarks], dtype=int)
     metrics, checks = _robot_metrics.compute(
-        parts, parts.dynamics, qpos, cm.site_ids, pulled, planted, floor, rate,
+        parts, parts.dynamics, qpos, sites, pulled, planted, floor, rate,
         cm.foot_geom_ids, config.max_joint_speed_rad_per_s)
     hinge = parts.hinge
     layout = {"dof_names": [n for n, h in zip(parts.joint_names, hinge, strict=True) if h],

@@ -1,0 +1,151 @@
+"""The physical mapping on a robot's own model (`simulate._robot_model`): the native form of
+`simulate._physics.run_native` (mocap bodies + soft `connect` equalities + joint springs
+inside `mj_step`, the planted feet's friction and sole pins, the recovery ladder), with the
+model's joint ranges as hard stops.
+
+MuJoCo's limits are soft constraints whose reference dynamics cannot be faster than two
+steps: at one 8.3 ms step per 120 Hz frame a joint reaching its stop at 10 rad/s sinks
+~0.1 rad past it, and where the targets ask for a pose beyond the range, marker springs and
+limit swing against each other (the G1's right shoulder yaw on HDM05 mm: 1.2 rad past its
+stop). So after every step each limited hinge outside its range is put back onto its stop
+and its speed away from the range is removed: an inelastic stop, as a real joint's
+mechanical end stop is. The soft limit stays in the model and takes the load; the stop only
+removes what the limit lets through.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from mocap.errors import SimulateError
+from simulate._ladder import Hooks, Ladder, Result, run_frames
+from simulate._model import CharacterModel
+from simulate._physics import PinSettings, Reseed, Schedule, _FrictionSwitch, _Pins, _reseeder
+
+
+class HardStops:
+    """Puts limited hinges back onto their stops after a step (see the module docstring).
+
+    Args:
+        qpos_adr, dof_adr: (n,) qpos / dof address of each limited hinge.
+        range_rad: (n, 2) their ranges [rad].
+    """
+
+    def __init__(self, qpos_adr: np.ndarray, dof_adr: np.ndarray, range_rad: np.ndarray
+                 ) -> None:
+        self.qpos_adr = np.asarray(qpos_adr, dtype=int)
+        self.dof_adr = np.asarray(dof_adr, dtype=int)
+        self.lo = np.asarray(range_rad, dtype=float)[:, 0]
+        self.hi = np.asarray(range_rad, dtype=float)[:, 1]
+        self.hits = 0  # steps on which a stop acted
+
+    def apply(self, data: mujoco.MjData) -> None:
+        q = data.qpos[self.qpos_adr]
+        low, high = q < self.lo, q > self.hi
+        if not (low.any() or high.any()):
+            return
+        self.hits += 1
+        data.qpos[self.qpos_adr] = np.clip(q, self.lo, self.hi)
+        v = data.qvel[self.dof_adr]
+        outward = (low & (v < 0.0)) | (high & (v > 0.0))
+        if outward.any():
+            data.qvel[self.dof_adr[outward]] = 0.0
+
+
+def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
+                     qvel0: np.ndarray, steps: np.ndarray, friction_planted: float,
+                     friction_sliding: float, ladder: Ladder, reseed: Reseed,
+                     stops: HardStops, pins: PinSettings | None = None) -> Result:
+    """`simulate._physics.run_native` with the hard stops applied after every step.
+
+    Args:
+        cm: the robot's model with its marker targets (`add_marker_targets`) and, when
+            `pins` is given, its sole pins.
+        schedule: the per-frame targets, visibility and planted tags.
+        qpos0, qvel0: the initial state.
+        steps: (T,) steps per frame.
+        friction_planted, friction_sliding: the feet's sliding friction planted / not [-].
+        ladder: how frames in trouble are recovered.
+        reseed: the ladder's last rung.
+        stops: the joint ranges' hard stops.
+        pins: when the sole pins hold (None: no pins).
+    """
+    model = cm.model
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos0
+    data.qvel[:] = qvel0
+    stops.apply(data)
+    mujoco.mj_kinematics(model, data)
+    if cm.mocap_ids is None or cm.eq_ids is None:
+        raise SimulateError("internal: the native form needs the marker targets in the model")
+    n_markers = len(cm.mocap_ids)
+    in_order = (np.array_equal(cm.mocap_ids, np.arange(n_markers))
+                and np.array_equal(cm.eq_ids, np.arange(n_markers)))
+    mocap_ids, eq_ids = cm.mocap_ids, cm.eq_ids
+    pinning = _Pins(cm, data, schedule.planted, pins) \
+        if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
+    friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
+    frame_targets = np.stack([schedule.sample(t, 1)[0] for t in range(schedule.n_frames)])
+    mocap_pos = data.mocap_pos
+    eq_active = data.eq_active
+    visible = schedule.visible
+    planted = schedule.planted
+    visible_changes = np.ones(len(visible), dtype=bool)
+    visible_changes[1:] = np.any(visible[1:] != visible[:-1], axis=1)
+    planted_changes = np.ones(len(planted), dtype=bool)
+    planted_changes[1:] = np.any(planted[1:] != planted[:-1], axis=1)
+
+    def prepare(t: int) -> None:
+        if visible_changes[t]:
+            if in_order:
+                eq_active[:n_markers] = visible[t]
+            else:
+                eq_active[eq_ids] = visible[t]
+        if planted_changes[t]:
+            friction.set(planted[t])
+        if pinning is not None:
+            pinning.update(t)
+
+    def frame_step(t: int, n_sub: int) -> None:
+        if n_sub == 1:
+            if in_order:
+                mocap_pos[:n_markers] = frame_targets[t]
+            else:
+                mocap_pos[mocap_ids] = frame_targets[t]
+            mujoco.mj_step(model, data)
+            stops.apply(data)
+            return
+        for x in schedule.sample(t, n_sub):
+            mocap_pos[mocap_ids] = x
+            mujoco.mj_step(model, data)
+            stops.apply(data)
+
+    lasts: list[list[list[float]]] = [[] for _ in range(ladder.rollback_frames + 1)]
+
+    def checkpoint(t: int) -> None:
+        if pinning is not None:
+            lasts[t % len(lasts)] = pinning.last
+
+    def rewind(t: int) -> None:
+        friction.set(planted[t])
+        if pinning is not None:
+            pinning.rewind(lasts[t % len(lasts)])
+
+    reseeder = _reseeder(model, data, schedule, reseed,
+                         pinning.release_all if pinning is not None else None)
+
+    def reseed_in_range(t: int, qpos: np.ndarray) -> bool:
+        if not reseeder(t, qpos):
+            return False
+        stops.apply(data)
+        mujoco.mj_kinematics(model, data)
+        return True
+
+    hooks = Hooks(frame_step, prepare, checkpoint, rewind, reseed_in_range)
+    result = run_frames(model, data, schedule.period_s, steps, ladder, hooks)
+    if cm.nq_character and cm.nq_character < model.nq:
+        # The pins' sliders come after the robot in qpos.
+        result = Result(np.ascontiguousarray(result.qpos[:, :cm.nq_character]),
+                        result.recovered, result.steps_per_frame)
+    return result
