@@ -150,10 +150,11 @@ MARKED = ("pelvis", "torso_link", "left_hip_yaw_link", "left_knee_link", "left_a
 OFFSETS_M = np.array([[0.06, 0.0, 0.0], [0.0, 0.06, 0.02], [0.0, -0.05, -0.04]])
 
 
-def _planted_truth(n_frames: int = 90) -> tuple[mocap.Skeleton, mocap.MarkerTrial, float,
-                                                 np.ndarray]:
+def _planted_truth(n_frames: int = 90, elbow_gain: float = 1.0
+                   ) -> tuple[mocap.Skeleton, mocap.MarkerTrial, float, np.ndarray]:
     """The G1 with markers on MARKED bodies, and their targets from the model's kinematics of
-    a slow knee bend with arm swing, feet flat, root lowered to keep the soles on the floor."""
+    a slow knee bend with arm swing (the elbows bend by `elbow_gain` x the knee bend's half),
+    feet flat, root lowered to keep the soles on the floor."""
     skeleton = load_character(G1)
     landmarks = tuple(mocap.Landmark(f"{b}_{k}", b, OFFSETS_M[k]) for b in MARKED
                       for k in range(3))
@@ -171,7 +172,7 @@ def _planted_truth(n_frames: int = 90) -> tuple[mocap.Skeleton, mocap.MarkerTria
         qpos[:, adr(f"{side}_hip_pitch_joint")] = -bend
         qpos[:, adr(f"{side}_knee_joint")] = 2.0 * bend
         qpos[:, adr(f"{side}_ankle_pitch_joint")] = -bend
-        qpos[:, adr(f"{side}_elbow_joint")] = 0.5 + bend
+        qpos[:, adr(f"{side}_elbow_joint")] = 0.5 + elbow_gain * bend
     positions = np.empty((n_frames, len(landmarks), 3))
     sole = np.empty(n_frames)
     rest = mujoco.MjData(model)
@@ -189,7 +190,8 @@ def _planted_truth(n_frames: int = 90) -> tuple[mocap.Skeleton, mocap.MarkerTria
     drop = sole - sole[0]
     positions[:, :, 2] -= drop[:, None]
     qpos[:, 2] -= drop
-    floor = float(sole[0] - 0.029 - 0.008 + 0.0)  # the foot box's bottom at rest
+    # The foot box's bottom at rest (its centre is `sole`, its half height 8 mm).
+    floor = float(sole[0] - 0.008)
     trial = mocap.MarkerTrial(skeleton.landmark_names, positions, RATE_HZ, source="g1 truth")
     return skeleton, trial, floor, qpos
 
@@ -251,6 +253,51 @@ def test_physics_on_the_robot_keeps_its_own_model_and_stands(g1_truth: tuple) ->
     # The artifact round-trips with its layout.
     back = simulate.SimulateOutput.from_artifact(*out.to_artifact())
     assert back == out
+
+
+def test_hard_stops_put_a_joint_back_on_its_stop() -> None:
+    """A hinge past its stop goes back onto it; its speed away from the range is removed, a
+    speed back into it is kept; a joint inside its range is left alone."""
+    from simulate._robot_physics import HardStops
+
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><compiler angle='radian'/><worldbody><body><joint name='a' range='-0.5 0.5'/>"
+        "<joint name='b' range='-0.5 0.5'/><joint name='c' range='-0.5 0.5'/>"
+        "<geom size='0.1'/></body></worldbody></mujoco>")
+    data = mujoco.MjData(model)
+    stops = HardStops(np.arange(3), np.arange(3), model.jnt_range)
+    data.qpos[:] = [0.7, -0.9, 0.2]
+    data.qvel[:] = [3.0, 2.0, -4.0]
+    stops.apply(data)
+    np.testing.assert_array_equal(data.qpos, [0.5, -0.5, 0.2])
+    np.testing.assert_array_equal(data.qvel, [0.0, 2.0, -4.0])
+    assert stops.hits == 1
+
+
+@needs_g1
+def test_physics_on_the_robot_holds_its_stops_where_targets_ask_beyond() -> None:
+    """Planted truth whose elbows bend 0.4 rad past their stop (2.0944 rad): the physical
+    mapping takes the elbows onto the stop and no further."""
+    truth = _planted_truth(elbow_gain=4.0)
+    model = mujoco.MjModel.from_xml_path(str(G1))
+    elbow = model.joint("left_elbow_joint")
+    assert truth[3][:, elbow.qposadr[0]].max() > elbow.range[1] + 0.3
+    out, report = _simulate(truth)
+    limits = report.to_dict()["robot"]["joint_limits"]
+    assert limits["violation_frames"] == 0 and limits["worst_rad"] == 0.0
+    assert out.qpos[:, elbow.qposadr[0]].max() == pytest.approx(elbow.range[1], abs=1e-9)
+
+
+@needs_g1
+def test_sole_pins_hold_the_robots_planted_feet(g1_truth: tuple) -> None:
+    """Planted truth, feet flat and still: the sole pins (on by default) hold the soles where
+    they touched down; without them the soft friction lets them creep."""
+    _, pinned = _simulate(g1_truth)
+    _, loose = _simulate(g1_truth, pin_time_constant_s=None)
+    with_pins = pinned.to_dict()["robot"]["sole_skate_mm_per_frame"]["mean"]
+    without = loose.to_dict()["robot"]["sole_skate_mm_per_frame"]["mean"]
+    # Measured 0.035 vs 0.40 mm/frame; a quarter leaves room for solver changes.
+    assert with_pins < 0.25 * without
 
 
 @needs_g1
