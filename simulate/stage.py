@@ -661,7 +661,8 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
 def _run_robot(inputs: SimulateInputs, config: SimulateConfig
                ) -> tuple[SimulateOutput, SimulateReport]:
     """The mapping of a character read from the user's own MJCF on that model
-    (`simulate._robot_model`): the native physical form or IK, with the robot checks
+    (`simulate._robot_model`): the native physical form (with the sole pins and the joint
+    ranges as hard stops, `simulate._robot_physics`) or IK, with the robot checks
     (`simulate._robot_metrics`). The model's joint ranges always apply."""
     from simulate import _robot_metrics, _robot_model, _robot_physics
 
@@ -698,7 +699,7 @@ def _run_robot(inputs: SimulateInputs, config: SimulateConfig
                                     config.pin_damping_ratio, config.pin_impedance)
         pins = _physics.PinSettings(floor, config.pin_touch_height_m,
                                     config.pin_touch_speed_m_per_s,
-                                    config.pin_release_height_m, period / steps * steps)
+                                    config.pin_release_height_m, period)
     filled = _fill_occluded(targets, ch.rest_landmarks_m())
     solver = IKSolver(cm.model, cm.site_ids, w_norm, config.ik_damping)
     q0, qvel0 = _initial_state(cm, solver, filled, visible, config.initial_ik_iterations,
