@@ -8,7 +8,13 @@ ghosts: a point still in the room, a random walk, a flicker seen on 5 % of the f
 that falls off a foot; "kept": the synthetic ghosts the draft kept). Then the time to draft
 a 2,000-frame trial (CMU 01_01's first 2,000 frames; best of 3).
 
-    python bench/marker_draft.py [--quick]
+`--end-to-end`: the layouts Marionette has no set for (Qualisys, Walk1, Walking_Hybrid_2,
+numediart 03_rolling) drafted with their names, as `marionette markers draft` does, and the
+draft, unedited, run to the estimate: its residual (median / p95 of the per-frame RMS, mm;
+issue 14: <= 6 / 12 mm), the largest left/right difference of a bone's length (issue 14:
+<= 3 %) and the segments drafted.
+
+    python bench/marker_draft.py [--quick] [--end-to-end]
 """
 
 from __future__ import annotations
@@ -41,6 +47,9 @@ TRIALS = ("cmu_mocap/01_01.c3d", "cmu_mocap/85_02.c3d", "hdm05/HDM_bd_05-01_01_1
           "hdm05/HDM_mm_01-02_03_120.c3d")
 SLICE_S = 2.0
 TARGET = 0.95  # issue 14: >= 95 % of markers on the `cmu` set's segment
+END_TO_END = ("ezc3d_samples/Qualisys.c3d", "c3d_org_samples/sample_00/Walk1.c3d",
+              "c3d_org_samples/sample_26/Walking_Hybrid_2.c3d", "numediart/03_rolling.c3d")
+PAIRED = ("clavicle", "upperarm", "forearm", "hand", "thigh", "shank", "foot")
 
 
 def _agreement(trial, seed: int = 0) -> float:
@@ -49,12 +58,51 @@ def _agreement(trial, seed: int = 0) -> float:
     return score(draft, truth, cmu_segments())
 
 
+def end_to_end() -> None:
+    """Draft each END_TO_END file, run the draft unedited to the estimate, print the figures."""
+    import contextlib
+    import io
+    import json
+    import tempfile
+
+    from mocap.draft import format_draft
+    from pipeline.cli import main as cli
+
+    print(f"{'trial':48s} {'median':>6s} {'p95':>6s}  {'L/R':>5s}  segments (markers)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for rel in END_TO_END:
+            path = DATA / rel
+            draft = draft_marker_set(read_trial(path), name=path.stem)
+            toml = Path(tmp) / f"{path.stem}.toml"
+            toml.write_text(format_draft(draft))
+            out = Path(tmp) / path.stem
+            with contextlib.redirect_stdout(io.StringIO()), \
+                    contextlib.redirect_stderr(io.StringIO()):
+                rc = cli(["run", "--markers", str(path), "--marker-set", str(toml), "--until",
+                          "estimate", "--out", str(out), "--cache", str(Path(tmp) / "cache")])
+            segs = ", ".join(f"{k} {len(v)}" for k, v in sorted(draft.segments().items()))
+            if rc != 0:
+                print(f"{rel:48s} estimate failed (exit {rc}); {segs}")
+                continue
+            res = json.loads((out / "report.json").read_text())["estimate"]["residuals"]
+            bones = json.loads((out / "actor_skeleton.json").read_text())["bone_lengths_m"]
+            lr = max(abs(bones[f"l_{b}"] - bones[f"r_{b}"]) * 2 /
+                     (bones[f"l_{b}"] + bones[f"r_{b}"]) for b in PAIRED)
+            print(f"{rel:48s} {1000 * res['median_frame_rms_m']:6.1f} "
+                  f"{1000 * res['p95_frame_rms_m']:6.1f}  {100 * lr:4.1f}%  {segs}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="every third slice only")
+    parser.add_argument("--end-to-end", action="store_true",
+                        help="the unknown layouts' drafts run to the estimate instead")
     args = parser.parse_args()
     if not DATA.is_dir():
         print(f"{DATA} is absent: nothing to measure")
+        return 0
+    if args.end_to_end:
+        end_to_end()
         return 0
     print(f"{'trial':34s} {'whole':>6s} {'ghosts':>7s} {'kept':>4s}  2 s slices: n, >= 95 %, "
           "median, worst")
