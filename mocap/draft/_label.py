@@ -236,8 +236,10 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         notes.append("no head cluster found")
 
     left = _sides(p, tree, limbs, pel_c, tho_c, sides_from_names)
+    notes += _mirror_roots(p, tree, limbs[:2], left, pel_c, tho_c)
     for limb in limbs:
         _segment_limb(p, spread_m, tree, limb, choices)
+    _trochanters(spread_m, limbs[:2], choices)
     if thorax:
         _trunk_fixes(p, tree, limbs[2:], thorax_cols, left, choices)
         if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices):
@@ -372,6 +374,73 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
         return left / np.linalg.norm(left, axis=1, keepdims=True)
 
 
+# A pair of limbs' root joints (the hips) are mirror images across the body's midplane: when
+# their positions along the body's up and forward axes (from the pelvis's centroid) differ by
+# more than this [m] (median over frames), the worse fitted one is off and is replaced by the
+# other's mirror image. Measured: the hips fitted on the CMU, HDM05, Walk1 and
+# Walking_Hybrid_2 trials differ by 2-6 cm in those axes; Qualisys's (a 1.7 s walk) by 19 cm,
+# its left hip 13 cm below its right.
+ROOT_MIRROR_M = 0.10
+
+
+def _mirror_roots(p: np.ndarray, tree: ClusterTree, pair: list[_Limb], left: np.ndarray,
+                  pel: np.ndarray, tho: np.ndarray | None) -> list[str]:
+    """Replace the worse of a limb pair's root joints by the better one's mirror image when
+    the two are not mirror images (ROOT_MIRROR_M); a note when it did."""
+    from mocap.draft._joints import Joint
+
+    if len(pair) != 2 or tho is None:
+        return []
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = tho - pel
+        up -= np.sum(up * left, axis=1, keepdims=True) * left
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+    fwd = np.cross(left, up)
+    joints = [tree.joint(limb.hub, limb.root) for limb in pair]
+    offs = [j.centre_m - pel for j in joints]
+
+    def along(o: np.ndarray) -> np.ndarray:
+        return np.stack([np.sum(o * up, axis=1), np.sum(o * fwd, axis=1)], axis=1)
+
+    gap = _nanmedian(np.linalg.norm(along(offs[0]) - along(offs[1]), axis=1), 0.0)
+    if gap <= ROOT_MIRROR_M:
+        return []
+    good = 0 if joints[0].cost_m <= joints[1].cost_m else 1
+    bad = 1 - good
+    o = offs[good]
+    mirrored = pel + o - 2.0 * np.sum(o * left, axis=1, keepdims=True) * left
+    limb = pair[bad]
+    key = (min(limb.hub, limb.root), max(limb.hub, limb.root))
+    tree.edges[key] = Joint(joints[bad].cost_m, mirrored)
+    return [f"the {pair[bad].side} {pair[bad].kind}'s root joint lay {gap * 1000:.0f} mm off "
+            f"the mirror image of the {pair[good].side} one's: taken as that mirror image"]
+
+
+# A pelvis marker whose distances to the other pelvis markers spread this many times more than
+# its distances to a thigh's markers (medians) is the thigh's: a trochanter marker, on the
+# femur by the hip, that a short trial left in the pelvis's cluster (Qualisys L_FTC: 17 mm to
+# the pelvis, 10 mm to the thigh; the pelvis markers of the CMU, HDM05, Walk1 and
+# Walking_Hybrid_2 trials keep their pelvis partners at least 2.7 times better than a thigh).
+TROCHANTER_RATIO = 1.3
+
+
+def _trochanters(spread_m: np.ndarray, legs: list[_Limb], choices: dict[int, Choice]) -> None:
+    """Pelvis markers more rigid with a thigh than with the pelvis go to that thigh."""
+    pelvis = [c for c, ch in choices.items() if ch.segment == "pelvis"]
+    for c in pelvis:
+        own = _across(spread_m, [c], [d for d in pelvis if d != c])
+        for leg in legs:
+            thigh = [d for d, ch in choices.items() if ch.segment == f"{leg.side}_thigh"]
+            other = _across(spread_m, [c], thigh)
+            if np.isfinite(own) and other * TROCHANTER_RATIO < own:
+                choices[c] = Choice(f"{leg.side}_thigh", (
+                    f"in the pelvis's cluster but more rigid with the {leg.side} thigh "
+                    f"(distance spread {other * 1000:.0f} mm to it, {own * 1000:.0f} mm to the "
+                    f"pelvis): a trochanter; {leg.side_evidence}"),
+                    round(min(0.75, leg.side_confidence), 2))
+                break
+
+
 # --- within a limb -----------------------------------------------------------------------------
 
 # Where the bones of a limb meet, as fractions of the reach of its farthest marker from the
@@ -383,7 +452,8 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
 LEG_EDGES = (0.535, 0.90)
 ARM_EDGES = (0.56, 0.97)
 # The knee's zone: the knee marker (on the femur, at the joint) and markers just below the
-# knee lie at alike reach fractions; rigidity decides, ties to the thigh.
+# knee (a tibial tuberosity, a fibula head) lie at alike reach fractions; rigidity decides,
+# ties to the thigh.
 KNEE_ZONE = (0.45, 0.62)
 # The ankle's zone: heel, ankle and toe markers lie at alike distances from the hip; only
 # their rigidity tells the foot from the shank (each goes to the bone whose sure markers it
