@@ -238,10 +238,10 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     left = _sides(p, tree, limbs, pel_c, tho_c, sides_from_names)
     notes += _mirror_roots(p, tree, limbs[:2], left, pel_c, tho_c)
     for limb in limbs:
-        _segment_limb(p, spread_m, tree, limb, choices)
+        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols)
     _trochanters(spread_m, limbs[:2], choices)
     if thorax:
-        _trunk_fixes(p, tree, limbs[2:], thorax_cols, left, choices)
+        _trunk_fixes(p, spread_m, tree, limbs[2:], thorax_cols, left, choices)
         if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices):
             notes.remove("no head cluster found")
     return choices, notes
@@ -275,8 +275,8 @@ def _head_above(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.nda
     return found
 
 
-def _trunk_fixes(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], thorax: list[int],
-                 left: np.ndarray, choices: dict[int, Choice]) -> None:
+def _trunk_fixes(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, arms: list[_Limb],
+                 thorax: list[int], left: np.ndarray, choices: dict[int, Choice]) -> None:
     """Shoulder markers are the clavicle's wherever they were clustered: a thorax (or head)
     marker that lies SHOULDER_LATERAL_M or more to one side of
     the thorax's midline; an arm's nearest marker nearer the midline is the thorax's (a back
@@ -301,6 +301,27 @@ def _trunk_fixes(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], thorax: li
             elif seg.endswith("_clavicle") and abs(x) < SHOULDER_LATERAL_M:
                 choices[c] = Choice("thorax", f"{abs(x) * 1000:.0f} mm from the thorax's "
                                     "midline, too near it for a shoulder", 0.5)
+    sure = [c for c in thorax if choices[c].segment == "thorax"]
+    for arm in arms:
+        if any(ch.segment == f"{arm.side}_clavicle" for ch in choices.values()):
+            continue
+        # The arm's clavicle marker was a back marker: the shoulder's is the upper-arm marker
+        # at the shoulder (lateral enough) that moves with the thorax better than with the
+        # rest of the upper arm.
+        upper = [c for c in _markers(tree, arm.nodes) if choices[c].segment ==
+                 f"{arm.side}_upperarm"]
+        best = None
+        for c in upper:
+            to_thorax = _across(spread_m, [c], sure)
+            to_arm = _across(spread_m, [c], [d for d in upper if d != c])
+            if abs(lateral(c)) >= SHOULDER_LATERAL_M and to_thorax < to_arm and \
+                    (best is None or to_thorax < best[0]):
+                best = (to_thorax, c)
+        if best is not None:
+            choices[best[1]] = Choice(
+                f"{arm.side}_clavicle", f"at the shoulder, moving with the thorax (distance "
+                f"spread {best[0] * 1000:.0f} mm to it); {arm.side_evidence}",
+                round(0.6 * arm.side_confidence, 2))
 
 
 # --- sides -------------------------------------------------------------------------------------
@@ -502,7 +523,7 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
 
 
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
-                  choices: dict[int, Choice]) -> None:
+                  choices: dict[int, Choice], thorax: list[int]) -> None:
     from mocap.draft._joints import cluster_frames, sphere_joint
 
     cols = _markers(tree, limb.nodes)
@@ -566,6 +587,11 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     segs = [names[k] for k in band]
     if not leg:
         first = int(np.argmin(r))
+        near = [i for i in range(len(cols)) if r[i] < CLAVICLE_REACH]
+        if len(near) > 1 and thorax:
+            # Of the markers by the shoulder, the acromion's moves with the thorax best (an
+            # upper-arm marker can lie as near the shoulder centre).
+            first = min(near, key=lambda i: _across(spread_m, [cols[i]], thorax))
         if r[first] < CLAVICLE_REACH and len(cols) > 2:
             segs[first] = "clavicle"
             why[first] = (f"the arm's nearest marker ({100 * r[first]:.0f} % of its reach "
