@@ -303,6 +303,18 @@ def _trunk_fixes(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, arms: l
                                     "midline, too near it for a shoulder", 0.5)
     sure = [c for c in thorax if choices[c].segment == "thorax"]
     for arm in arms:
+        # An upper-arm marker near the midline that moves with the thorax better than with
+        # the rest of the upper arm is a back marker (HDM05's RBAC) clustered with the arm.
+        upper = [c for c in _markers(tree, arm.nodes) if choices[c].segment ==
+                 f"{arm.side}_upperarm"]
+        for c in upper:
+            to_thorax = _across(spread_m, [c], sure)
+            if abs(lateral(c)) < SHOULDER_LATERAL_M and \
+                    to_thorax < _across(spread_m, [c], [d for d in upper if d != c]):
+                choices[c] = Choice("thorax", f"{abs(lateral(c)) * 1000:.0f} mm from the "
+                                    "thorax's midline, moving with it (distance spread "
+                                    f"{to_thorax * 1000:.0f} mm): a back marker", 0.6)
+    for arm in arms:
         if any(ch.segment == f"{arm.side}_clavicle" for ch in choices.values()):
             continue
         # The arm's clavicle marker was a back marker: the shoulder's is the upper-arm marker
