@@ -11,7 +11,8 @@ a 2,000-frame trial (CMU 01_01's first 2,000 frames; best of 3).
 `--end-to-end`: the layouts Marionette has no set for (Qualisys, Walk1, Walking_Hybrid_2,
 numediart 03_rolling) drafted with their names, as `marionette markers draft` does, and the
 draft, unedited, run to the estimate: its residual (median / p95 of the per-frame RMS, mm;
-issue 14: <= 6 / 12 mm), the largest left/right difference of a bone's length (issue 14:
+issue 14: <= 6 / 12 mm; then over all samples, those the estimate rejects as mislabels
+included), the largest left/right difference of a bone's length (issue 14:
 <= 3 %) and the segments drafted.
 
     python bench/marker_draft.py [--quick] [--end-to-end]
@@ -68,7 +69,8 @@ def end_to_end() -> None:
     from mocap.draft import format_draft
     from pipeline.cli import main as cli
 
-    print(f"{'trial':48s} {'median':>6s} {'p95':>6s}  {'L/R':>5s}  segments (markers)")
+    print(f"{'trial':48s} {'median':>6s} {'p95':>6s}  {'all samples':>11s}  {'L/R':>5s}  "
+          "segments (markers)")
     with tempfile.TemporaryDirectory() as tmp:
         for rel in END_TO_END:
             path = DATA / rel
@@ -88,8 +90,10 @@ def end_to_end() -> None:
             bones = json.loads((out / "actor_skeleton.json").read_text())["bone_lengths_m"]
             lr = max(abs(bones[f"l_{b}"] - bones[f"r_{b}"]) * 2 /
                      (bones[f"l_{b}"] + bones[f"r_{b}"]) for b in PAIRED)
+            every = res["all_samples"]
             print(f"{rel:48s} {1000 * res['median_frame_rms_m']:6.1f} "
-                  f"{1000 * res['p95_frame_rms_m']:6.1f}  {100 * lr:4.1f}%  {segs}")
+                  f"{1000 * res['p95_frame_rms_m']:6.1f}  {1000 * every['median_frame_rms_m']:5.0f}"
+                  f" {1000 * every['p95_frame_rms_m']:5.0f}  {100 * lr:4.1f}%  {segs}")
 
 
 def main() -> int:
