@@ -92,8 +92,8 @@ def end_to_end() -> None:
                      (bones[f"l_{b}"] + bones[f"r_{b}"]) for b in PAIRED)
             every = res["all_samples"]
             print(f"{rel:48s} {1000 * res['median_frame_rms_m']:6.1f} "
-                  f"{1000 * res['p95_frame_rms_m']:6.1f}  {1000 * every['median_frame_rms_m']:5.0f}"
-                  f" {1000 * every['p95_frame_rms_m']:5.0f}  {100 * lr:4.1f}%  {segs}")
+                  f"{1000 * res['p95_frame_rms_m']:6.1f}  {1000 * every['median_frame_rms_m']:5.1f}"
+                  f" {1000 * every['p95_frame_rms_m']:5.1f}  {100 * lr:4.1f}%  {segs}")
 
 
 def main() -> int:

@@ -103,6 +103,49 @@ def test_ghosts_left_out(shared_data: Path) -> None:
     assert {"*0", "*1", "*2"} <= {o.name for o in named.left_out}
 
 
+def test_qualisys_trochanters_and_tuberosities(shared_data: Path) -> None:
+    """Qualisys.c3d (1.7 s of walking): its left hip fits 13 cm low and the trochanter L_FTC
+    clusters with the pelvis; the draft mirrors the right hip and sends each trochanter to
+    its thigh, each tibial tuberosity and fibula head to its shank."""
+    trial = read_trial(shared_data / "ezc3d_samples/Qualisys.c3d")
+    for use_names in (True, False):
+        drafted = {m.name: m.segment for m in draft_marker_set(trial, use_names=use_names)
+                   .markers}
+        for side in "LR":
+            s = side.lower()
+            assert drafted[f"{side}_FTC"] == f"{s}_thigh", use_names
+            assert drafted[f"{side}_TTC"] == f"{s}_shank", use_names
+            assert drafted[f"{side}_FAX"] == f"{s}_shank", use_names
+            assert drafted[f"{side}_FLE"] == f"{s}_thigh", use_names
+            assert drafted[f"{side}_IAS"] == "pelvis", use_names
+
+
+def test_mirror_roots_replaces_the_worse_hip() -> None:
+    """Planted: body left +y, up +z; the right hip fitted 20 cm low with a worse fit is
+    replaced by the left one's mirror image; hips within ROOT_MIRROR_M stay."""
+    from mocap.draft._joints import Joint
+    from mocap.draft._label import ROOT_MIRROR_M, _Limb, _mirror_roots
+    from mocap.draft._tree import ClusterTree
+
+    f = 5
+    ones = np.ones((f, 1))
+    left = np.tile([0.0, 1.0, 0.0], (f, 1))
+    pel = np.zeros((f, 3))
+    tho = np.tile([0.0, 0.0, 0.5], (f, 1))
+    good = ones * [0.02, 0.09, -0.08]
+    for drop, replaced in ((0.2, True), (0.5 * ROOT_MIRROR_M, False)):
+        bad = ones * [0.02, -0.09, -0.08 - drop]
+        tree = ClusterTree(((0,), (1,), (2,)), {(0, 1): Joint(0.01, good),
+                                                (0, 2): Joint(0.03, bad)})
+        legs = [_Limb(0, 1, [1], 0.9, 0.0, "l", kind="leg"),
+                _Limb(0, 2, [2], 0.9, 0.0, "r", kind="leg")]
+        notes = _mirror_roots(np.zeros((f, 3, 3)), tree, legs, left, pel, tho)
+        want = ones * [0.02, -0.09, -0.08] if replaced else bad
+        assert np.allclose(tree.joint(0, 2).centre_m, want)
+        assert np.allclose(tree.joint(0, 1).centre_m, good)
+        assert bool(notes) == replaced
+
+
 # --- bad input --------------------------------------------------------------------------------
 
 def test_too_few_frames() -> None:

@@ -518,10 +518,20 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
     itself, to the thigh)."""
     thigh = [cols[j] for j in range(len(cols)) if r[j] < KNEE_ZONE[0]]
     shank = [cols[j] for j in range(len(cols)) if KNEE_ZONE[1] <= r[j] < ANKLE_ZONE[0]]
+    anchor = -1
+    if not thigh and shank:
+        # No marker above the zone (a hip fitted far off squeezes the fractions): the leg's
+        # nearest marker stands for the thigh.
+        anchor = int(np.argmin(r))
+        thigh = [cols[anchor]]
     if not thigh or not shank:
         return
     for i in range(len(cols)):
         if not KNEE_ZONE[0] <= r[i] < KNEE_ZONE[1]:
+            continue
+        if i == anchor:
+            band[i] = 0
+            why[i] += ", the leg's nearest marker"
             continue
         a = _across(spread_m, [cols[i]], thigh)
         b = _across(spread_m, [cols[i]], shank)
