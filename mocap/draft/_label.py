@@ -609,15 +609,16 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     segs = [names[k] for k in band]
     if not leg:
         first = int(np.argmin(r))
-        near = [i for i in range(len(cols)) if r[i] < CLAVICLE_REACH]
-        if len(near) > 1 and thorax:
+        by_shoulder = [i for i in range(len(cols)) if r[i] < CLAVICLE_REACH]
+        what = "the arm's nearest marker"
+        if len(by_shoulder) > 1 and thorax:
             # Of the markers by the shoulder, the acromion's moves with the thorax best (an
             # upper-arm marker can lie as near the shoulder centre).
-            first = min(near, key=lambda i: _across(spread_m, [cols[i]], thorax))
+            first = min(by_shoulder, key=lambda i: _across(spread_m, [cols[i]], thorax))
+            what = "of the arm's markers by the shoulder, the one moving with the thorax best"
         if r[first] < CLAVICLE_REACH and len(cols) > 2:
             segs[first] = "clavicle"
-            why[first] = (f"the arm's nearest marker ({100 * r[first]:.0f} % of its reach "
-                          "from the shoulder)")
+            why[first] = f"{what} ({100 * r[first]:.0f} % of its reach from the shoulder)"
             conf[first] = 0.75
     for i, c in enumerate(cols):
         choices[c] = Choice(prefix + segs[i], f"{why[i]}; {limb.side_evidence}",
