@@ -236,10 +236,12 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         notes.append("no head cluster found")
 
     left = _sides(p, tree, limbs, pel_c, tho_c, sides_from_names)
+    notes += _mirror_roots(p, tree, limbs[:2], left, pel_c, tho_c)
     for limb in limbs:
-        _segment_limb(p, spread_m, tree, limb, choices)
+        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols)
+    _trochanters(spread_m, limbs[:2], choices)
     if thorax:
-        _trunk_fixes(p, tree, limbs[2:], thorax_cols, left, choices)
+        _trunk_fixes(p, spread_m, tree, limbs[2:], thorax_cols, left, choices)
         if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices):
             notes.remove("no head cluster found")
     return choices, notes
@@ -273,8 +275,8 @@ def _head_above(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.nda
     return found
 
 
-def _trunk_fixes(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], thorax: list[int],
-                 left: np.ndarray, choices: dict[int, Choice]) -> None:
+def _trunk_fixes(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, arms: list[_Limb],
+                 thorax: list[int], left: np.ndarray, choices: dict[int, Choice]) -> None:
     """Shoulder markers are the clavicle's wherever they were clustered: a thorax (or head)
     marker that lies SHOULDER_LATERAL_M or more to one side of
     the thorax's midline; an arm's nearest marker nearer the midline is the thorax's (a back
@@ -299,6 +301,39 @@ def _trunk_fixes(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], thorax: li
             elif seg.endswith("_clavicle") and abs(x) < SHOULDER_LATERAL_M:
                 choices[c] = Choice("thorax", f"{abs(x) * 1000:.0f} mm from the thorax's "
                                     "midline, too near it for a shoulder", 0.5)
+    sure = [c for c in thorax if choices[c].segment == "thorax"]
+    for arm in arms:
+        # An upper-arm marker near the midline that moves with the thorax better than with
+        # the rest of the upper arm is a back marker (HDM05's RBAC) clustered with the arm.
+        upper = [c for c in _markers(tree, arm.nodes) if choices[c].segment ==
+                 f"{arm.side}_upperarm"]
+        for c in upper:
+            to_thorax = _across(spread_m, [c], sure)
+            if abs(lateral(c)) < SHOULDER_LATERAL_M and \
+                    to_thorax < _across(spread_m, [c], [d for d in upper if d != c]):
+                choices[c] = Choice("thorax", f"{abs(lateral(c)) * 1000:.0f} mm from the "
+                                    "thorax's midline, moving with it (distance spread "
+                                    f"{to_thorax * 1000:.0f} mm): a back marker", 0.6)
+    for arm in arms:
+        if any(ch.segment == f"{arm.side}_clavicle" for ch in choices.values()):
+            continue
+        # The arm's clavicle marker was a back marker: the shoulder's is the upper-arm marker
+        # at the shoulder (lateral enough) that moves with the thorax better than with the
+        # rest of the upper arm.
+        upper = [c for c in _markers(tree, arm.nodes) if choices[c].segment ==
+                 f"{arm.side}_upperarm"]
+        best = None
+        for c in upper:
+            to_thorax = _across(spread_m, [c], sure)
+            to_arm = _across(spread_m, [c], [d for d in upper if d != c])
+            if abs(lateral(c)) >= SHOULDER_LATERAL_M and to_thorax < to_arm and \
+                    (best is None or to_thorax < best[0]):
+                best = (to_thorax, c)
+        if best is not None:
+            choices[best[1]] = Choice(
+                f"{arm.side}_clavicle", f"at the shoulder, moving with the thorax (distance "
+                f"spread {best[0] * 1000:.0f} mm to it); {arm.side_evidence}",
+                round(0.6 * arm.side_confidence, 2))
 
 
 # --- sides -------------------------------------------------------------------------------------
@@ -372,6 +407,73 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
         return left / np.linalg.norm(left, axis=1, keepdims=True)
 
 
+# A pair of limbs' root joints (the hips) are mirror images across the body's midplane: when
+# their positions along the body's up and forward axes (from the pelvis's centroid) differ by
+# more than this [m] (median over frames), the worse fitted one is off and is replaced by the
+# other's mirror image. Measured: the hips fitted on the CMU, HDM05, Walk1 and
+# Walking_Hybrid_2 trials differ by 2-6 cm in those axes; Qualisys's (a 1.7 s walk) by 19 cm,
+# its left hip 13 cm below its right.
+ROOT_MIRROR_M = 0.10
+
+
+def _mirror_roots(p: np.ndarray, tree: ClusterTree, pair: list[_Limb], left: np.ndarray,
+                  pel: np.ndarray, tho: np.ndarray | None) -> list[str]:
+    """Replace the worse of a limb pair's root joints by the better one's mirror image when
+    the two are not mirror images (ROOT_MIRROR_M); a note when it did."""
+    from mocap.draft._joints import Joint
+
+    if len(pair) != 2 or tho is None:
+        return []
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = tho - pel
+        up -= np.sum(up * left, axis=1, keepdims=True) * left
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+    fwd = np.cross(left, up)
+    joints = [tree.joint(limb.hub, limb.root) for limb in pair]
+    offs = [j.centre_m - pel for j in joints]
+
+    def along(o: np.ndarray) -> np.ndarray:
+        return np.stack([np.sum(o * up, axis=1), np.sum(o * fwd, axis=1)], axis=1)
+
+    gap = _nanmedian(np.linalg.norm(along(offs[0]) - along(offs[1]), axis=1), 0.0)
+    if gap <= ROOT_MIRROR_M:
+        return []
+    good = 0 if joints[0].cost_m <= joints[1].cost_m else 1
+    bad = 1 - good
+    o = offs[good]
+    mirrored = pel + o - 2.0 * np.sum(o * left, axis=1, keepdims=True) * left
+    limb = pair[bad]
+    key = (min(limb.hub, limb.root), max(limb.hub, limb.root))
+    tree.edges[key] = Joint(joints[bad].cost_m, mirrored)
+    return [f"the {pair[bad].side} {pair[bad].kind}'s root joint lay {gap * 1000:.0f} mm off "
+            f"the mirror image of the {pair[good].side} one's: taken as that mirror image"]
+
+
+# A pelvis marker whose distances to the other pelvis markers spread this many times more than
+# its distances to a thigh's markers (medians) is the thigh's: a trochanter marker, on the
+# femur by the hip, that a short trial left in the pelvis's cluster (Qualisys L_FTC: 17 mm to
+# the pelvis, 10 mm to the thigh; the pelvis markers of the CMU, HDM05, Walk1 and
+# Walking_Hybrid_2 trials keep their pelvis partners at least 2.7 times better than a thigh).
+TROCHANTER_RATIO = 1.3
+
+
+def _trochanters(spread_m: np.ndarray, legs: list[_Limb], choices: dict[int, Choice]) -> None:
+    """Pelvis markers more rigid with a thigh than with the pelvis go to that thigh."""
+    pelvis = [c for c, ch in choices.items() if ch.segment == "pelvis"]
+    for c in pelvis:
+        own = _across(spread_m, [c], [d for d in pelvis if d != c])
+        for leg in legs:
+            thigh = [d for d, ch in choices.items() if ch.segment == f"{leg.side}_thigh"]
+            other = _across(spread_m, [c], thigh)
+            if np.isfinite(own) and other * TROCHANTER_RATIO < own:
+                choices[c] = Choice(f"{leg.side}_thigh", (
+                    f"in the pelvis's cluster but more rigid with the {leg.side} thigh "
+                    f"(distance spread {other * 1000:.0f} mm to it, {own * 1000:.0f} mm to the "
+                    f"pelvis): a trochanter; {leg.side_evidence}"),
+                    round(min(0.75, leg.side_confidence), 2))
+                break
+
+
 # --- within a limb -----------------------------------------------------------------------------
 
 # Where the bones of a limb meet, as fractions of the reach of its farthest marker from the
@@ -383,7 +485,8 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
 LEG_EDGES = (0.535, 0.90)
 ARM_EDGES = (0.56, 0.97)
 # The knee's zone: the knee marker (on the femur, at the joint) and markers just below the
-# knee lie at alike reach fractions; rigidity decides, ties to the thigh.
+# knee (a tibial tuberosity, a fibula head) lie at alike reach fractions; rigidity decides,
+# ties to the thigh.
 KNEE_ZONE = (0.45, 0.62)
 # The ankle's zone: heel, ankle and toe markers lie at alike distances from the hip; only
 # their rigidity tells the foot from the shank (each goes to the bone whose sure markers it
@@ -415,10 +518,20 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
     itself, to the thigh)."""
     thigh = [cols[j] for j in range(len(cols)) if r[j] < KNEE_ZONE[0]]
     shank = [cols[j] for j in range(len(cols)) if KNEE_ZONE[1] <= r[j] < ANKLE_ZONE[0]]
+    anchor = -1
+    if not thigh and shank:
+        # No marker above the zone (a hip fitted far off squeezes the fractions): the leg's
+        # nearest marker stands for the thigh.
+        anchor = int(np.argmin(r))
+        thigh = [cols[anchor]]
     if not thigh or not shank:
         return
     for i in range(len(cols)):
         if not KNEE_ZONE[0] <= r[i] < KNEE_ZONE[1]:
+            continue
+        if i == anchor:
+            band[i] = 0
+            why[i] += ", the leg's nearest marker"
             continue
         a = _across(spread_m, [cols[i]], thigh)
         b = _across(spread_m, [cols[i]], shank)
@@ -432,7 +545,7 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
 
 
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
-                  choices: dict[int, Choice]) -> None:
+                  choices: dict[int, Choice], thorax: list[int]) -> None:
     from mocap.draft._joints import cluster_frames, sphere_joint
 
     cols = _markers(tree, limb.nodes)
@@ -496,10 +609,16 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     segs = [names[k] for k in band]
     if not leg:
         first = int(np.argmin(r))
+        by_shoulder = [i for i in range(len(cols)) if r[i] < CLAVICLE_REACH]
+        what = "the arm's nearest marker"
+        if len(by_shoulder) > 1 and thorax:
+            # Of the markers by the shoulder, the acromion's moves with the thorax best (an
+            # upper-arm marker can lie as near the shoulder centre).
+            first = min(by_shoulder, key=lambda i: _across(spread_m, [cols[i]], thorax))
+            what = "of the arm's markers by the shoulder, the one moving with the thorax best"
         if r[first] < CLAVICLE_REACH and len(cols) > 2:
             segs[first] = "clavicle"
-            why[first] = (f"the arm's nearest marker ({100 * r[first]:.0f} % of its reach "
-                          "from the shoulder)")
+            why[first] = f"{what} ({100 * r[first]:.0f} % of its reach from the shoulder)"
             conf[first] = 0.75
     for i, c in enumerate(cols):
         choices[c] = Choice(prefix + segs[i], f"{why[i]}; {limb.side_evidence}",
