@@ -16,8 +16,10 @@ _REACH_LIMBS = ("left_knee", "right_knee")
 def headline(report: Mapping[str, Any]) -> tuple[Figure, ...]:
     """The method; marker error, planted-foot skate and floor penetration (over frames) of the
     soles and of the rest of the body; the
-    landmarks' jitter; the speed; and each knee's largest extension on the output and in the
-    data. None where the report does not hold one.
+    landmarks' jitter; the speed; each knee's largest extension on the output and in the
+    data; and for a robot of the user's own model its checks (frames past a joint limit or
+    above the joint-speed limit, self-penetration, frames within the torque ranges). None
+    where the report does not hold one.
 
     Args:
         report: the stage's report as stored (`SimulateReport.to_dict()`).
@@ -55,4 +57,17 @@ def headline(report: Mapping[str, Any]) -> tuple[Figure, ...]:
             Figure(f"{limb}_reach_data_deg", label, number(entry, "data_markers_deg"), "deg",
                    ".1f"),
         ]
+    # A robot of the user's own model: its checks (None for the other characters).
+    robot = table(report, "robot")
+    limits, speed = table(robot, "joint_limits"), table(robot, "joint_speed")
+    figures += [
+        Figure("robot_limit_violation_frames", "robot: frames past a joint limit",
+               number(limits, "violation_frames"), "", ",.0f"),
+        Figure("robot_fast_joint_frames", "robot: frames above the joint-speed limit",
+               number(speed, "frames_above"), "", ",.0f"),
+        Figure("robot_self_penetration_max_mm", "robot: self-penetration max",
+               number(table(robot, "self_penetration_mm"), "max"), "mm", ".1f"),
+        Figure("robot_torque_within_fraction", "robot: frames within the torque ranges",
+               number(table(robot, "torque"), "frames_within_fraction"), "", ".0%"),
+    ]
     return tuple(figures)

@@ -104,3 +104,18 @@ def test_rejected_samples_are_named_with_their_frames() -> None:
     assert "40 mm" in warning and "markers check" in warning
     assert rejected_warning({"residuals": {"rejected": {"per_marker": {}}}}) is None
     assert estimate_warnings({}) == []
+
+
+def test_a_robot_run_headline_gives_its_checks() -> None:
+    report = {"method": "physics", "robot": {
+        "joint_limits": {"violation_frames": 0}, "joint_speed": {"frames_above": 590},
+        "self_penetration_mm": {"max": 44.19}, "torque": {"frames_within_fraction": 0.445}}}
+    lines = {label: value for _, label, value in headline_lines([("simulate",
+                                                                   simulate.headline(report))])}
+    assert lines["robot: frames past a joint limit"] == "0"
+    assert lines["robot: frames above the joint-speed limit"] == "590"
+    assert lines["robot: self-penetration max"] == "44.2 mm"
+    assert lines["robot: frames within the torque ranges"] == "44%"
+    # A human character's run shows none of them.
+    human = headline_lines([("simulate", simulate.headline({"method": "physics"}))])
+    assert not any(label.startswith("robot") for _, label, _ in human)
