@@ -11,6 +11,11 @@ stop). So after every step each limited hinge outside its range is put back onto
 and its speed away from the range is removed: an inelastic stop, as a real joint's
 mechanical end stop is. The soft limit stays in the model and takes the load; the stop only
 removes what the limit lets through.
+
+The first frame's pose is an IK fit, which may put a hand into the torso (the IK of CMU
+01_01's frame 0 has the G1's left hand 44 mm into it): before frame 0 the model settles for
+`SETTLE_S` under frame 0's targets, so that the contacts push the bodies apart, and starts
+from there with the fitted velocity.
 """
 
 from __future__ import annotations
@@ -22,6 +27,10 @@ from mocap.errors import SimulateError
 from simulate._ladder import Hooks, Ladder, Result, run_frames
 from simulate._model import CharacterModel
 from simulate._physics import PinSettings, Reseed, Schedule, _FrictionSwitch, _Pins, _reseeder
+
+# How long the model settles under frame 0's targets before frame 0 [s]: the contacts' time
+# constant is two steps (16.7 ms at 120 Hz), so a few tens of them.
+SETTLE_S = 0.25
 
 
 class HardStops:
@@ -53,10 +62,29 @@ class HardStops:
             data.qvel[self.dof_adr[outward]] = 0.0
 
 
+def _settle(model: mujoco.MjModel, data: mujoco.MjData, cm: CharacterModel,
+            targets_m: np.ndarray, visible: np.ndarray, stops: HardStops, n_steps: int) -> None:
+    """Step the data from rest `n_steps` times under one frame's targets (markers pulling
+    where visible, the pins off, the feet with the sliding friction), the hard stops after
+    each step; the clock is put back to where it was."""
+    if n_steps <= 0:
+        return
+    assert cm.mocap_ids is not None and cm.eq_ids is not None
+    start = data.time
+    data.eq_active[cm.eq_ids] = visible
+    data.mocap_pos[cm.mocap_ids] = targets_m
+    data.qvel[:] = 0.0
+    for _ in range(n_steps):
+        mujoco.mj_step(model, data)
+        stops.apply(data)
+    data.time = start
+
+
 def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                      qvel0: np.ndarray, steps: np.ndarray, friction_planted: float,
                      friction_sliding: float, ladder: Ladder, reseed: Reseed,
-                     stops: HardStops, pins: PinSettings | None = None) -> Result:
+                     stops: HardStops, pins: PinSettings | None = None,
+                     settle_s: float = SETTLE_S) -> Result:
     """`simulate._physics.run_native` with the hard stops applied after every step.
 
     Args:
@@ -70,6 +98,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
         reseed: the ladder's last rung.
         stops: the joint ranges' hard stops.
         pins: when the sole pins hold (None: no pins).
+        settle_s: how long the model settles at rest under frame 0's targets before
+            frame 0 [s] (then it starts from the settled pose with `qvel0`).
     """
     model = cm.model
     data = mujoco.MjData(model)
@@ -83,10 +113,16 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
     in_order = (np.array_equal(cm.mocap_ids, np.arange(n_markers))
                 and np.array_equal(cm.eq_ids, np.arange(n_markers)))
     mocap_ids, eq_ids = cm.mocap_ids, cm.eq_ids
-    pinning = _Pins(cm, data, schedule.planted, pins) \
-        if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
     friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
     frame_targets = np.stack([schedule.sample(t, 1)[0] for t in range(schedule.n_frames)])
+    _settle(model, data, cm, frame_targets[0], schedule.visible[0], stops,
+            round(settle_s / float(model.opt.timestep)))
+    friction.set(schedule.planted[0])
+    data.qvel[:] = qvel0
+    stops.apply(data)
+    mujoco.mj_kinematics(model, data)
+    pinning = _Pins(cm, data, schedule.planted, pins) \
+        if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
     mocap_pos = data.mocap_pos
     eq_active = data.eq_active
     visible = schedule.visible

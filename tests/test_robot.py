@@ -336,3 +336,29 @@ def test_retarget_config_accepts_several_segments_onto_one() -> None:
     with pytest.raises(mocap.errors.ConfigError, match="unmapped_links"):
         retarget.RetargetConfig(unmapped_links="sideways")
     assert dataclasses.asdict(config)["unmapped_links"] == "child"
+
+
+def test_settle_pushes_a_penetrating_first_pose_apart() -> None:
+    """A first pose with a ball 30 mm into a fixed block (as an IK first frame with a hand in
+    the torso): the settle before frame 0 leaves it within the contact's soft margin (1 mm)
+    and puts the clock back."""
+    from types import SimpleNamespace
+
+    from simulate._robot_physics import SETTLE_S, HardStops, _settle
+
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><option timestep='0.008333' gravity='0 0 0' integrator='implicitfast'/>"
+        "<worldbody><geom type='box' size='0.2 0.2 0.1' pos='0 0 -0.1'/>"
+        "<body pos='0 0 0.02'><freejoint/><geom size='0.05' mass='0.25'/></body>"
+        "</worldbody></mujoco>")
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert data.ncon and data.contact.dist.min() == pytest.approx(-0.03, abs=1e-6)
+    none = np.zeros(0, dtype=int)
+    stops = HardStops(none, none, np.zeros((0, 2)))
+    _settle(model, data, SimpleNamespace(mocap_ids=none, eq_ids=none), np.zeros((0, 3)),
+            np.zeros(0, dtype=bool), stops, round(SETTLE_S / model.opt.timestep))
+    mujoco.mj_forward(model, data)
+    depth = -data.contact.dist.min() if data.ncon else 0.0
+    assert depth < 0.001  # the contact's solimp width (MuJoCo's default)
+    assert data.time == 0.0
