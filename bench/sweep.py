@@ -224,13 +224,15 @@ def character_arg(name: str, work: Path) -> str:
     return str(path)
 
 
-def sweep_row(trial: str, markers: Path, character: str, work: Path, cache: Path) -> Row:
+def sweep_row(trial: str, markers: Path, character: str, work: Path, cache: Path,
+              force: tuple[str, ...] = ()) -> Row:
     row = Row(trial, character)
     arg = character_arg(character, work)
     results = {}
     for method in ("physics", "ik"):
         out = work / "runs" / f"{trial}__{character}__{method}"
-        extra = ("--set", "simulate.method=ik") if method == "ik" else ()
+        extra: tuple[str, ...] = ("--set", "simulate.method=ik") if method == "ik" else ()
+        extra += tuple(a for stage in force for a in ("--force", stage))
         code, message = run(markers, arg, out, cache, extra)
         if code != 0:
             row.failed = f"{method}: {message}"
@@ -279,6 +281,9 @@ def main() -> int:
     parser.add_argument("--work", type=Path, default=ROOT / "runs" / "sweep",
                         help="runs, cache and slices (default runs/sweep)")
     parser.add_argument("--json", type=Path, default=None, help="write the rows here")
+    parser.add_argument("--force", action="append", default=[], metavar="STAGE",
+                        help="recompute this stage of every run (after a code change: the "
+                             "cache keys hold settings, not code); repeatable")
     args = parser.parse_args()
     frames = args.frames or (QUICK_FRAMES if args.quick else None)
     work = args.work.resolve()
@@ -298,7 +303,7 @@ def main() -> int:
         if frames is not None:
             markers = sliced(markers, frames, work)
         for character in args.characters or list(CHARACTERS):
-            rows.append(sweep_row(trial, markers, character, work, cache))
+            rows.append(sweep_row(trial, markers, character, work, cache, tuple(args.force)))
             print(f"  {trial} x {character}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     print_table(rows)
     for line in skipped:

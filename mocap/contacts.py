@@ -92,8 +92,8 @@ def _name_rank(name: str) -> int:
 def feet(skeleton: Skeleton) -> tuple[Foot, Foot]:
     """The left and right feet: on each side, the leaf segment reaching lowest at rest.
 
-    A leaf whose joint sits within 2.5% of the standing height above the sole is a toe segment
-    (its parent's joint is the ankle); otherwise the leaf is the whole foot and its far end is
+    Where the lower of the two lowest leaves' joints sits within 2.5% of the standing height
+    above the sole, both are toe segments (their parents' joints are the ankles); otherwise the leaf is the whole foot and its far end is
     the toe point. Leaves that reach equally low are told apart by their names ("toe", then
     "foot", then "ankle"), then by the skeleton's order.
 
@@ -108,7 +108,7 @@ def feet(skeleton: Skeleton) -> tuple[Foot, Foot]:
     has_child[parents[parents >= 0]] = True
     lows = skeleton.rest_bottoms_m()
     sole_z = float(lows.min())
-    found = []
+    leaves_of = []
     for side, sign in (("left", 1.0), ("right", -1.0)):
         leaves = [j for j in range(len(skeleton.segments))
                   if not has_child[j] and sign * joints[j, 1] > 1e-6]
@@ -121,8 +121,15 @@ def feet(skeleton: Skeleton) -> tuple[Foot, Foot]:
             raise SkeletonError(
                 f"skeleton {skeleton.name!r}: the lowest {side} leaf "
                 f"{skeleton.segments[leaf].name!r} does not reach the ground at rest")
+        leaves_of.append((side, leaf))
+    # Toes or not is one decision for both feet: a foot whose toe joint an estimate put a
+    # little high (CMU 85_02's left, 52 mm against the right's 22) is still a foot with toes.
+    with_toes = min(joints[leaf, 2] for _, leaf in leaves_of) - sole_z \
+        < _TOE_JOINT_HEIGHT_FRACTION * height
+    found = []
+    for side, leaf in leaves_of:
         seg = skeleton.segments[leaf]
-        if joints[leaf, 2] - sole_z < _TOE_JOINT_HEIGHT_FRACTION * height and parents[leaf] > 0:
+        if with_toes and parents[leaf] > 0:
             ankle = skeleton.segments[parents[leaf]]
             segments: tuple[str, ...] = (ankle.name, seg.name)
             toe_segment, toe_offset = seg.name, (0.0, 0.0, 0.0)
