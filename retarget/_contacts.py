@@ -235,6 +235,64 @@ def detect_hand(fitted_m: np.ndarray, root_m: np.ndarray, rate_hz: float, hand: 
     return out
 
 
+# Within a hand's markers, the lowest (on the actor) carries the floor hold; one 10 mm higher
+# weighs e^-1 as much (a soft minimum, so the hold does not jump between markers).
+_HAND_LOW_SCALE_M = 0.01
+# The floor's lower bound on a hand's targets eases in over this much [m] (its lift has a
+# continuous rate: x^2 / (4 s) for 0 < x < 2 s of the bound's excess x, then x - s).
+_HAND_BOUND_EASE_M = 0.005
+
+
+def _eased(x: np.ndarray, s: float) -> np.ndarray:
+    """0 for x <= 0, x^2 / (4 s) up to 2 s, then x - s: a ramp with a continuous slope."""
+    return np.where(x <= 0.0, 0.0, np.where(x < 2.0 * s, x * x / (4.0 * s), x - s))
+
+
+def hand_floor_correction(hand: Limb, fitted_m: np.ndarray, targets_m: np.ndarray,
+                          contact_ratio: float, floor_height_m: float, clearance_m: float
+                          ) -> np.ndarray:
+    """(T,) height correction [m] that keeps a hand on the floor side the actor's is, as a
+    planted foot's heights are kept (heights above the floor scale with the hand,
+    `contact_ratio`):
+
+    - hold: where the actor's lowest hand marker is within `clearance_m` of the floor, the
+      targets' hand markers go to the actor's heights above the floor, scaled (up or down; a
+      soft minimum over the markers, the actor's lowest leading); the hold fades out
+      (smootherstep) from there to 2 `clearance_m`;
+    - bound: elsewhere (the rest of the fade) no hand marker goes lower than the actor's
+      height, scaled, and no lower than 2 `clearance_m`, scaled: the hand is lifted by the
+      largest excess, eased in over 10 mm.
+
+    A hand planted in a handstand, a cartwheel or a roll touches the floor for less than the
+    hand contacts' `hand_min_contact_s` while it moves; without this a character with longer
+    arms than the actor's puts its hands through the floor (toon, up to 0.6 m in CMU 85_02's
+    flips). Where the actor's hands stay 2 `clearance_m` above the floor and the targets'
+    hands above that height, scaled, the correction is exactly 0.
+
+    Args:
+        hand: the hand (its contact markers, `Limb.markers`).
+        fitted_m: (T, M, 3) the actor's fitted landmarks [m].
+        targets_m: (T, M, 3) the character's targets so far [m].
+        contact_ratio: the hand segment's length ratio, character over actor [-].
+        floor_height_m: the floor [m].
+        clearance_m: see above [m].
+    """
+    idx = list(hand.markers)
+    actor = fitted_m[:, idx, 2] - floor_height_m  # (T, K)
+    mapped = targets_m[:, idx, 2] - floor_height_m
+    low = actor.min(axis=1)
+    near = 1.0 - smootherstep((low - clearance_m) / clearance_m)
+    bound = contact_ratio * np.minimum(actor, 2.0 * clearance_m)
+    out = (1.0 - near) * _eased((bound - mapped).max(axis=1), _HAND_BOUND_EASE_M)
+    on = near > 0.0
+    if on.any():
+        soft = np.exp(-(actor[on] - low[on, None]) / _HAND_LOW_SCALE_M)
+        soft /= soft.sum(axis=1, keepdims=True)
+        gap = contact_ratio * actor[on] - mapped[on]
+        out[on] += near[on] * np.einsum("tk,tk->t", soft, gap)
+    return out
+
+
 def hold_weights(fitted_m: np.ndarray, limb: Limb, base_m: np.ndarray | None, rate_hz: float,
                  speed_window_s: float, height_scale_m: float, speed_scale_m_per_s: float
                  ) -> np.ndarray:

@@ -538,4 +538,14 @@ def _hold_contacts(mapping: CharacterMapping, limbs: list[_contacts.Limb],
                 bridge_frames=int(round(config.bridge_s * rate)))
             targets += limb.spatial_weight[None, :, None] * correction[:, None, :]
         held.append((limb, weights, correction))
+    if config.correct_contacts:
+        # Hands near the floor stand on it as high as the actor's, contact or not.
+        for limb, _, correction in held:
+            if limb.is_foot:
+                continue
+            lift = _contacts.hand_floor_correction(
+                limb, fitted, targets, mapping.ratio[limb.end_segment], floor,
+                config.hand_floor_clearance_m)
+            targets[..., 2] += limb.spatial_weight[None, :] * lift[:, None]
+            correction[:, 2] += lift
     return targets, held
