@@ -257,6 +257,28 @@ def landing_frames(heights_m: np.ndarray, rate_hz: float, height_m: float,
     return out
 
 
+def hand_weights(character: Skeleton, hand: str) -> np.ndarray:
+    """(M,) how much each landmark moves with a hand: 1 on the hand and below it, falling
+    linearly along the arm from the wrist to the shoulder joint (0) at rest, 0 elsewhere."""
+    parents = character.parent_indices()
+    rest = character.rest_positions_m()
+    end = character.index(hand)
+    elbow = int(parents[end])
+    shoulder = int(parents[elbow]) if elbow >= 0 else -1
+    top = shoulder if shoulder >= 0 else max(elbow, end)
+    axis = rest[end] - rest[top]
+    below = set(character.subtree_names(hand))
+    arm = {character.segments[j].name for j in (elbow, shoulder) if j >= 0}
+    landmarks = character.rest_landmarks_m()
+    out = np.zeros(len(character.landmarks))
+    for i, lm in enumerate(character.landmarks):
+        if lm.segment in below:
+            out[i] = 1.0
+        elif lm.segment in arm and float(axis @ axis) > 0.0:
+            out[i] = float(np.clip((landmarks[i] - rest[top]) @ axis / (axis @ axis), 0.0, 1.0))
+    return out
+
+
 def leg_weights(character: Skeleton, foot: Foot) -> np.ndarray:
     """(M,) how much each landmark moves with a foot: 1 on the foot's segments, falling
     linearly along the leg from the ankle joint to the hip joint (0) at rest, 0 elsewhere."""

@@ -98,6 +98,78 @@ class _FrictionSwitch:
 
 
 @dataclass(frozen=True)
+class LiftSettings:
+    """How the floor lifts the targets of a limb that sinks into it (see `SimulateConfig`).
+
+    Attributes:
+        groups: per limb, (geom ids that meet the floor, (M,) how much each landmark's
+            target moves with the limb's lift [-]).
+        allow_m: a limb's deepest contact may go this far into the floor before its targets
+            are lifted [m] ...
+        gain: ... by this share of the excess per frame (added up over the frames) [-] ...
+        decay: ... and the lift shrinks by this factor per frame while the limb is not that
+            deep [-].
+        max_m: the largest lift [m].
+    """
+
+    groups: tuple[tuple[np.ndarray, np.ndarray], ...]
+    allow_m: float
+    gain: float
+    decay: float
+    max_m: float
+
+
+class _FloorLift:
+    """The targets of a limb the floor cannot hold up (its markers pull it into the floor
+    harder than the contact pushes back: a giant's heel in a flip's landing, a hand the
+    targets put below the floor) lifted, frame by frame, by what it sank beyond
+    `LiftSettings.allow_m`; the lift fades once the limb is out of the floor. Read from the
+    contacts of the last step (MuJoCo's own depths), so it costs a few numpy operations per
+    frame and nothing where no limb sinks."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, settings: LiftSettings
+                 ) -> None:
+        self.data = data
+        self.settings = settings
+        self.group_of = np.full(model.ngeom, -1, dtype=int)
+        for k, (geoms, _) in enumerate(settings.groups):
+            self.group_of[geoms] = k
+        self.weights = np.stack([w for _, w in settings.groups])  # (G, M)
+        self.offset = np.zeros(len(settings.groups))
+        self.lift: np.ndarray | None = None  # (M,) z lift of the targets, None = none
+        # The first pose (an IK fit) may leave a limb in the floor: its lift starts there.
+        mujoco.mj_fwdPosition(model, data)
+        self.update()
+
+    def update(self) -> None:
+        """Set the lift for the next frame from the contacts of the last step."""
+        d, s = self.data, self.settings
+        depth = np.zeros(len(self.offset))
+        n = int(d.ncon)
+        if n:
+            geoms = d.contact.geom[:n]
+            group = np.maximum(self.group_of[geoms[:, 0]], self.group_of[geoms[:, 1]])
+            mine = group >= 0
+            if mine.any():
+                np.maximum.at(depth, group[mine], -d.contact.dist[:n][mine])
+        if not (self.lift is not None or (depth > s.allow_m).any()):
+            return
+        excess = depth - s.allow_m
+        self.offset = np.where(excess > 0.0,
+                               np.minimum(self.offset + s.gain * excess, s.max_m),
+                               self.offset * s.decay)
+        self.offset[self.offset < 1e-6] = 0.0
+        self.lift = self.offset @ self.weights if self.offset.any() else None
+
+    def state(self) -> np.ndarray:
+        return self.offset.copy()
+
+    def restore(self, offset: np.ndarray) -> None:
+        self.offset = offset.copy()
+        self.lift = self.offset @ self.weights if self.offset.any() else None
+
+
+@dataclass(frozen=True)
 class PinSettings:
     """When the sole pins hold (see `SimulateConfig`).
 
@@ -265,12 +337,38 @@ def _reseeder(model: mujoco.MjModel, data: mujoco.MjData, schedule: Schedule,
     return run
 
 
+def _settle(model: mujoco.MjModel, data: mujoco.MjData, n_steps: int, damping_factor: float
+            ) -> None:
+    """Step the data `n_steps` times from rest with every joint's damping `damping_factor`
+    times stronger (the free root's as it is), the targets as they are set, then restore the
+    damping and the time. The first pose is an IK fit: the marker springs, the servos, gravity
+    and the floor do not balance there, and starting from it the body lurched in its first
+    frames (a sole 12 mm into the floor at frame 1 of CMU 85_02 onto a 0.5x character)."""
+    damping = np.array(model.dof_damping)
+    joints = np.ones(model.nv, dtype=bool)
+    for j in range(model.njnt):
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            joints[model.jnt_dofadr[j]:model.jnt_dofadr[j] + 6] = False
+    model.dof_damping[joints] = damping[joints] * damping_factor
+    data.qvel[:] = 0.0
+    try:
+        for _ in range(n_steps):
+            mujoco.mj_step(model, data)
+    finally:
+        model.dof_damping[:] = damping
+    data.time = 0.0
+    data.qacc_warmstart[:] = 0.0
+
+
 def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0: np.ndarray,
                steps: np.ndarray, friction_planted: float, friction_sliding: float,
-               ladder: Ladder, reseed: Reseed, pins: PinSettings | None = None) -> Result:
+               ladder: Ladder, reseed: Reseed, pins: PinSettings | None = None,
+               lift: LiftSettings | None = None, settle_steps: int = 0) -> Result:
     """The MuJoCo-native mapping (mocap bodies + soft connect equalities + qpos_spring),
-    with the sole pins of `cm` (`add_foot_pins`) when `pins` is given; frames in trouble are
-    recovered by `ladder` (its last rung re-seeds by `reseed`)."""
+    with the sole pins of `cm` (`add_foot_pins`) when `pins` is given and the floor's lift of
+    sinking limbs when `lift` is; frames in trouble are recovered by `ladder` (its last rung
+    re-seeds by `reseed`). The first pose settles for `settle_steps` steps onto the first
+    frame's targets first (`_settle`)."""
     model = cm.model
     data = mujoco.MjData(model)
     data.qpos[:] = qpos0
@@ -287,6 +385,7 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
     pinning = _Pins(cm, data, schedule.planted, pins) \
         if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
     friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
+    lifting = _FloorLift(model, data, lift) if lift is not None and lift.groups else None
     # Frames of one step take their targets from one array precomputed for the whole trial.
     frame_targets = np.stack([schedule.sample(t, 1)[0] for t in range(schedule.n_frames)])
     mocap_pos = data.mocap_pos
@@ -309,34 +408,55 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
             friction.set(planted[t])
         if pinning is not None:
             pinning.update(t)
+        if lifting is not None:
+            lifting.update()
 
     def frame_step(t: int, n_sub: int) -> None:
-        if n_sub == 1:
+        up = lifting.lift if lifting is not None else None
+        if n_sub == 1 and up is None:
             if in_order:
                 mocap_pos[:n_markers] = frame_targets[t]
             else:
                 mocap_pos[mocap_ids] = frame_targets[t]
             mujoco.mj_step(model, data)
             return
-        for x in schedule.sample(t, n_sub):
+        for x in (frame_targets[t:t + 1] if n_sub == 1 else schedule.sample(t, n_sub)):
             mocap_pos[mocap_ids] = x
+            if up is not None:
+                mocap_pos[mocap_ids, 2] += up
             mujoco.mj_step(model, data)
 
     # The ladder's rollbacks: friction lives in the model, the pins' bookkeeping in Python.
     lasts: list[list[list[float]]] = [[] for _ in range(ladder.rollback_frames + 1)]
+    lifts: list[np.ndarray] = [np.zeros(0) for _ in range(ladder.rollback_frames + 1)]
 
     def checkpoint(t: int) -> None:
         if pinning is not None:
             lasts[t % len(lasts)] = pinning.last
+        if lifting is not None:
+            lifts[t % len(lifts)] = lifting.state()
 
     def rewind(t: int) -> None:
         friction.set(planted[t])
         if pinning is not None:
             pinning.rewind(lasts[t % len(lasts)])
+        if lifting is not None:
+            lifting.restore(lifts[t % len(lifts)])
 
     hooks = Hooks(frame_step, prepare, checkpoint, rewind,
                   _reseeder(model, data, schedule, reseed,
                             pinning.release_all if pinning is not None else None))
+    if settle_steps:
+        if in_order:
+            eq_active[:n_markers] = visible[0]
+        else:
+            eq_active[eq_ids] = visible[0]
+        mocap_pos[mocap_ids] = frame_targets[0]
+        _settle(model, data, settle_steps, ladder.damping_factor)
+        data.qvel[:] = qvel0
+        if lifting is not None:
+            mujoco.mj_fwdPosition(model, data)
+            lifting.update()
     result = run_frames(model, data, schedule.period_s, steps, ladder, hooks)
     if cm.nq_character and cm.nq_character < model.nq:
         # The pins' sliders come after the character in qpos.

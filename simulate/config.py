@@ -124,6 +124,22 @@ class SimulateConfig:
             hold its sole above the floor by less than this [m] (for a leg of 0.9 m; scaled
             with the character's leg), the foot's targets are lowered onto the floor (the
             leg's by a share), as they are raised where they put it below; 0 = never.
+        floor_lift: lift, frame by frame, the targets of a foot or a hand the floor cannot hold
+            up (native form): where the deepest contact of a foot's boxes (or of a hand's
+            and forearm's capsules) is more than `floor_lift_allow_m` into the floor after a
+            frame, the targets of its landmarks (the leg's, the arm's by a share falling to
+            0 at the hip or shoulder) rise by that excess for the next frame, added up over
+            the frames it lasts, and the lift shrinks with the time constant
+            `floor_lift_decay_s` once the limb is no deeper. Its markers pull it into the
+            floor where the targets do (a giant's heel in CMU 85_02's flips sank 35 mm
+            against the contact's pushing, with `floor_clamp`); this takes the floor's side.
+        floor_lift_allow_m: see `floor_lift` [m].
+        floor_lift_decay_s: see `floor_lift` [s].
+        floor_lift_max_m: the largest lift [m], for a leg of 0.9 m (scaled with the leg).
+        settle_s: before the first frame (native form), the first pose (an IK fit) settles
+            this long onto the first frame's targets, from rest and with the recovery
+            ladder's stronger joint damping, so the springs, servos, gravity and floor start
+            in balance [s]; 0 = start from the fit.
         planted_speed_m_per_s: a foot marker slower than this counts as still where the soles
             are fitted to the data (`sole_fit_percentile`) [m/s].
         joint_limits: apply the skeleton's joint ranges (off by default, as in the paper).
@@ -175,6 +191,11 @@ class SimulateConfig:
     landing_speed_m_per_s: float = 0.3
     floor_clamp: bool = True
     planted_snap_m: float = 0.02
+    floor_lift: bool = True
+    floor_lift_allow_m: float = 0.003
+    floor_lift_decay_s: float = 0.1
+    floor_lift_max_m: float = 0.15
+    settle_s: float = 0.2
     planted_speed_m_per_s: float = 0.3
     joint_limits: bool = False
     gravity: bool = True
@@ -215,8 +236,9 @@ class SimulateConfig:
                     "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
                     "recovery_rollback_s", "recovery_damping_factor",
-                    "pin_still_speed_m_per_s")
-        non_negative = ("servo_frequency_hz", "pin_tag_margin_s", "planted_snap_m",
+                    "pin_still_speed_m_per_s", "floor_lift_allow_m", "floor_lift_decay_s",
+                    "floor_lift_max_m")
+        non_negative = ("servo_frequency_hz", "settle_s", "pin_tag_margin_s", "planted_snap_m",
                         "body_damping_per_s", "friction_planted", "inertia_floor",
                         "friction_body",
                         "friction_sliding", "ik_damping")

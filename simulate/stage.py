@@ -19,10 +19,12 @@ from mocap.contacts import (
     FootContactThresholds,
     detect_feet_and_floor,
     foot_contact_markers,
+    hand_segments,
 )
 from mocap.errors import SimulateError, format_choices
 from mocap.io.artifact import motion_from_arrays, motion_to_arrays
 from mocap.markers import MarkerTrial
+from mocap.mjspec import geom_name
 from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.skeleton import Skeleton
 from simulate import _contacts, _metrics, _model, _physics
@@ -624,8 +626,10 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
     if config.method == "ik":
         result = _physics.run_ik(cm, schedule, q0, solver, config.ik_iterations)
     elif config.physics_form == "native":
+        lift = _lift_settings(cm, config, period_s) if config.floor_lift else None
         result = _physics.run_native(cm, schedule, q0, qvel0, substeps, config.friction_planted,
-                                     config.friction_sliding, ladder, reseed, pins)
+                                     config.friction_sliding, ladder, reseed, pins, lift,
+                                     round(config.settle_s * rate_hz) * int(substeps[0]))
     else:
         result = _physics.run_explicit(cm, schedule, q0, qvel0, substeps,
                                        config.friction_planted,
@@ -633,3 +637,23 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
                                        config.marker_time_constant_s,
                                        config.marker_damping_ratio)
     return result, landing, time.perf_counter() - start
+
+
+def _lift_settings(cm: _model.CharacterModel, config: SimulateConfig, period_s: float
+                   ) -> _physics.LiftSettings:
+    """The floor's lift (`SimulateConfig.floor_lift`): each foot by its contact boxes with its
+    leg's landmarks, each hand by its and its forearm's capsules with its arm's."""
+    ch, m = cm.character, cm.model
+    groups = [(np.asarray(cm.foot_geom_ids[side], dtype=int), _contacts.leg_weights(ch, foot))
+              for side, foot in enumerate(cm.feet) if len(cm.foot_geom_ids[side])]
+    if config.body_contacts:
+        for hand in hand_segments(ch):
+            if hand is None:
+                continue
+            forearm = ch.segment(hand).parent
+            geoms = [m.geom(geom_name(s)).id for s in (hand, forearm) if s is not None]
+            groups.append((np.array(geoms, dtype=int), _contacts.hand_weights(ch, hand)))
+    return _physics.LiftSettings(
+        tuple(groups), config.floor_lift_allow_m, 1.0,
+        math.exp(-period_s / config.floor_lift_decay_s),
+        config.floor_lift_max_m * _model.size_scale(ch))
