@@ -194,6 +194,46 @@ def sole_heights_m(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str
     return out
 
 
+def sole_sweep(character: Skeleton, foot: Foot, boxes: dict[str, Sole], targets_m: np.ndarray,
+               floor_height_m: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the targets carry a foot's soles: (T,) the lowest bottom corner of its contact
+    boxes (the ankle segment's and, at their rest pose on it, the toes') above the floor [m]
+    and (T,) the fastest of those corners' horizontal speeds [m/s] (central differences over
+    +-25 ms), from a rigid fit of the ankle segment's landmarks per frame; NaN where fewer
+    than 3 of them are seen or the ankle segment has no box."""
+    n = targets_m.shape[0]
+    height, speed = np.full(n, np.nan), np.full(n, np.nan)
+    signs = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)])
+    corners = []
+    for segment in foot.segments:
+        box = boxes.get(segment)
+        if box is None:
+            continue
+        shift = (np.zeros(3) if segment == foot.ankle_segment
+                 else character.segment(segment).offset_m)
+        turn = quat_to_matrix(np.array(box.quat))
+        corners.append(shift + np.array(box.pos_m) + (signs * np.array(box.half_size_m)) @ turn.T)
+    idx = [i for i, lm in enumerate(character.landmarks) if lm.segment == foot.ankle_segment]
+    if foot.ankle_segment not in boxes or len(idx) < 3:
+        return height, speed
+    tracks = targets_m[:, idx]
+    ok = np.all(np.isfinite(tracks), axis=(1, 2))
+    if not ok.any():
+        return height, speed
+    points = np.concatenate(corners)
+    offsets = np.array([character.landmarks[i].offset_m for i in idx])
+    rot, origin = _rigid_fits(offsets, tracks[ok])
+    where = np.full((n, len(points), 3), np.nan)
+    where[ok] = origin[:, None, :] + np.einsum("fij,kj->fki", rot, points)
+    height[ok] = where[ok, :, 2].min(axis=1) - floor_height_m
+    flat = where.copy()
+    flat[..., 2] = 0.0
+    with np.errstate(invalid="ignore"):
+        speed = np.nanmax(marker_speeds_m_per_s(flat, rate_hz), axis=1) if ok.all() else \
+            np.max(marker_speeds_m_per_s(flat, rate_hz), axis=1)
+    return height, speed
+
+
 def foot_point_speeds_m_per_s(character: Skeleton, foot: Foot, points_m: np.ndarray,
                               targets_m: np.ndarray, rate_hz: float) -> np.ndarray:
     """(T, K) horizontal speeds [m/s] of (K, 3) points in the ankle segment's frame [m] where

@@ -410,6 +410,23 @@ def build_character(character: Skeleton, floor_height_m: float, params: ModelPar
         servo_stiffness=stiffness, servo_damping=damping)
 
 
+def model_soles(cm: CharacterModel) -> dict[str, Sole]:
+    """The contact boxes `cm`'s model carries (fitted or default), by foot segment."""
+    m = cm.model
+    out = {}
+    for foot in cm.feet:
+        for segment in foot.segments:
+            try:
+                g = m.geom(f"{segment}_contact")
+            except KeyError:
+                continue
+            x, q, h = g.pos, g.quat, g.size
+            out[segment] = Sole(segment, (float(x[0]), float(x[1]), float(x[2])),
+                                (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                                (float(h[0]), float(h[1]), float(h[2])))
+    return out
+
+
 def add_marker_targets(cm: CharacterModel, time_constants_s: np.ndarray, damping_ratio: float,
                        impedance: tuple[float, float, float]) -> None:
     """Add a mocap body per landmark and a soft `connect` equality from it to the landmark's

@@ -136,6 +136,14 @@ class SimulateConfig:
         floor_lift_allow_m: see `floor_lift` [m].
         floor_lift_decay_s: see `floor_lift` [s].
         floor_lift_max_m: the largest lift [m], for a leg of 0.9 m (scaled with the leg).
+        swing_clearance_m: with `floor_clamp`, where a foot is not tagged planted and the
+            targets sweep its soles (the bottom corners of its contact boxes) along the floor
+            faster than `swing_speed_m_per_s`, its targets rise so that the lowest corner
+            clears the floor by this [m] (all of it from twice that speed, smoothly from
+            that speed): a swinging foot skimming the floor, or one that lands or takes off
+            sliding, is in the air, not skating on it; 0 = never.
+        swing_speed_m_per_s: see `swing_clearance_m` [m/s], for a leg of 0.9 m (scaled with
+            the character's leg).
         settle_s: before the first frame (native form), the first pose (an IK fit) settles
             this long onto the first frame's targets, from rest and with the recovery
             ladder's stronger joint damping, so the springs, servos, gravity and floor start
@@ -195,6 +203,8 @@ class SimulateConfig:
     floor_lift_allow_m: float = 0.003
     floor_lift_decay_s: float = 0.1
     floor_lift_max_m: float = 0.15
+    swing_clearance_m: float = 0.008
+    swing_speed_m_per_s: float = 0.25
     settle_s: float = 0.2
     planted_speed_m_per_s: float = 0.3
     joint_limits: bool = False
@@ -237,8 +247,8 @@ class SimulateConfig:
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
                     "recovery_rollback_s", "recovery_damping_factor",
                     "pin_still_speed_m_per_s", "floor_lift_allow_m", "floor_lift_decay_s",
-                    "floor_lift_max_m")
-        non_negative = ("servo_frequency_hz", "settle_s", "pin_tag_margin_s", "planted_snap_m",
+                    "floor_lift_max_m", "swing_speed_m_per_s")
+        non_negative = ("servo_frequency_hz", "settle_s", "swing_clearance_m", "pin_tag_margin_s", "planted_snap_m",
                         "body_damping_per_s", "friction_planted", "inertia_floor",
                         "friction_body",
                         "friction_sliding", "ik_damping")

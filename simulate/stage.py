@@ -396,7 +396,7 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         pins = replace(pins, still=_pin_points_still(cm, pulled, rate, still_speed))
     boxes = {k: v for k, v in soles.items() if v is not None}
     sole_heights = _contacts.sole_heights_m(ch, cm.feet, boxes, pulled, floor)
-    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights, planted),
+    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights, planted, rate),
                             ch.rest_landmarks_m())
     result, landing, elapsed = _map_frames(cm, config, filled, visible, planted, weights,
                                            sole_heights, steps, rate, pins)
@@ -573,8 +573,8 @@ def _normalised_weights(weights: np.ndarray) -> np.ndarray:
 
 
 def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: np.ndarray,
-                   sole_heights_m: np.ndarray, planted: np.ndarray | None = None
-                   ) -> np.ndarray:
+                   sole_heights_m: np.ndarray, planted: np.ndarray | None = None,
+                   rate_hz: float | None = None) -> np.ndarray:
     """The targets the physics follows: with `floor_clamp`, lifted where they put a fitted
     sole below the floor (the foot's landmarks by the depth, the leg's by a share falling to 0
     at the hip); the metrics still compare with the targets as given, and IK runs on those."""
@@ -587,10 +587,33 @@ def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: n
         with np.errstate(invalid="ignore"):
             above = planted & (sole_heights_m > 0.0) & (sole_heights_m < snap)
         depth = depth - np.where(above, np.nan_to_num(sole_heights_m), 0.0)
+    if planted is not None and config.swing_clearance_m > 0.0 and rate_hz is not None:
+        depth = depth + _swing_lift_m(cm, config, targets, planted, rate_hz)
     drive = np.array(targets)
     for side, foot in enumerate(cm.feet):
         drive[:, :, 2] += _contacts.leg_weights(cm.character, foot)[None, :] * depth[:, side, None]
     return drive
+
+
+def _swing_lift_m(cm: _model.CharacterModel, config: SimulateConfig, targets: np.ndarray,
+                  planted: np.ndarray, rate_hz: float) -> np.ndarray:
+    """(T, 2) how far each foot's targets rise so that a sole they sweep fast along the floor
+    while the foot is not planted clears it by `swing_clearance_m` (see there)."""
+    ch = cm.character
+    slow = config.swing_speed_m_per_s * _model.size_scale(ch)
+    boxes = _model.model_soles(cm)
+    out = np.zeros(planted.shape)
+    for side, foot in enumerate(cm.feet):
+        height, speed = _contacts.sole_sweep(ch, foot, boxes, targets, cm.floor_height_m,
+                                             rate_hz)
+        with np.errstate(invalid="ignore"):
+            # 0 at `slow`, all of it from twice that, smoothly between.
+            u = np.clip(np.nan_to_num(speed / slow - 1.0), 0.0, 1.0)
+            share = u * u * (3.0 - 2.0 * u)
+            gap = np.nan_to_num(config.swing_clearance_m - height)
+        out[:, side] = np.where(planted[:, side], 0.0, share * np.clip(
+            gap, 0.0, config.swing_clearance_m))
+    return out
 
 
 def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.ndarray,
