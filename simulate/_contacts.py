@@ -196,15 +196,15 @@ def sole_heights_m(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str
 
 def sole_sweep(character: Skeleton, foot: Foot, boxes: dict[str, Sole], targets_m: np.ndarray,
                floor_height_m: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where the targets carry a foot's soles: (T,) the lowest bottom corner of its contact
-    boxes (the ankle segment's and, at their rest pose on it, the toes') above the floor [m]
-    and (T,) the fastest of those corners' horizontal speeds [m/s] (central differences over
-    +-25 ms), from a rigid fit of the ankle segment's landmarks per frame; NaN where fewer
-    than 3 of them are seen or the ankle segment has no box."""
+    """Where the targets carry a foot's soles: (T, P) the heights above the floor of the
+    lowest bottom corner of each part of its soles (the ankle segment's box's heel edge and
+    ball edge and, at their rest pose on it, the toes' box) [m] and (T,) the fastest of those
+    corners' horizontal speeds [m/s] (central differences over +-25 ms), from a rigid fit of
+    the ankle segment's landmarks per frame; NaN where fewer than 3 of them are seen, and
+    (T, 0) heights where the ankle segment has no box."""
     n = targets_m.shape[0]
-    height, speed = np.full(n, np.nan), np.full(n, np.nan)
-    signs = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)])
-    corners = []
+    heel_ball = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)])
+    parts: list[np.ndarray] = []
     for segment in foot.segments:
         box = boxes.get(segment)
         if box is None:
@@ -212,25 +212,30 @@ def sole_sweep(character: Skeleton, foot: Foot, boxes: dict[str, Sole], targets_
         shift = (np.zeros(3) if segment == foot.ankle_segment
                  else character.segment(segment).offset_m)
         turn = quat_to_matrix(np.array(box.quat))
-        corners.append(shift + np.array(box.pos_m) + (signs * np.array(box.half_size_m)) @ turn.T)
+        corners = shift + np.array(box.pos_m) + (heel_ball * np.array(box.half_size_m)) @ turn.T
+        if segment == foot.ankle_segment:
+            parts += [corners[:2], corners[2:]]  # the heel's edge (-x), the ball's (+x)
+        else:
+            parts.append(corners)
     idx = [i for i, lm in enumerate(character.landmarks) if lm.segment == foot.ankle_segment]
     if foot.ankle_segment not in boxes or len(idx) < 3:
-        return height, speed
+        return np.full((n, 0), np.nan), np.full(n, np.nan)
+    height, speed = np.full((n, len(parts)), np.nan), np.full(n, np.nan)
     tracks = targets_m[:, idx]
     ok = np.all(np.isfinite(tracks), axis=(1, 2))
     if not ok.any():
         return height, speed
-    points = np.concatenate(corners)
+    points = np.concatenate(parts)
     offsets = np.array([character.landmarks[i].offset_m for i in idx])
     rot, origin = _rigid_fits(offsets, tracks[ok])
     where = np.full((n, len(points), 3), np.nan)
     where[ok] = origin[:, None, :] + np.einsum("fij,kj->fki", rot, points)
-    height[ok] = where[ok, :, 2].min(axis=1) - floor_height_m
+    ends = np.cumsum([0] + [len(q) for q in parts])
+    for k in range(len(parts)):
+        height[ok, k] = where[ok, ends[k]:ends[k + 1], 2].min(axis=1) - floor_height_m
     flat = where.copy()
     flat[..., 2] = 0.0
-    with np.errstate(invalid="ignore"):
-        speed = np.nanmax(marker_speeds_m_per_s(flat, rate_hz), axis=1) if ok.all() else \
-            np.max(marker_speeds_m_per_s(flat, rate_hz), axis=1)
+    speed = np.max(marker_speeds_m_per_s(flat, rate_hz), axis=1)
     return height, speed
 
 

@@ -604,9 +604,12 @@ def _swing_lift_m(cm: _model.CharacterModel, config: SimulateConfig, targets: np
     boxes = _model.model_soles(cm)
     out = np.zeros(planted.shape)
     for side, foot in enumerate(cm.feet):
-        height, speed = _contacts.sole_sweep(ch, foot, boxes, targets, cm.floor_height_m,
-                                             rate_hz)
+        parts, speed = _contacts.sole_sweep(ch, foot, boxes, targets, cm.floor_height_m,
+                                            rate_hz)
+        if not parts.shape[1]:
+            continue
         with np.errstate(invalid="ignore"):
+            height = parts.min(axis=1)
             # 0 at `slow`, all of it from twice that, smoothly between.
             u = np.clip(np.nan_to_num(speed / slow - 1.0), 0.0, 1.0)
             share = u * u * (3.0 - 2.0 * u)
@@ -638,7 +641,13 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
     substeps = np.full(n_frames, steps, dtype=int)
     landing = np.zeros(n_frames, dtype=bool)
     if native and config.landing_substeps > 1:
-        landing = _contacts.landing_frames(sole_heights_m, rate_hz, config.landing_height_m,
+        # Every part of a sole lands: the heel, the ball, the toes (a foot slapping down
+        # after its heel struck).
+        boxes = _model.model_soles(cm)
+        parts = [_contacts.sole_sweep(cm.character, foot, boxes, filled, cm.floor_height_m,
+                                      rate_hz)[0] for foot in cm.feet]
+        landing = _contacts.landing_frames(np.concatenate([sole_heights_m, *parts], axis=1),
+                                           rate_hz, config.landing_height_m,
                                            config.landing_speed_m_per_s)
         substeps[landing] = steps * config.landing_substeps
     ladder = Ladder(max_retries=config.max_retries,
