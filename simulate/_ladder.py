@@ -6,7 +6,10 @@ Every frame is checked after its steps, at the price of a few numpy reductions:
   position is not finite, or a generalised speed exceeds `MAX_SPEED`;
 - soft trouble (a sign of a step too coarse, checked only once there is motion): the largest
   generalised speed jumps from one frame to the next beyond `JUMP_FACTOR` x the last one
-  plus `JUMP_MIN`.
+  plus `JUMP_MIN`; or, with a `Hooks.depth` and `Ladder.max_depth_m`, a contact went deeper
+  into the floor than that (a landing the contact, whose stiffness MuJoCo limits to 2 steps,
+  did not stop in time: only the `substeps` rung is tried for it, and the frame as first
+  stepped stands when no finer step keeps the contact within the depth).
 
 The state at the start of each frame (after its per-frame settings) is kept in a ring of the
 last `rollback_frames + 1` frames (one `mj_getState` per frame, as a single retry needs
@@ -98,6 +101,8 @@ class Ladder:
     Attributes:
         max_retries: the `substeps` rung steps 2^1 .. 2^max_retries times finer; the
             window rungs step 2^max_retries times finer (at least 2x).
+        max_depth_m: a frame after which a contact is deeper into the floor than this [m]
+            is soft trouble (with a `Hooks.depth`); inf = never.
         rollback_frames: how many frames the window rungs go back.
         damping_factor: joint damping multiplier of the `damping` rung [-].
         character: the character's name, for the error.
@@ -107,6 +112,7 @@ class Ladder:
     rollback_frames: int = 12
     damping_factor: float = 10.0
     character: str = ""
+    max_depth_m: float = float("inf")
 
 
 @dataclass(frozen=True)
@@ -121,6 +127,7 @@ class Hooks:
         rewind: rewind(t) restores it, after the MuJoCo state of frame t was restored.
         reseed: reseed(t, qpos) puts the data at frame t's IK pose, solved from `qpos`, with
             zero velocity; False when it cannot (no finite pose).
+        depth: depth() the deepest contact into the floor of the last step [m], or None.
     """
 
     frame_step: Callable[[int, int], None]
@@ -128,6 +135,7 @@ class Hooks:
     checkpoint: Callable[[int], None]
     rewind: Callable[[int], None]
     reseed: Callable[[int, np.ndarray], bool]
+    depth: Callable[[], float] | None = None
 
 
 def _hard_trouble(data: mujoco.MjData, warnings_before: int) -> tuple[str | None, float]:
@@ -171,6 +179,8 @@ def run_frames(model: mujoco.MjModel, data: mujoco.MjData, period_s: float, step
     last_speed = float(np.abs(data.qvel).max(initial=0.0))
     warnings = int(data.warning.number.sum())
     first_rollback = 0  # no window reaches behind a recovered frame
+    depth = hooks.depth if hooks.depth is not None and np.isfinite(ladder.max_depth_m) else None
+    max_depth = ladder.max_depth_m
     for t in range(n_frames):
         n_sub = int(steps[t])
         if n_sub != current:
@@ -184,7 +194,8 @@ def run_frames(model: mujoco.MjModel, data: mujoco.MjData, period_s: float, step
         speed = float(np.abs(data.qvel).max(initial=0.0))
         if (int(data.warning.number.sum()) != warnings or not speed < MAX_SPEED
                 or speed > JUMP_FACTOR * last_speed + JUMP_MIN
-                or not np.isfinite(data.qpos).all()):
+                or not np.isfinite(data.qpos).all()
+                or (depth is not None and depth() > max_depth)):
             rec = _Recovery(model, data, period_s, steps, ladder, hooks, ring, qpos, speeds,
                             first_rollback, warnings)
             outcome = rec.recover(t, last_speed)
@@ -237,6 +248,8 @@ class _Recovery:
         data, model = self.data, self.model
         hard, speed = _hard_trouble(data, self.warnings)
         soft = hard is None
+        if soft and not _jumped(speed, last_speed):
+            return self._shallower(t, last_speed)
         trouble = hard or f"a speed jump ({last_speed:.1f} -> {speed:.1f} rad/s or m/s)"
         if np.isfinite(data.qvel).all():
             fastest = int(np.argmax(np.abs(data.qvel)))
@@ -287,6 +300,27 @@ class _Recovery:
             f"the simulation of {who} could not be mapped at frame {t} "
             f"({t * self.period_s:.3f} s): {trouble}; tried " + "; ".join(rungs)
             + ". Check the targets of that frame")
+
+    def _shallower(self, t: int, last_speed: float) -> Recovered | None:
+        """The frame before t and t again, 2, 4, ... times finer, until the contacts stay
+        within `max_depth_m` (then frame t counts as recovered by `substeps`, from the frame
+        before); else the frames as first stepped stand. MuJoCo's contacts after a step are
+        those of its start, so the depth read after frame t is the one frame t - 1 reached."""
+        data, model, hooks = self.data, self.model, self.hooks
+        assert hooks.depth is not None
+        deepest = hooks.depth()
+        trouble = (f"a contact {deepest * 1000.0:.0f} mm into the floor (> "
+                   f"{self.ladder.max_depth_m * 1000.0:.0f} mm)")
+        first = np.empty(self.ring.shape[1])
+        mujoco.mj_getState(model, data, first, _STATE)
+        start = max(self.first_rollback, t - 1, 0)
+        for k in range(1, self.ladder.max_retries + 1):
+            why = self._window(start, t, 2**k, False)
+            if why is None and hooks.depth() <= self.ladder.max_depth_m:
+                return Recovered(t, "substeps", start, trouble, False)
+        self._restore(t)
+        mujoco.mj_setState(model, data, first, _STATE)
+        return None
 
     def _window(self, start: int, t: int, factor: int, damped: bool) -> str | None:
         """Frames start..t again, `factor` times finer (and damped); None when every frame

@@ -565,6 +565,9 @@ def add_foot_pins(cm: CharacterModel, time_constant_s: float, damping_ratio: flo
 # The welds of unobserved segments are as stiff as MuJoCo allows at the step (solref time
 # constant clamped to 2 steps) and critically damped.
 _WELD_SOLREF = (0.02, 1.0)
+# As hard as the contacts (see `SimulateConfig.contact_impedance`): at MuJoCo's default 0.9-0.95 a
+# welded toe carrying the body at push-off bent against its weld (CMU 85_02, HDM05 bd onto 2x).
+_WELD_SOLIMP = (0.99, 0.999, 0.001)
 WELD_PREFIX = "weld_"
 
 
@@ -597,7 +600,7 @@ def weld_unobserved(cm: CharacterModel) -> None:
         joint.damping = [joint.armature / cm.model.opt.timestep, 0.0, 0.0]
         cm.spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
                              name=WELD_PREFIX + seg.name, name1=seg.name, name2=seg.parent,
-                             solref=list(_WELD_SOLREF))
+                             solref=list(_WELD_SOLREF), solimp=[*_WELD_SOLIMP, 0.5, 2.0])
     cm.model = _compile(cm.spec, cm.character)
     log.debug("welded unobserved segments %s at their rest pose", [s.name for s in loose])
 

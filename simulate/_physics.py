@@ -443,9 +443,13 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
         if lifting is not None:
             lifting.restore(lifts[t % len(lifts)])
 
+    def depth() -> float:
+        n = data.ncon
+        return -float(data.contact.dist[:n].min()) if n else 0.0
+
     hooks = Hooks(frame_step, prepare, checkpoint, rewind,
                   _reseeder(model, data, schedule, reseed,
-                            pinning.release_all if pinning is not None else None))
+                            pinning.release_all if pinning is not None else None), depth)
     if settle_steps:
         if in_order:
             eq_active[:n_markers] = visible[0]

@@ -155,6 +155,12 @@ class SimulateConfig:
         max_retries: the recovery ladder's first rung retries a frame in trouble with the step
             halved up to this many times; its window rungs step 2^max_retries finer
             (`simulate._ladder`).
+        retry_depth_m: a frame after which a contact (a sole, or a capsule of the body) is
+            deeper into the floor than this [m] is stepped again 2, 4, ... 2^max_retries times
+            finer until it is not (native form; the contact's stiffness follows the step,
+            `contact_time_constant_s`): a landing the contact did not stop in time. Listed in
+            `recovered_frames` (method "substeps", diverged false) when a finer step kept it
+            out; 0 = never.
         recovery_rollback_s: how far back the ladder's window rungs restart [s] (an
             instability that grew over several frames is stepped over from before it grew).
         recovery_damping_factor: joint damping multiplier of the ladder's damping rung [-].
@@ -210,6 +216,7 @@ class SimulateConfig:
     joint_limits: bool = False
     gravity: bool = True
     max_retries: int = 3
+    retry_depth_m: float = 0.006
     recovery_rollback_s: float = 0.1
     recovery_damping_factor: float = 10.0
     ik_iterations: int = 2
@@ -248,7 +255,7 @@ class SimulateConfig:
                     "recovery_rollback_s", "recovery_damping_factor",
                     "pin_still_speed_m_per_s", "floor_lift_allow_m", "floor_lift_decay_s",
                     "floor_lift_max_m", "swing_speed_m_per_s")
-        non_negative = ("servo_frequency_hz", "settle_s", "swing_clearance_m", "pin_tag_margin_s", "planted_snap_m",
+        non_negative = ("servo_frequency_hz", "settle_s", "retry_depth_m", "swing_clearance_m", "pin_tag_margin_s", "planted_snap_m",
                         "body_damping_per_s", "friction_planted", "inertia_floor",
                         "friction_body",
                         "friction_sliding", "ik_damping")

@@ -652,7 +652,9 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
         substeps[landing] = steps * config.landing_substeps
     ladder = Ladder(max_retries=config.max_retries,
                     rollback_frames=max(1, round(config.recovery_rollback_s * rate_hz)),
-                    damping_factor=config.recovery_damping_factor, character=cm.character.name)
+                    damping_factor=config.recovery_damping_factor, character=cm.character.name,
+                    max_depth_m=(config.retry_depth_m if config.retry_depth_m > 0.0
+                                 else float("inf")))
     reseed = _physics.Reseed(solver, config.initial_ik_iterations)
     start = time.perf_counter()
     if config.method == "ik":
