@@ -31,7 +31,7 @@ from mocap.errors import SimulateError
 from mocap.skeleton import JointType
 from mocap.units import quat_to_axis_angle
 from simulate._ik import IKSolver
-from simulate._ladder import Hooks, Ladder, Result, run_frames
+from simulate._ladder import MAX_SPEED, Hooks, Ladder, Result, run_frames
 from simulate._model import CharacterModel
 
 log = logging.getLogger(__name__)
@@ -337,6 +337,10 @@ def _reseeder(model: mujoco.MjModel, data: mujoco.MjData, schedule: Schedule,
     return run
 
 
+# The settling steps are this many times finer than the mapping's.
+_SETTLE_FINER = 4
+
+
 def _settle(model: mujoco.MjModel, data: mujoco.MjData, n_steps: int, damping_factor: float
             ) -> None:
     """Step the data `n_steps` times from rest with every joint's damping `damping_factor`
@@ -351,11 +355,24 @@ def _settle(model: mujoco.MjModel, data: mujoco.MjData, n_steps: int, damping_fa
             joints[model.jnt_dofadr[j]:model.jnt_dofadr[j] + 6] = False
     model.dof_damping[joints] = damping[joints] * damping_factor
     data.qvel[:] = 0.0
+    kind = mujoco.mjtState.mjSTATE_INTEGRATION
+    before = np.empty(mujoco.mj_stateSize(model, kind))
+    mujoco.mj_getState(model, data, before, kind)
+    warnings = int(data.warning.number.sum())
+    step = model.opt.timestep
+    # Finer than the mapping's step: the fit may start a limb in the floor.
+    model.opt.timestep = step / _SETTLE_FINER
     try:
-        for _ in range(n_steps):
+        for _ in range(n_steps * _SETTLE_FINER):
             mujoco.mj_step(model, data)
     finally:
         model.dof_damping[:] = damping
+        model.opt.timestep = step
+    if (int(data.warning.number.sum()) != warnings or not np.isfinite(data.qpos).all()
+            or not float(np.abs(data.qvel).max(initial=0.0)) < MAX_SPEED):
+        # It did not settle (MuJoCo reset it): start from the fit as it was.
+        log.debug("the first pose did not settle; the mapping starts from the fit")
+        mujoco.mj_setState(model, data, before, kind)
     data.time = 0.0
     data.qacc_warmstart[:] = 0.0
 

@@ -55,9 +55,13 @@ class SimulateConfig:
             armature on the joint, to at least this fraction of its heaviest axis' [-]. A
             hand's twist about its forearm has ~3% of its bending inertia; on a 0.5x
             character that mode spun up to 300 rad/s (HDM05 bd, frame 5043).
-        contact_time_constant_s: foot-floor contact stiffness, solref time constant [s];
-            MuJoCo clamps it to >= 2 physics steps (16.7 ms at one step per 120 Hz frame,
-            4.2 ms on landing frames).
+        contact_time_constant_s: floor contact stiffness (soles and body), solref time
+            constant [s]; MuJoCo clamps it to >= 2 physics steps, so the default 2 ms makes
+            the contacts as stiff as each step allows: 16.7 ms at one step per 120 Hz frame,
+            4.2 ms on landing frames, 2.1 ms on a frame the ladder steps 8x finer
+            (`retry_depth_m`). A character twice as tall lands twice as fast and sinks
+            speed x time constant: the finer steps its landings take are what keep its soles
+            out of the floor (10 ms here let a 2x character's landings sink 15-20 mm).
         contact_damping_ratio: foot-floor contact damping ratio [-].
         contact_impedance: solimp (d_min, d_max, width_m) of the foot-floor contacts
             [-, -, m]. Where targets ask a foot into the floor, the contact and the marker
@@ -185,7 +189,7 @@ class SimulateConfig:
     inertia_floor: float = 0.2
     body_contacts: bool = True
     friction_body: float = 1.0
-    contact_time_constant_s: float = 0.01
+    contact_time_constant_s: float = 0.002
     contact_damping_ratio: float = 1.0
     contact_impedance: tuple[float, float, float] = (0.99, 0.999, 0.001)
     sole_fit_percentile: float = 25.0
