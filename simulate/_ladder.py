@@ -179,8 +179,7 @@ def run_frames(model: mujoco.MjModel, data: mujoco.MjData, period_s: float, step
     last_speed = float(np.abs(data.qvel).max(initial=0.0))
     warnings = int(data.warning.number.sum())
     first_rollback = 0  # no window reaches behind a recovered frame
-    depth = hooks.depth if hooks.depth is not None and np.isfinite(ladder.max_depth_m) else None
-    max_depth = ladder.max_depth_m
+    depth, max_depth = hooks.depth, ladder.max_depth_m
     for t in range(n_frames):
         n_sub = int(steps[t])
         if n_sub != current:
@@ -196,8 +195,12 @@ def run_frames(model: mujoco.MjModel, data: mujoco.MjData, period_s: float, step
                 or speed > JUMP_FACTOR * last_speed + JUMP_MIN
                 or not np.isfinite(data.qpos).all()
                 or (depth is not None and depth() > max_depth)):
+            # A frame a finer step recovered may be stepped again finer still.
+            depth_first = first_rollback - 1 if (
+                recovered and recovered[-1].frame == first_rollback - 1
+                and recovered[-1].method == "substeps") else first_rollback
             rec = _Recovery(model, data, period_s, steps, ladder, hooks, ring, qpos, speeds,
-                            first_rollback, warnings)
+                            first_rollback, warnings, depth_first)
             outcome = rec.recover(t, last_speed)
             if outcome is not None:
                 recovered.append(outcome)
@@ -217,7 +220,7 @@ class _Recovery:
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, period_s: float,
                  steps: np.ndarray, ladder: Ladder, hooks: Hooks, ring: np.ndarray,
                  qpos: np.ndarray, speeds: np.ndarray, first_rollback: int,
-                 warnings: int) -> None:
+                 warnings: int, depth_first: int | None = None) -> None:
         self.model, self.data = model, data
         self.period_s = period_s
         self.steps = steps
@@ -227,6 +230,7 @@ class _Recovery:
         self.qpos = qpos
         self.speeds = speeds
         self.first_rollback = first_rollback
+        self.depth_first = first_rollback if depth_first is None else depth_first
         self.warnings = warnings
 
     def _restore(self, t: int) -> None:
@@ -238,6 +242,8 @@ class _Recovery:
         n_sub = int(self.steps[t]) * factor
         self.model.opt.timestep = self.period_s / n_sub
         self.hooks.frame_step(t, n_sub)
+        if self.hooks.depth is not None:
+            self.hooks.depth()
         trouble, speed = _hard_trouble(self.data, self.warnings)
         self.warnings = int(self.data.warning.number.sum())
         return trouble, speed
@@ -248,7 +254,7 @@ class _Recovery:
         data, model = self.data, self.model
         hard, speed = _hard_trouble(data, self.warnings)
         soft = hard is None
-        if soft and not _jumped(speed, last_speed):
+        if soft and not _jumped(speed, last_speed) and self.hooks.depth is not None:
             return self._shallower(t, last_speed)
         trouble = hard or f"a speed jump ({last_speed:.1f} -> {speed:.1f} rad/s or m/s)"
         if np.isfinite(data.qvel).all():
@@ -313,7 +319,7 @@ class _Recovery:
                    f"{self.ladder.max_depth_m * 1000.0:.0f} mm)")
         first = np.empty(self.ring.shape[1])
         mujoco.mj_getState(model, data, first, _STATE)
-        start = max(self.first_rollback, t - 1, 0)
+        start = max(self.depth_first, t - 1, 0)
         for k in range(1, self.ladder.max_retries + 1):
             why = self._window(start, t, 2**k, False)
             if why is None and hooks.depth() <= self.ladder.max_depth_m:

@@ -119,41 +119,60 @@ class LiftSettings:
     max_m: float
 
 
-class _FloorLift:
-    """The targets of a limb the floor cannot hold up (its markers pull it into the floor
-    harder than the contact pushes back: a giant's heel in a flip's landing, a hand the
-    targets put below the floor) lifted, frame by frame, by what it sank beyond
-    `LiftSettings.allow_m`; the lift fades once the limb is out of the floor. Read from the
-    contacts of the last step (MuJoCo's own depths), so it costs a few numpy operations per
-    frame and nothing where no limb sinks."""
+class _FloorContacts:
+    """How deep the body is in the floor at the end of a frame, and the floor's lift of the
+    targets of a limb it cannot hold up (with `LiftSettings`).
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, settings: LiftSettings
-                 ) -> None:
-        self.data = data
+    `measure()` runs MuJoCo's kinematics and collision on the state a frame ended in (the
+    contacts `mj_step` leaves are those of its last step's start) and returns the deepest
+    contact [m] (~8 us). The lift: a limb whose markers pull it into the floor harder than the
+    contact pushes back (a giant's heel in a flip's landing, a hand the targets put below the
+    floor) has its targets lifted, frame by frame, by what its deepest contact sank beyond
+    `LiftSettings.allow_m`, added up; the lift fades once the limb is out of the floor.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData,
+                 settings: LiftSettings | None) -> None:
+        self.model, self.data = model, data
         self.settings = settings
+        groups = settings.groups if settings is not None else ()
         self.group_of = np.full(model.ngeom, -1, dtype=int)
-        for k, (geoms, _) in enumerate(settings.groups):
+        for k, (geoms, _) in enumerate(groups):
             self.group_of[geoms] = k
-        self.weights = np.stack([w for _, w in settings.groups])  # (G, M)
-        self.offset = np.zeros(len(settings.groups))
+        self.weights = np.stack([w for _, w in groups]) if groups else np.zeros((0, 0))
+        self.offset = np.zeros(len(groups))
         self.lift: np.ndarray | None = None  # (M,) z lift of the targets, None = none
+        self.deepest = 0.0
+        self.dist = np.zeros(0)
         # The first pose (an IK fit) may leave a limb in the floor: its lift starts there.
-        mujoco.mj_fwdPosition(model, data)
+        self.measure()
         self.update()
 
-    def update(self) -> None:
-        """Set the lift for the next frame from the contacts of the last step."""
-        d, s = self.data, self.settings
-        depth = np.zeros(len(self.offset))
+    def measure(self) -> float:
+        """The deepest contact into the floor of the present state [m] (0 when none)."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
         n = int(d.ncon)
+        self.dist = d.contact.dist[:n] if n else np.zeros(0)
+        self.deepest = -float(self.dist.min()) if n else 0.0
+        return self.deepest
+
+    def update(self) -> None:
+        """Set the lift for the next frame from the last `measure()`."""
+        s = self.settings
+        if s is None or not len(self.offset):
+            return
+        if self.lift is None and self.deepest <= s.allow_m:
+            return
+        depth = np.zeros(len(self.offset))
+        n = len(self.dist)
         if n:
-            geoms = d.contact.geom[:n]
+            geoms = self.data.contact.geom[:n]
             group = np.maximum(self.group_of[geoms[:, 0]], self.group_of[geoms[:, 1]])
             mine = group >= 0
             if mine.any():
-                np.maximum.at(depth, group[mine], -d.contact.dist[:n][mine])
-        if not (self.lift is not None or (depth > s.allow_m).any()):
-            return
+                np.maximum.at(depth, group[mine], -self.dist[mine])
         excess = depth - s.allow_m
         self.offset = np.where(excess > 0.0,
                                np.minimum(self.offset + s.gain * excess, s.max_m),
@@ -402,7 +421,8 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
     pinning = _Pins(cm, data, schedule.planted, pins) \
         if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
     friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
-    lifting = _FloorLift(model, data, lift) if lift is not None and lift.groups else None
+    floor = _FloorContacts(model, data, lift if lift is not None and lift.groups else None)
+    lifting = floor if floor.settings is not None else None
     # Frames of one step take their targets from one array precomputed for the whole trial.
     frame_targets = np.stack([schedule.sample(t, 1)[0] for t in range(schedule.n_frames)])
     mocap_pos = data.mocap_pos
@@ -460,13 +480,10 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
         if lifting is not None:
             lifting.restore(lifts[t % len(lifts)])
 
-    def depth() -> float:
-        n = data.ncon
-        return -float(data.contact.dist[:n].min()) if n else 0.0
-
     hooks = Hooks(frame_step, prepare, checkpoint, rewind,
                   _reseeder(model, data, schedule, reseed,
-                            pinning.release_all if pinning is not None else None), depth)
+                            pinning.release_all if pinning is not None else None),
+                  floor.measure)
     if settle_steps:
         if in_order:
             eq_active[:n_markers] = visible[0]
@@ -475,8 +492,8 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
         mocap_pos[mocap_ids] = frame_targets[0]
         _settle(model, data, settle_steps, ladder.damping_factor)
         data.qvel[:] = qvel0
+        floor.measure()
         if lifting is not None:
-            mujoco.mj_fwdPosition(model, data)
             lifting.update()
     result = run_frames(model, data, schedule.period_s, steps, ladder, hooks)
     if cm.nq_character and cm.nq_character < model.nq:
