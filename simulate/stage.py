@@ -583,12 +583,21 @@ def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: n
     depth = np.nan_to_num(np.maximum(0.0, -sole_heights_m), nan=0.0)
     if planted is not None and config.planted_snap_m > 0.0:
         # A planted sole the targets hold a little above the floor is put on it.
+        # The lowest part of the sole counts (on its toes, a foot stands on its toes' box).
         snap = config.planted_snap_m * _model.size_scale(cm.character)
+        lowest = np.array(sole_heights_m)
+        if rate_hz is not None:
+            boxes = _model.model_soles(cm)
+            for side, foot in enumerate(cm.feet):
+                parts = _contacts.sole_sweep(cm.character, foot, boxes, targets,
+                                             cm.floor_height_m, rate_hz)[0]
+                if parts.shape[1]:
+                    lowest[:, side] = parts.min(axis=1)
         with np.errstate(invalid="ignore"):
-            above = planted & (sole_heights_m > 0.0) & (sole_heights_m < snap)
-        depth = depth - np.where(above, np.nan_to_num(sole_heights_m), 0.0)
+            above = planted & (lowest > 0.0) & (lowest < snap)
+        depth = depth - np.where(above, np.nan_to_num(lowest), 0.0)
     if planted is not None and config.swing_clearance_m > 0.0 and rate_hz is not None:
-        depth = depth + _swing_lift_m(cm, config, targets, planted, rate_hz)
+        depth = depth + _swing_lift_m(cm, config, targets, planted, rate_hz, depth)
     drive = np.array(targets)
     for side, foot in enumerate(cm.feet):
         drive[:, :, 2] += _contacts.leg_weights(cm.character, foot)[None, :] * depth[:, side, None]
@@ -596,9 +605,10 @@ def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: n
 
 
 def _swing_lift_m(cm: _model.CharacterModel, config: SimulateConfig, targets: np.ndarray,
-                  planted: np.ndarray, rate_hz: float) -> np.ndarray:
-    """(T, 2) how far each foot's targets rise so that a sole they sweep fast along the floor
-    while the foot is not planted clears it by `swing_clearance_m` (see there)."""
+                  planted: np.ndarray, rate_hz: float, lifted_m: np.ndarray) -> np.ndarray:
+    """(T, 2) how far each foot's targets rise, beyond the (T, 2) `lifted_m` they already
+    do, so that a sole they sweep fast along the floor while the foot is not planted clears
+    it by `swing_clearance_m` (see there)."""
     ch = cm.character
     slow = config.swing_speed_m_per_s * _model.size_scale(ch)
     boxes = _model.model_soles(cm)
@@ -613,9 +623,8 @@ def _swing_lift_m(cm: _model.CharacterModel, config: SimulateConfig, targets: np
             # 0 at `slow`, all of it from twice that, smoothly between.
             u = np.clip(np.nan_to_num(speed / slow - 1.0), 0.0, 1.0)
             share = u * u * (3.0 - 2.0 * u)
-            gap = np.nan_to_num(config.swing_clearance_m - height)
-        out[:, side] = np.where(planted[:, side], 0.0, share * np.clip(
-            gap, 0.0, config.swing_clearance_m))
+            gap = np.nan_to_num(config.swing_clearance_m - (height + lifted_m[:, side]))
+        out[:, side] = np.where(planted[:, side], 0.0, share * np.maximum(gap, 0.0))
     return out
 
 
