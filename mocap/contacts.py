@@ -93,9 +93,10 @@ def feet(skeleton: Skeleton) -> tuple[Foot, Foot]:
     """The left and right feet: on each side, the leaf segment reaching lowest at rest.
 
     Where the lower of the two lowest leaves' joints sits within 2.5% of the standing height
-    above the sole, both are toe segments (their parents' joints are the ankles); otherwise the leaf is the whole foot and its far end is
-    the toe point. Leaves that reach equally low are told apart by their names ("toe", then
-    "foot", then "ankle"), then by the skeleton's order.
+    above the sole, both are toe segments (their parents' joints are the ankles); otherwise
+    each leaf is the whole foot and its far end is the toe point. Leaves that reach equally
+    low are told apart by their names ("toe", then "foot", then "ankle"), then by the
+    skeleton's order.
 
     Raises:
         SkeletonError: a side has no leaf segment, or its lowest leaf does not reach the ground

@@ -421,8 +421,11 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
     pinning = _Pins(cm, data, schedule.planted, pins) \
         if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
     friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
-    floor = _FloorContacts(model, data, lift if lift is not None and lift.groups else None)
-    lifting = floor if floor.settings is not None else None
+    lift = lift if lift is not None and lift.groups else None
+    # The floor's depth at each frame's end, for the lift and the ladder's depth retries.
+    floor = _FloorContacts(model, data, lift) \
+        if lift is not None or np.isfinite(ladder.max_depth_m) else None
+    lifting = floor if lift is not None else None
     # Frames of one step take their targets from one array precomputed for the whole trial.
     frame_targets = np.stack([schedule.sample(t, 1)[0] for t in range(schedule.n_frames)])
     mocap_pos = data.mocap_pos
@@ -483,7 +486,7 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
     hooks = Hooks(frame_step, prepare, checkpoint, rewind,
                   _reseeder(model, data, schedule, reseed,
                             pinning.release_all if pinning is not None else None),
-                  floor.measure)
+                  floor.measure if floor is not None else None)
     if settle_steps:
         if in_order:
             eq_active[:n_markers] = visible[0]
@@ -492,7 +495,8 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
         mocap_pos[mocap_ids] = frame_targets[0]
         _settle(model, data, settle_steps, ladder.damping_factor)
         data.qvel[:] = qvel0
-        floor.measure()
+        if floor is not None:
+            floor.measure()
         if lifting is not None:
             lifting.update()
     result = run_frames(model, data, schedule.period_s, steps, ladder, hooks)

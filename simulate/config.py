@@ -259,7 +259,8 @@ class SimulateConfig:
                     "recovery_rollback_s", "recovery_damping_factor",
                     "pin_still_speed_m_per_s", "floor_lift_allow_m", "floor_lift_decay_s",
                     "floor_lift_max_m", "swing_speed_m_per_s")
-        non_negative = ("servo_frequency_hz", "settle_s", "retry_depth_m", "swing_clearance_m", "pin_tag_margin_s", "planted_snap_m",
+        non_negative = ("servo_frequency_hz", "settle_s", "retry_depth_m", "swing_clearance_m",
+                        "pin_tag_margin_s", "planted_snap_m",
                         "body_damping_per_s", "friction_planted", "inertia_floor",
                         "friction_body",
                         "friction_sliding", "ik_damping")

@@ -19,15 +19,13 @@ from mocap.contacts import (
     FootContactThresholds,
     detect_feet_and_floor,
     foot_contact_markers,
-    hand_segments,
 )
 from mocap.errors import SimulateError, format_choices
 from mocap.io.artifact import motion_from_arrays, motion_to_arrays
 from mocap.markers import MarkerTrial
-from mocap.mjspec import geom_name
 from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.skeleton import Skeleton
-from simulate import _contacts, _metrics, _model, _physics
+from simulate import _contacts, _floor, _metrics, _model, _physics
 from simulate._ik import IKSolver, rigid_fit_root
 from simulate._ladder import Ladder, Recovered
 from simulate.config import SimulateConfig
@@ -585,47 +583,17 @@ def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: n
         # A planted sole the targets hold a little above the floor is put on it.
         # The lowest part of the sole counts (on its toes, a foot stands on its toes' box).
         snap = config.planted_snap_m * _model.size_scale(cm.character)
-        lowest = np.array(sole_heights_m)
-        if rate_hz is not None:
-            boxes = _model.model_soles(cm)
-            for side, foot in enumerate(cm.feet):
-                parts = _contacts.sole_sweep(cm.character, foot, boxes, targets,
-                                             cm.floor_height_m, rate_hz)[0]
-                if parts.shape[1]:
-                    lowest[:, side] = parts.min(axis=1)
+        lowest = (sole_heights_m if rate_hz is None
+                  else _floor.lowest_sole_m(cm, targets, sole_heights_m, rate_hz))
         with np.errstate(invalid="ignore"):
             above = planted & (lowest > 0.0) & (lowest < snap)
         depth = depth - np.where(above, np.nan_to_num(lowest), 0.0)
     if planted is not None and config.swing_clearance_m > 0.0 and rate_hz is not None:
-        depth = depth + _swing_lift_m(cm, config, targets, planted, rate_hz, depth)
+        depth = depth + _floor.swing_lift_m(cm, config, targets, planted, rate_hz, depth)
     drive = np.array(targets)
     for side, foot in enumerate(cm.feet):
         drive[:, :, 2] += _contacts.leg_weights(cm.character, foot)[None, :] * depth[:, side, None]
     return drive
-
-
-def _swing_lift_m(cm: _model.CharacterModel, config: SimulateConfig, targets: np.ndarray,
-                  planted: np.ndarray, rate_hz: float, lifted_m: np.ndarray) -> np.ndarray:
-    """(T, 2) how far each foot's targets rise, beyond the (T, 2) `lifted_m` they already
-    do, so that a sole they sweep fast along the floor while the foot is not planted clears
-    it by `swing_clearance_m` (see there)."""
-    ch = cm.character
-    slow = config.swing_speed_m_per_s * _model.size_scale(ch)
-    boxes = _model.model_soles(cm)
-    out = np.zeros(planted.shape)
-    for side, foot in enumerate(cm.feet):
-        parts, speed = _contacts.sole_sweep(ch, foot, boxes, targets, cm.floor_height_m,
-                                            rate_hz)
-        if not parts.shape[1]:
-            continue
-        with np.errstate(invalid="ignore"):
-            height = parts.min(axis=1)
-            # 0 at `slow`, all of it from twice that, smoothly between.
-            u = np.clip(np.nan_to_num(speed / slow - 1.0), 0.0, 1.0)
-            share = u * u * (3.0 - 2.0 * u)
-            gap = np.nan_to_num(config.swing_clearance_m - (height + lifted_m[:, side]))
-        out[:, side] = np.where(planted[:, side], 0.0, share * np.maximum(gap, 0.0))
-    return out
 
 
 def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.ndarray,
@@ -650,14 +618,9 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
     substeps = np.full(n_frames, steps, dtype=int)
     landing = np.zeros(n_frames, dtype=bool)
     if native and config.landing_substeps > 1:
-        # Every part of a sole lands: the heel, the ball, the toes (a foot slapping down
-        # after its heel struck).
-        boxes = _model.model_soles(cm)
-        parts = [_contacts.sole_sweep(cm.character, foot, boxes, filled, cm.floor_height_m,
-                                      rate_hz)[0] for foot in cm.feet]
-        landing = _contacts.landing_frames(np.concatenate([sole_heights_m, *parts], axis=1),
-                                           rate_hz, config.landing_height_m,
-                                           config.landing_speed_m_per_s)
+        landing = _contacts.landing_frames(
+            _floor.landing_heights_m(cm, filled, sole_heights_m, rate_hz), rate_hz,
+            config.landing_height_m, config.landing_speed_m_per_s)
         substeps[landing] = steps * config.landing_substeps
     ladder = Ladder(max_retries=config.max_retries,
                     rollback_frames=max(1, round(config.recovery_rollback_s * rate_hz)),
@@ -669,7 +632,7 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
     if config.method == "ik":
         result = _physics.run_ik(cm, schedule, q0, solver, config.ik_iterations)
     elif config.physics_form == "native":
-        lift = _lift_settings(cm, config, period_s) if config.floor_lift else None
+        lift = _floor.lift_settings(cm, config, period_s) if config.floor_lift else None
         result = _physics.run_native(cm, schedule, q0, qvel0, substeps, config.friction_planted,
                                      config.friction_sliding, ladder, reseed, pins, lift,
                                      round(config.settle_s * rate_hz) * int(substeps[0]))
@@ -681,22 +644,3 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
                                        config.marker_damping_ratio)
     return result, landing, time.perf_counter() - start
 
-
-def _lift_settings(cm: _model.CharacterModel, config: SimulateConfig, period_s: float
-                   ) -> _physics.LiftSettings:
-    """The floor's lift (`SimulateConfig.floor_lift`): each foot by its contact boxes with its
-    leg's landmarks, each hand by its and its forearm's capsules with its arm's."""
-    ch, m = cm.character, cm.model
-    groups = [(np.asarray(cm.foot_geom_ids[side], dtype=int), _contacts.leg_weights(ch, foot))
-              for side, foot in enumerate(cm.feet) if len(cm.foot_geom_ids[side])]
-    if config.body_contacts:
-        for hand in hand_segments(ch):
-            if hand is None:
-                continue
-            forearm = ch.segment(hand).parent
-            geoms = [m.geom(geom_name(s)).id for s in (hand, forearm) if s is not None]
-            groups.append((np.array(geoms, dtype=int), _contacts.hand_weights(ch, hand)))
-    return _physics.LiftSettings(
-        tuple(groups), config.floor_lift_allow_m, 1.0,
-        math.exp(-period_s / config.floor_lift_decay_s),
-        config.floor_lift_max_m * _model.size_scale(ch))
