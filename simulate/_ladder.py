@@ -17,9 +17,9 @@ anyway), so a frame in trouble is recovered from the last good state by, in orde
 
 1. `substeps`: the frame again, stepped 2, 4, ... 2^max_retries times finer. Soft trouble
    that the 2x step shows too is motion, not instability: the first result stands and the
-   frame counts as good. After hard trouble the finer frame must also show no speed jump from
-   the speed the window rungs would start from (a segment that spun up over several frames
-   is not mended by stepping the last of them finer).
+   frame counts as good. After hard trouble the finer frame must also stay below half of
+   `MAX_SPEED` (a segment that spun up over several frames is not mended by stepping the
+   last of them finer).
 2. `smaller_step`: back to the start of the frame `rollback_frames` earlier (never before the
    frame after the last recovery) and every frame from there stepped 2^max_retries times
    finer: an instability that grew over several frames is stepped over from before it grew.
@@ -56,6 +56,10 @@ MAX_SPEED = 200.0
 # plus JUMP_MIN [rad/s or m/s] within one frame.
 JUMP_FACTOR = 1.5
 JUMP_MIN = 10.0
+# After hard trouble a finer frame passes the `substeps` rung only below this share of
+# MAX_SPEED: at 211 rad/s on a 0.5x character's hand (HDM05 bd, frame 5044) the 2x step came
+# out at 126 rad/s, still spinning, and the frames around it 5.2 mm off their targets.
+_SETTLED_SPEED_FRACTION = 0.5
 
 RUNGS = ("substeps", "smaller_step", "damping", "ik_reseed")
 
@@ -269,16 +273,14 @@ class _Recovery:
             mujoco.mj_getState(model, data, first, _STATE)
 
         # 1. substeps. A divergence that grew over the frames before (a light segment
-        # spinning up) is not undone by stepping its last frame finer: after a hard trouble
-        # the frame passes only without a jump from the speed the rollback window starts at.
-        start = max(self.first_rollback, t - self.ladder.rollback_frames, 0)
-        reference = last_speed if soft or start == 0 else min(last_speed,
-                                                              float(self.speeds[start - 1]))
+        # spinning up) is not undone by stepping its last frame finer: after hard trouble
+        # the finer frame passes only well clear of the speed bound too.
+        bound = MAX_SPEED if soft else _SETTLED_SPEED_FRACTION * MAX_SPEED
         finest = 2 ** max(1, self.ladder.max_retries)
         for k in range(1, self.ladder.max_retries + 1):
             self._restore(t)
             hard, speed = self._step(t, 2**k)
-            if hard is None and not _jumped(speed, reference):
+            if hard is None and not _jumped(speed, last_speed) and speed < bound:
                 return Recovered(t, "substeps", t, trouble, not soft)
             if hard is None and soft and k == 1:
                 # The finer step jumps too: the motion is real.
@@ -288,6 +290,7 @@ class _Recovery:
         rungs = [f"substeps ({'; '.join(tried) or 'none'})"]
 
         # 2. smaller step and 3. damping, over a window from the last good frames.
+        start = max(self.first_rollback, t - self.ladder.rollback_frames, 0)
         for method in ("smaller_step", "damping"):
             why = self._window(start, t, finest, method == "damping")
             if why is None:

@@ -117,3 +117,21 @@ def test_hand_markers_come_from_the_skeleton() -> None:
                                      if lm.segment in {"pelvis", "l_thigh", "l_shank", "l_foot",
                                                        "r_thigh", "r_shank", "r_foot"}))
     assert mocap.contacts.end_marker_names(legs_only, "l_hand") == ()
+
+
+def test_toes_are_one_decision_for_both_feet() -> None:
+    # CMU 85_02's estimate put the actor's left toe joint 52 mm above the sole (the right's:
+    # 22 mm); 2.5% of its height is 45 mm, and the left foot lost its toes (and its sole box).
+    import dataclasses
+
+    template = mocap.human_template()
+    raise_m = 0.035
+    segments = tuple(
+        dataclasses.replace(s, offset_m=s.offset_m + np.array([0.0, 0.0, raise_m]))
+        if s.name == "l_toes" else s for s in template.segments)
+    lopsided = mocap.Skeleton("lopsided", segments, template.landmarks)
+    joints, sole = lopsided.rest_positions_m(), float(lopsided.rest_bottoms_m().min())
+    assert joints[lopsided.index("l_toes"), 2] - sole > 0.025 * lopsided.height_m()
+    left, right = contacts.feet(lopsided)
+    assert left.segments == ("l_foot", "l_toes") and right.segments == ("r_foot", "r_toes")
+    assert left.heel_marker == "LHEE"

@@ -151,3 +151,41 @@ def test_hand_contacts_need_stillness_and_support() -> None:
     brief[100:, cols, 1] += 0.4 * (t[100:, None] - t[100])  # still for only 1/3 s - 1 frame
     assert not contacts.detect_hand(brief, moving_root, RATE_HZ, hand, 0.0,
                                     **{**kwargs, "hand_min_contact_s": 0.35})[:100].any()
+
+
+# --- hands near the floor (a handstand, a cartwheel, a roll) ----------------------------------
+
+HAND_CLEARANCE_M = 0.08  # RetargetConfig().hand_floor_clearance_m
+HAND_RATIO = 1.4  # a toon's arms
+HAND_FLOOR_M = -0.02
+
+
+def _hand_case(actor_z_m: float, target_z_m: float) -> float:
+    """The correction of one frame: both hand markers at these heights above the floor."""
+    hand = contacts.Limb(name="left_hand", markers=(0, 1), held=(0, 1), end_segment="l_hand",
+                         is_foot=False, spatial_weight=np.ones(2))
+    fitted = np.zeros((1, 2, 3))
+    fitted[..., 2] = HAND_FLOOR_M + actor_z_m
+    targets = np.zeros((1, 2, 3))
+    targets[..., 2] = HAND_FLOOR_M + target_z_m
+    return float(contacts.hand_floor_correction(hand, fitted, targets, HAND_RATIO,
+                                                HAND_FLOOR_M, HAND_CLEARANCE_M)[0])
+
+
+def test_a_hand_on_the_floor_stands_at_the_actors_height_scaled() -> None:
+    # The actor's hand 30 mm up (its markers on the back of a hand flat on the floor); the
+    # mapping puts the toon's 0.6 m below the floor: it goes to 1.4 x 30 mm up.
+    assert _hand_case(0.03, -0.6) == pytest.approx(HAND_RATIO * 0.03 + 0.6, abs=1e-12)
+    # ... and a hand the mapping holds above the floor comes down onto it the same way.
+    assert _hand_case(0.03, 0.10) == pytest.approx(HAND_RATIO * 0.03 - 0.10, abs=1e-12)
+
+
+def test_a_hand_far_above_the_floor_is_only_kept_out_of_it() -> None:
+    ease = 0.005  # _HAND_BOUND_EASE_M
+    # Actor 0.3 m up (beyond 2 x clearance): the targets' hand may be lower than the actor's,
+    # scaled, but not lower than 2 x clearance, scaled: lifted by the excess less the ease.
+    bound = HAND_RATIO * 2.0 * HAND_CLEARANCE_M
+    assert _hand_case(0.3, -0.05) == pytest.approx(bound + 0.05 - ease, abs=1e-12)
+    # Above the bound: nothing (exactly 0, so a walk's hands are not touched).
+    assert _hand_case(0.3, bound + 0.001) == 0.0
+    assert _hand_case(1.0, 0.8) == 0.0
