@@ -1,7 +1,8 @@
 """The physical mapping over the shared full-body trials x five characters, physics and IK.
 
 Run: .venv/bin/python bench/sweep.py [--quick] [--frames N] [--trials NAME ...]
-     [--characters NAME ...] [--work DIR] [--json FILE]
+     [--characters NAME ...] [--rows TRIAL:CHARACTER ...] [--force STAGE] [--work DIR]
+     [--json FILE]
 
 Every trial runs `marionette run` (default settings; `export.preview=false`) onto each
 character (0.5x and 2.0x uniform TOML scalings of the actor, `child`, `giant`, `toon`), once
@@ -22,8 +23,12 @@ own files (`character.xml`, `motion.npz`, `report.json`):
   height above the floor, 95th percentile;
 - err [mm]: the simulate report's mean marker error; fps: its frames/s (the frame loop).
 
+The numediart rolling trial runs with its own marker set
+(`examples/markers/numediart.markers.toml`) and `--up z`. `--rows` runs only the rows named;
+`--force STAGE` recomputes that stage of every run (the cache keys hold settings, not code).
+
 `--quick` cuts every trial to its first 1,200 frames (`--frames`; a C3D slice written with
-`mocap.io.c3d.write_c3d`, so its estimate is of the slice) for a fast check. Trials the `cmu`
+`mocap.io.c3d.write_c3d`, so its estimate is of the slice) for a fast check. Trials their
 marker set cannot read are listed as skipped with the reason. The issue's targets (sole depth
 max <= 10 mm, body depth max <= 10 mm, ratio <= 0.5, float p95 <= 5 mm, no failure) are
 marked per row.
@@ -61,6 +66,12 @@ TRIALS: dict[str, Path] = {
     "hdm_mm": SHARED / "hdm05/HDM_mm_01-02_03_120.c3d",
     "numediart_03_rolling": SHARED / "numediart/03_rolling.c3d",
 }
+# Trials not in the `cmu` set's names: their marker set, and the run's other options (the
+# rolling subject lies on the floor, where the up-axis guess says Y; the file is Z-up).
+MARKER_SETS: dict[str, str] = {
+    "numediart_03_rolling": str(ROOT / "examples" / "markers" / "numediart.markers.toml"),
+}
+TRIAL_OPTIONS: dict[str, tuple[str, ...]] = {"numediart_03_rolling": ("--up", "z")}
 # name -> a built-in character, or the uniform scale of a TOML written for the sweep.
 CHARACTERS: dict[str, str | float] = {"half": 0.5, "double": 2.0, "child": "child",
                                       "giant": "giant", "toon": "toon"}
@@ -184,17 +195,20 @@ def run(markers: Path, character: str, out: Path, cache: Path, extra: tuple[str,
         code = cli_main(["run", "--markers", str(markers), "--character", character,
                          "--out", str(out), "--cache", str(cache),
                          "--set", "export.preview=false", *extra])
-    return code, err.getvalue().strip().splitlines()[-1] if err.getvalue().strip() else ""
+    lines = [ln for ln in err.getvalue().strip().splitlines() if "error" in ln.lower()]
+    return code, lines[-1] if lines else ""
 
 
-def readable(markers: Path) -> str:
-    """"" when the `cmu` marker set reads the trial, else why not."""
+def readable(trial_name: str, markers: Path) -> str:
+    """"" when the trial's marker set (`MARKER_SETS`, else `cmu`) reads the trial, else why
+    not."""
     from mocap.io.trial import read_trial
     from mocap.markers import load_marker_set
     trial = read_trial(markers)
-    missing = [m.name for m in load_marker_set("cmu").markers if m.name not in trial.names]
+    marker_set = MARKER_SETS.get(trial_name, "cmu")
+    missing = [m.name for m in load_marker_set(marker_set).markers if m.name not in trial.names]
     if len(missing) > len(trial.names) // 2 or len(missing) > 20:
-        return (f"the cmu marker set names {len(missing)} markers the trial lacks "
+        return (f"the marker set {marker_set} names {len(missing)} markers the trial lacks "
                 f"(it has {', '.join(trial.names[:4])}, ...)")
     return ""
 
@@ -233,6 +247,9 @@ def sweep_row(trial: str, markers: Path, character: str, work: Path, cache: Path
         out = work / "runs" / f"{trial}__{character}__{method}"
         extra: tuple[str, ...] = ("--set", "simulate.method=ik") if method == "ik" else ()
         extra += tuple(a for stage in force for a in ("--force", stage))
+        if trial in MARKER_SETS:
+            extra += ("--marker-set", MARKER_SETS[trial])
+        extra += TRIAL_OPTIONS.get(trial, ())
         code, message = run(markers, arg, out, cache, extra)
         if code != 0:
             row.failed = f"{method}: {message}"
@@ -281,6 +298,8 @@ def main() -> int:
     parser.add_argument("--work", type=Path, default=ROOT / "runs" / "sweep",
                         help="runs, cache and slices (default runs/sweep)")
     parser.add_argument("--json", type=Path, default=None, help="write the rows here")
+    parser.add_argument("--rows", nargs="+", default=None, metavar="TRIAL:CHARACTER",
+                        help="only these rows (e.g. cmu_85_02:giant hdm_mm:toon)")
     parser.add_argument("--force", action="append", default=[], metavar="STAGE",
                         help="recompute this stage of every run (after a code change: the "
                              "cache keys hold settings, not code); repeatable")
@@ -296,13 +315,15 @@ def main() -> int:
         if not markers.is_file():
             skipped.append(f"{trial}: {markers} is absent")
             continue
-        why = readable(markers)
+        why = readable(trial, markers)
         if why:
             skipped.append(f"{trial}: {why}")
             continue
         if frames is not None:
             markers = sliced(markers, frames, work)
         for character in args.characters or list(CHARACTERS):
+            if args.rows and f"{trial}:{character}" not in args.rows:
+                continue
             rows.append(sweep_row(trial, markers, character, work, cache, tuple(args.force)))
             print(f"  {trial} x {character}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     print_table(rows)

@@ -39,7 +39,7 @@ _LAZY = dict.fromkeys(("LimbReport", "RetargetInputs", "RetargetOutput", "Retarg
 __getattr__ = lazy_getattr(__name__, _LAZY)
 
 # Bumped by hand whenever the stage's results change.
-STAGE_VERSION = 1
+STAGE_VERSION = 2
 
 __all__ = [
     "SCALE_GROUPS",
