@@ -8,8 +8,9 @@ Every frame is checked after its steps, at the price of a few numpy reductions:
   generalised speed jumps from one frame to the next beyond `JUMP_FACTOR` x the last one
   plus `JUMP_MIN`; or, with a `Hooks.depth` and `Ladder.max_depth_m`, a contact went deeper
   into the floor than that (a landing the contact, whose stiffness MuJoCo limits to 2 steps,
-  did not stop in time: only the `substeps` rung is tried for it, and the frame as first
-  stepped stands when no finer step keeps the contact within the depth).
+  did not stop in time: only the `substeps` rung is tried for it, with the frame before, and
+  the shallowest of the tries stands when none keeps the contact within the depth; a frame
+  whose other trouble a rung settled is checked for depth too).
 
 The state at the start of each frame (after its per-frame settings) is kept in a ring of the
 last `rollback_frames + 1` frames (one `mj_getState` per frame, as a single retry needs
@@ -208,6 +209,9 @@ def run_frames(model: mujoco.MjModel, data: mujoco.MjData, period_s: float, step
             rec = _Recovery(model, data, period_s, steps, ladder, hooks, ring, qpos, speeds,
                             first_rollback, warnings, depth_first)
             outcome = rec.recover(t, last_speed)
+            if (depth is not None and (outcome is None or outcome.method == "substeps")
+                    and depth() > max_depth):
+                outcome = rec.shallower(t, last_speed) or outcome
             if outcome is not None:
                 recovered.append(outcome)
                 first_rollback = t + 1
@@ -261,7 +265,7 @@ class _Recovery:
         hard, speed = _hard_trouble(data, self.warnings)
         soft = hard is None
         if soft and not _jumped(speed, last_speed) and self.hooks.depth is not None:
-            return self._shallower(t, last_speed)
+            return self.shallower(t, last_speed)
         trouble = hard or f"a speed jump ({last_speed:.1f} -> {speed:.1f} rad/s or m/s)"
         if np.isfinite(data.qvel).all():
             fastest = int(np.argmax(np.abs(data.qvel)))
@@ -316,7 +320,7 @@ class _Recovery:
             f"({t * self.period_s:.3f} s): {trouble}; tried " + "; ".join(rungs)
             + ". Check the targets of that frame")
 
-    def _shallower(self, t: int, last_speed: float) -> Recovered | None:
+    def shallower(self, t: int, last_speed: float) -> Recovered | None:
         """The frame before t and t again, 2, 4, ... times finer, until the contacts stay
         within `max_depth_m` (then frame t counts as recovered by `substeps`, from the frame
         before); else the frames as first stepped stand. MuJoCo's contacts after a step are
@@ -329,17 +333,34 @@ class _Recovery:
         first = np.empty(self.ring.shape[1])
         mujoco.mj_getState(model, data, first, _STATE)
         start = max(self.depth_first, t - 1, 0)
+        kept = self.qpos[start:t].copy()
+        best_k, best = 0, deepest
         for k in range(1, self.ladder.max_retries + 1):
-            why = self._window(start, t, 2**k, False)
-            if why is None and hooks.depth() <= self.ladder.max_depth_m:
+            why = self._window(start, t, 2**k, False, jumps_ok=True)
+            if why is not None:
+                continue
+            depth = hooks.depth()
+            if depth <= self.ladder.max_depth_m:
                 return Recovered(t, "substeps", start, trouble, False)
+            if depth < best:
+                best_k, best = k, depth
+        if best_k:
+            # None keeps within the depth: the shallowest stands (stepped again, so that
+            # everything the frames set is as it was then).
+            self._window(start, t, 2**best_k, False, jumps_ok=True)
+            hooks.depth()
+            return Recovered(t, "substeps", start,
+                             f"{trouble}; {best * 1000.0:.0f} mm at best", False)
+        self.qpos[start:t] = kept
         self._restore(t)
         mujoco.mj_setState(model, data, first, _STATE)
         return None
 
-    def _window(self, start: int, t: int, factor: int, damped: bool) -> str | None:
+    def _window(self, start: int, t: int, factor: int, damped: bool,
+                jumps_ok: bool = False) -> str | None:
         """Frames start..t again, `factor` times finer (and damped); None when every frame
-        passes (then their qpos are taken), else what failed."""
+        passes (then their qpos are taken), else what failed. With `jumps_ok` a speed jump
+        at t passes (a foot stopped by the floor)."""
         model, data = self.model, self.data
         damping = np.array(model.dof_damping) if damped else None
         if damping is not None:
@@ -361,7 +382,7 @@ class _Recovery:
                 hard, speed = self._step(u, factor)
                 if hard is not None:
                     return f"frame {u}: {hard}"
-                if u == t and _jumped(speed, last_speed):
+                if u == t and not jumps_ok and _jumped(speed, last_speed):
                     return f"frame {u}: speed jump"
                 qpos[u - start] = data.qpos
                 speeds[u - start] = last_speed = speed

@@ -357,7 +357,7 @@ def _reseeder(model: mujoco.MjModel, data: mujoco.MjData, schedule: Schedule,
 
 
 # The settling steps are this many times finer than the mapping's.
-_SETTLE_FINER = 4
+_SETTLE_FINER = 2
 
 
 def _settle(model: mujoco.MjModel, data: mujoco.MjData, n_steps: int, damping_factor: float

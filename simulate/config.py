@@ -204,7 +204,7 @@ class SimulateConfig:
     pin_tag_margin_s: float = 0.1
     pin_still_speed_m_per_s: float = 1.2
     pin_toe_tips: bool = True
-    landing_substeps: int = 4
+    landing_substeps: int = 2
     landing_height_m: float = 0.005
     landing_speed_m_per_s: float = 0.3
     floor_clamp: bool = True
@@ -215,7 +215,7 @@ class SimulateConfig:
     floor_lift_max_m: float = 0.15
     swing_clearance_m: float = 0.008
     swing_speed_m_per_s: float = 0.25
-    settle_s: float = 0.2
+    settle_s: float = 0.1
     planted_speed_m_per_s: float = 0.3
     joint_limits: bool = False
     gravity: bool = True
