@@ -119,6 +119,10 @@ class LiftSettings:
     max_m: float
 
 
+# A lift below this is none [m].
+_LIFT_ZERO_M = 1e-4
+
+
 class _FloorContacts:
     """How deep the body is in the floor at the end of a frame, and the floor's lift of the
     targets of a limb it cannot hold up (with `LiftSettings`).
@@ -136,9 +140,10 @@ class _FloorContacts:
         self.model, self.data = model, data
         self.settings = settings
         groups = settings.groups if settings is not None else ()
-        self.group_of = np.full(model.ngeom, -1, dtype=int)
+        group_of = np.full(model.ngeom, -1, dtype=int)
         for k, (geoms, _) in enumerate(groups):
-            self.group_of[geoms] = k
+            group_of[geoms] = k
+        self.group_of_list: list[int] = group_of.tolist()
         self.weights = np.stack([w for _, w in groups]) if groups else np.zeros((0, 0))
         self.offset = np.zeros(len(groups))
         self.lift: np.ndarray | None = None  # (M,) z lift of the targets, None = none
@@ -165,20 +170,25 @@ class _FloorContacts:
             return
         if self.lift is None and self.deepest <= s.allow_m:
             return
-        depth = np.zeros(len(self.offset))
+        # A handful of contacts and limbs: plain Python on scalars is quicker than numpy here.
+        depth = [0.0] * len(self.offset)
         n = len(self.dist)
         if n:
-            geoms = self.data.contact.geom[:n]
-            group = np.maximum(self.group_of[geoms[:, 0]], self.group_of[geoms[:, 1]])
-            mine = group >= 0
-            if mine.any():
-                np.maximum.at(depth, group[mine], -self.dist[mine])
-        excess = depth - s.allow_m
-        self.offset = np.where(excess > 0.0,
-                               np.minimum(self.offset + s.gain * excess, s.max_m),
-                               self.offset * s.decay)
-        self.offset[self.offset < 1e-6] = 0.0
-        self.lift = self.offset @ self.weights if self.offset.any() else None
+            group_of = self.group_of_list
+            for (g1, g2), dist in zip(self.data.contact.geom[:n].tolist(), self.dist.tolist(),
+                                      strict=True):
+                k = max(group_of[g1], group_of[g2])
+                if k >= 0 and -dist > depth[k]:
+                    depth[k] = -dist
+        offset = self.offset.tolist()
+        for k, d in enumerate(depth):
+            excess = d - s.allow_m
+            offset[k] = (min(offset[k] + s.gain * excess, s.max_m) if excess > 0.0
+                         else offset[k] * s.decay)
+            if offset[k] < _LIFT_ZERO_M:
+                offset[k] = 0.0
+        self.offset = np.array(offset)
+        self.lift = self.offset @ self.weights if any(offset) else None
 
     def state(self) -> np.ndarray:
         return self.offset.copy()
@@ -461,9 +471,14 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
             mujoco.mj_step(model, data)
             return
         for x in (frame_targets[t:t + 1] if n_sub == 1 else schedule.sample(t, n_sub)):
-            mocap_pos[mocap_ids] = x
-            if up is not None:
-                mocap_pos[mocap_ids, 2] += up
+            if in_order:
+                mocap_pos[:n_markers] = x
+                if up is not None:
+                    mocap_pos[:n_markers, 2] += up
+            else:
+                mocap_pos[mocap_ids] = x
+                if up is not None:
+                    mocap_pos[mocap_ids, 2] += up
             mujoco.mj_step(model, data)
 
     # The ladder's rollbacks: friction lives in the model, the pins' bookkeeping in Python.
