@@ -50,8 +50,13 @@ def swing_lift_m(cm: _model.CharacterModel, config: SimulateConfig, targets_m: n
                  planted: np.ndarray, rate_hz: float, lifted_m: np.ndarray) -> np.ndarray:
     """(T, 2) how far each foot's targets rise, beyond the (T, 2) `lifted_m` they already
     do, so that a sole the targets sweep fast along the floor while the foot is not planted
-    clears it by `SimulateConfig.swing_clearance_m` (see there) [m]."""
-    slow = config.swing_speed_m_per_s * _model.size_scale(cm.character)
+    clears it by `SimulateConfig.swing_clearance_m` (see there; half of it scaled with the
+    character's leg) [m]."""
+    scale = _model.size_scale(cm.character)
+    slow = config.swing_speed_m_per_s * scale
+    # Half of the clearance is a margin over the floor, half follows the size (the physics
+    # tracks a bigger character's targets less closely, in metres).
+    clearance = config.swing_clearance_m * (0.5 + 0.5 * scale)
     out = np.zeros(planted.shape)
     for side, (parts, speed) in enumerate(_parts(cm, targets_m, rate_hz)):
         if not parts.shape[1]:
@@ -61,7 +66,7 @@ def swing_lift_m(cm: _model.CharacterModel, config: SimulateConfig, targets_m: n
             # 0 up to `slow`, all of it from twice that, smoothly between.
             u = np.clip(np.nan_to_num(speed / slow - 1.0), 0.0, 1.0)
             share = u * u * (3.0 - 2.0 * u)
-            gap = np.nan_to_num(config.swing_clearance_m - (height + lifted_m[:, side]))
+            gap = np.nan_to_num(clearance - (height + lifted_m[:, side]))
         out[:, side] = np.where(planted[:, side], 0.0, share * np.maximum(gap, 0.0))
     return out
 

@@ -145,7 +145,9 @@ class SimulateConfig:
             faster than `swing_speed_m_per_s`, its targets rise so that the lowest corner
             clears the floor by this [m] (all of it from twice that speed, smoothly from
             that speed): a swinging foot skimming the floor, or one that lands or takes off
-            sliding, is in the air, not skating on it; 0 = never.
+            sliding, is in the air, not skating on it. For a leg of 0.9 m; half of it is a
+            fixed margin over the floor, half scales with the leg (6 mm at 0.5x, 12 mm at
+            2x); 0 = never.
         swing_speed_m_per_s: see `swing_clearance_m` [m/s], for a leg of 0.9 m (scaled with
             the character's leg).
         settle_s: before the first frame (native form), the first pose (an IK fit) settles
