@@ -61,7 +61,8 @@ class SimulateConfig:
             4.2 ms on landing frames, 2.1 ms on a frame the ladder steps 8x finer
             (`retry_depth_m`). A character twice as tall lands twice as fast and sinks
             speed x time constant: the finer steps its landings take are what keep its soles
-            out of the floor (10 ms here let a 2x character's landings sink 15-20 mm).
+            out of the floor (with 10 ms, 2x characters' soles sank 8.6-10.4 mm on CMU 01_01,
+            85_02 and HDM05 mm, against at most 6 mm with 2 ms).
         contact_damping_ratio: foot-floor contact damping ratio [-].
         contact_impedance: solimp (d_min, d_max, width_m) of the foot-floor contacts
             [-, -, m]. Where targets ask a foot into the floor, the contact and the marker
@@ -135,8 +136,10 @@ class SimulateConfig:
             0 at the hip or shoulder) rise by that excess for the next frame, added up over
             the frames it lasts, and the lift shrinks with the time constant
             `floor_lift_decay_s` once the limb is no deeper. Its markers pull it into the
-            floor where the targets do (a giant's heel in CMU 85_02's flips sank 35 mm
-            against the contact's pushing, with `floor_clamp`); this takes the floor's side.
+            floor where the targets do (a 2x character's heel in CMU 85_02's flips sank 35 mm
+            against the contact's pushing with `floor_clamp` alone); this takes the floor's
+            side. Beside the depth retries (`retry_depth_m`) it cut their count on CMU 01_01
+            onto 2x from 85 to 30 and the sole depth's p95 from 4.0 to 3.5 mm.
         floor_lift_allow_m: see `floor_lift` [m].
         floor_lift_decay_s: see `floor_lift` [s].
         floor_lift_max_m: the largest lift [m], for a leg of 0.9 m (scaled with the leg).

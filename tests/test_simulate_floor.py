@@ -27,7 +27,8 @@ def _model_of(scene: synthetic_scenes.Scene) -> _model.CharacterModel:
 def test_a_sole_swept_fast_along_the_floor_off_its_tags_clears_it() -> None:
     # The stance (soles flat on the floor), its left foot's landmarks slid forward at 1 m/s
     # from frame 60 to 120 with the tags off there: that foot's targets rise by the clearance
-    # less the sole's height; the planted right foot and the slow frames stay as they are.
+    # (half of it scaled with the leg) less the sole's height; the planted right foot and the
+    # slow frames stay as they are.
     scene = synthetic_scenes.stance(duration_s=1.5, noise_m=0.0)
     cm = _model_of(scene)
     config = SimulateConfig()
@@ -44,8 +45,8 @@ def test_a_sole_swept_fast_along_the_floor_off_its_tags_clears_it() -> None:
     heights = _floor.lowest_sole_m(cm, targets, np.zeros(planted.shape), rate)
     lift = _floor.swing_lift_m(cm, config, targets, planted, rate, np.zeros(planted.shape))
     fast = slice(66, 114)  # away from the speed window's ramps at the slide's ends
-    np.testing.assert_allclose(lift[fast, 0], config.swing_clearance_m - heights[fast, 0],
-                               atol=1e-12)
+    clearance = config.swing_clearance_m * (0.5 + 0.5 * _model.size_scale(cm.character))
+    np.testing.assert_allclose(lift[fast, 0], clearance - heights[fast, 0], atol=1e-12)
     assert np.all(np.abs(heights[fast, 0]) < SOLE_FIT_ATOL_M)  # the sole on the floor
     assert np.all(lift[:, 1] == 0.0) and np.all(lift[planted[:, 0], 0] == 0.0)
     assert np.all(lift[:55, 0] == 0.0)  # untagged, but still
