@@ -1,8 +1,8 @@
 """The floor against the whole body, beyond the contacts themselves: how the targets the
 physics follows keep soles out of the floor and off it where they sweep along it
-(`lowest_sole_m`, `swing_lift_m`), where each part of a sole lands (`landing_heights_m`), and
-which limbs the floor lifts when their markers pull them into it (`lift_settings`, run by
-`simulate._physics`). Speeds are central differences over +-25 ms (`simulate._contacts`).
+(`lowest_sole_m`, `swing_lift_m`), and which limbs the floor lifts when their markers pull
+them into it (`lift_settings`, run by `simulate._physics`). Speeds are central differences
+over +-25 ms (`simulate._contacts`).
 """
 
 from __future__ import annotations
@@ -35,15 +35,6 @@ def lowest_sole_m(cm: _model.CharacterModel, targets_m: np.ndarray, sole_heights
         if parts.shape[1]:
             lowest[:, side] = parts.min(axis=1)
     return lowest
-
-
-def landing_heights_m(cm: _model.CharacterModel, targets_m: np.ndarray,
-                      sole_heights_m: np.ndarray, rate_hz: float) -> np.ndarray:
-    """(T, K) the heights that can land (`simulate._contacts.landing_frames`): each foot's
-    ankle box (`sole_heights_m`) and every part of its soles: the heel, the ball, the toes (a
-    foot slapping down after its heel struck lands with its ball and toes) [m]."""
-    return np.concatenate([sole_heights_m, *(p for p, _ in _parts(cm, targets_m, rate_hz))],
-                          axis=1)
 
 
 def swing_lift_m(cm: _model.CharacterModel, config: SimulateConfig, targets_m: np.ndarray,

@@ -58,7 +58,8 @@ class SimulateConfig:
         contact_time_constant_s: floor contact stiffness (soles and body), solref time
             constant [s]; MuJoCo clamps it to >= 2 physics steps, so the default 2 ms makes
             the contacts as stiff as each step allows: 16.7 ms at one step per 120 Hz frame,
-            4.2 ms on landing frames, 2.1 ms on a frame the ladder steps 8x finer
+            8.3 ms on landing frames (`landing_substeps`), 2.1 ms on a frame the ladder steps
+            8x finer
             (`retry_depth_m`). A character twice as tall lands twice as fast and sinks
             speed x time constant: the finer steps its landings take are what keep its soles
             out of the floor (with 10 ms, 2x characters' soles sank 8.6-10.4 mm on CMU 01_01,

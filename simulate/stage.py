@@ -618,9 +618,8 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
     substeps = np.full(n_frames, steps, dtype=int)
     landing = np.zeros(n_frames, dtype=bool)
     if native and config.landing_substeps > 1:
-        landing = _contacts.landing_frames(
-            _floor.landing_heights_m(cm, filled, sole_heights_m, rate_hz), rate_hz,
-            config.landing_height_m, config.landing_speed_m_per_s)
+        landing = _contacts.landing_frames(sole_heights_m, rate_hz, config.landing_height_m,
+                                           config.landing_speed_m_per_s)
         substeps[landing] = steps * config.landing_substeps
     ladder = Ladder(max_retries=config.max_retries,
                     rollback_frames=max(1, round(config.recovery_rollback_s * rate_hz)),
@@ -643,4 +642,3 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
                                        config.marker_time_constant_s,
                                        config.marker_damping_ratio)
     return result, landing, time.perf_counter() - start
-
