@@ -217,7 +217,7 @@ class SimulateConfig:
     planted_snap_m: float = 0.02
     floor_lift: bool = True
     floor_lift_allow_m: float = 0.003
-    floor_lift_decay_s: float = 0.1
+    floor_lift_decay_s: float = 0.03
     floor_lift_max_m: float = 0.15
     swing_clearance_m: float = 0.008
     swing_speed_m_per_s: float = 0.25
