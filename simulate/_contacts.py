@@ -194,6 +194,51 @@ def sole_heights_m(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str
     return out
 
 
+def sole_sweep(character: Skeleton, foot: Foot, boxes: dict[str, Sole], targets_m: np.ndarray,
+               floor_height_m: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the targets carry a foot's soles: (T, P) the heights above the floor of the
+    lowest bottom corner of each part of its soles (the ankle segment's box's heel edge and
+    ball edge and, at their rest pose on it, the toes' box) [m] and (T,) the fastest of those
+    corners' horizontal speeds [m/s] (central differences over +-25 ms), from a rigid fit of
+    the ankle segment's landmarks per frame; NaN where fewer than 3 of them are seen, and
+    (T, 0) heights where the ankle segment has no box."""
+    n = targets_m.shape[0]
+    heel_ball = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)])
+    parts: list[np.ndarray] = []
+    for segment in foot.segments:
+        box = boxes.get(segment)
+        if box is None:
+            continue
+        shift = (np.zeros(3) if segment == foot.ankle_segment
+                 else character.segment(segment).offset_m)
+        turn = quat_to_matrix(np.array(box.quat))
+        corners = shift + np.array(box.pos_m) + (heel_ball * np.array(box.half_size_m)) @ turn.T
+        if segment == foot.ankle_segment:
+            parts += [corners[:2], corners[2:]]  # the heel's edge (-x), the ball's (+x)
+        else:
+            parts.append(corners)
+    idx = [i for i, lm in enumerate(character.landmarks) if lm.segment == foot.ankle_segment]
+    if foot.ankle_segment not in boxes or len(idx) < 3:
+        return np.full((n, 0), np.nan), np.full(n, np.nan)
+    height, speed = np.full((n, len(parts)), np.nan), np.full(n, np.nan)
+    tracks = targets_m[:, idx]
+    ok = np.all(np.isfinite(tracks), axis=(1, 2))
+    if not ok.any():
+        return height, speed
+    points = np.concatenate(parts)
+    offsets = np.array([character.landmarks[i].offset_m for i in idx])
+    rot, origin = _rigid_fits(offsets, tracks[ok])
+    where = np.full((n, len(points), 3), np.nan)
+    where[ok] = origin[:, None, :] + np.einsum("fij,kj->fki", rot, points)
+    ends = np.cumsum([0] + [len(q) for q in parts])
+    for k in range(len(parts)):
+        height[ok, k] = where[ok, ends[k]:ends[k + 1], 2].min(axis=1) - floor_height_m
+    flat = where.copy()
+    flat[..., 2] = 0.0
+    speed = np.max(marker_speeds_m_per_s(flat, rate_hz), axis=1)
+    return height, speed
+
+
 def foot_point_speeds_m_per_s(character: Skeleton, foot: Foot, points_m: np.ndarray,
                               targets_m: np.ndarray, rate_hz: float) -> np.ndarray:
     """(T, K) horizontal speeds [m/s] of (K, 3) points in the ankle segment's frame [m] where
@@ -254,6 +299,28 @@ def landing_frames(heights_m: np.ndarray, rate_hz: float, height_m: float,
         out[k:] |= land[:n - k]
     for k in range(1, _LANDING_FRAMES_BEFORE + 1):
         out[:n - k] |= land[k:]
+    return out
+
+
+def hand_weights(character: Skeleton, hand: str) -> np.ndarray:
+    """(M,) how much each landmark moves with a hand: 1 on the hand and below it, falling
+    linearly along the arm from the wrist to the shoulder joint (0) at rest, 0 elsewhere."""
+    parents = character.parent_indices()
+    rest = character.rest_positions_m()
+    end = character.index(hand)
+    elbow = int(parents[end])
+    shoulder = int(parents[elbow]) if elbow >= 0 else -1
+    top = shoulder if shoulder >= 0 else max(elbow, end)
+    axis = rest[end] - rest[top]
+    below = set(character.subtree_names(hand))
+    arm = {character.segments[j].name for j in (elbow, shoulder) if j >= 0}
+    landmarks = character.rest_landmarks_m()
+    out = np.zeros(len(character.landmarks))
+    for i, lm in enumerate(character.landmarks):
+        if lm.segment in below:
+            out[i] = 1.0
+        elif lm.segment in arm and float(axis @ axis) > 0.0:
+            out[i] = float(np.clip((landmarks[i] - rest[top]) @ axis / (axis @ axis), 0.0, 1.0))
     return out
 
 

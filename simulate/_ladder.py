@@ -6,7 +6,11 @@ Every frame is checked after its steps, at the price of a few numpy reductions:
   position is not finite, or a generalised speed exceeds `MAX_SPEED`;
 - soft trouble (a sign of a step too coarse, checked only once there is motion): the largest
   generalised speed jumps from one frame to the next beyond `JUMP_FACTOR` x the last one
-  plus `JUMP_MIN`.
+  plus `JUMP_MIN`; or, with a `Hooks.depth` and `Ladder.max_depth_m`, a contact went deeper
+  into the floor than that (a landing the contact, whose stiffness MuJoCo limits to 2 steps,
+  did not stop in time: only the `substeps` rung is tried for it, with the frame before, and
+  the shallowest of the tries stands when none keeps the contact within the depth; a frame
+  whose other trouble a rung settled is checked for depth too).
 
 The state at the start of each frame (after its per-frame settings) is kept in a ring of the
 last `rollback_frames + 1` frames (one `mj_getState` per frame, as a single retry needs
@@ -14,7 +18,9 @@ anyway), so a frame in trouble is recovered from the last good state by, in orde
 
 1. `substeps`: the frame again, stepped 2, 4, ... 2^max_retries times finer. Soft trouble
    that the 2x step shows too is motion, not instability: the first result stands and the
-   frame counts as good.
+   frame counts as good. After hard trouble the finer frame must also stay below half of
+   `MAX_SPEED` (a segment that spun up over several frames is not mended by stepping the
+   last of them finer).
 2. `smaller_step`: back to the start of the frame `rollback_frames` earlier (never before the
    frame after the last recovery) and every frame from there stepped 2^max_retries times
    finer: an instability that grew over several frames is stepped over from before it grew.
@@ -51,6 +57,10 @@ MAX_SPEED = 200.0
 # plus JUMP_MIN [rad/s or m/s] within one frame.
 JUMP_FACTOR = 1.5
 JUMP_MIN = 10.0
+# After hard trouble a finer frame passes the `substeps` rung only below this share of
+# MAX_SPEED: at 211 rad/s on a 0.5x character's hand (HDM05 bd, frame 5044) the 2x step came
+# out at 126 rad/s, still spinning, and the frames around it 5.2 mm off their targets.
+_SETTLED_SPEED_FRACTION = 0.5
 
 RUNGS = ("substeps", "smaller_step", "damping", "ik_reseed")
 
@@ -98,6 +108,8 @@ class Ladder:
     Attributes:
         max_retries: the `substeps` rung steps 2^1 .. 2^max_retries times finer; the
             window rungs step 2^max_retries times finer (at least 2x).
+        max_depth_m: a frame after which a contact is deeper into the floor than this [m]
+            is soft trouble (with a `Hooks.depth`); inf = never.
         rollback_frames: how many frames the window rungs go back.
         damping_factor: joint damping multiplier of the `damping` rung [-].
         character: the character's name, for the error.
@@ -107,6 +119,7 @@ class Ladder:
     rollback_frames: int = 12
     damping_factor: float = 10.0
     character: str = ""
+    max_depth_m: float = float("inf")
 
 
 @dataclass(frozen=True)
@@ -121,6 +134,7 @@ class Hooks:
         rewind: rewind(t) restores it, after the MuJoCo state of frame t was restored.
         reseed: reseed(t, qpos) puts the data at frame t's IK pose, solved from `qpos`, with
             zero velocity; False when it cannot (no finite pose).
+        depth: depth() the deepest contact into the floor of the last step [m], or None.
     """
 
     frame_step: Callable[[int, int], None]
@@ -128,6 +142,7 @@ class Hooks:
     checkpoint: Callable[[int], None]
     rewind: Callable[[int], None]
     reseed: Callable[[int, np.ndarray], bool]
+    depth: Callable[[], float] | None = None
 
 
 def _hard_trouble(data: mujoco.MjData, warnings_before: int) -> tuple[str | None, float]:
@@ -171,6 +186,7 @@ def run_frames(model: mujoco.MjModel, data: mujoco.MjData, period_s: float, step
     last_speed = float(np.abs(data.qvel).max(initial=0.0))
     warnings = int(data.warning.number.sum())
     first_rollback = 0  # no window reaches behind a recovered frame
+    depth, max_depth = hooks.depth, ladder.max_depth_m
     for t in range(n_frames):
         n_sub = int(steps[t])
         if n_sub != current:
@@ -184,10 +200,18 @@ def run_frames(model: mujoco.MjModel, data: mujoco.MjData, period_s: float, step
         speed = float(np.abs(data.qvel).max(initial=0.0))
         if (int(data.warning.number.sum()) != warnings or not speed < MAX_SPEED
                 or speed > JUMP_FACTOR * last_speed + JUMP_MIN
-                or not np.isfinite(data.qpos).all()):
+                or not np.isfinite(data.qpos).all()
+                or (depth is not None and depth() > max_depth)):
+            # A frame a finer step recovered may be stepped again finer still.
+            depth_first = first_rollback - 1 if (
+                recovered and recovered[-1].frame == first_rollback - 1
+                and recovered[-1].method == "substeps") else first_rollback
             rec = _Recovery(model, data, period_s, steps, ladder, hooks, ring, qpos, speeds,
-                            first_rollback, warnings)
+                            first_rollback, warnings, depth_first)
             outcome = rec.recover(t, last_speed)
+            if (depth is not None and (outcome is None or outcome.method == "substeps")
+                    and depth() > max_depth):
+                outcome = rec.shallower(t, last_speed) or outcome
             if outcome is not None:
                 recovered.append(outcome)
                 first_rollback = t + 1
@@ -206,7 +230,7 @@ class _Recovery:
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, period_s: float,
                  steps: np.ndarray, ladder: Ladder, hooks: Hooks, ring: np.ndarray,
                  qpos: np.ndarray, speeds: np.ndarray, first_rollback: int,
-                 warnings: int) -> None:
+                 warnings: int, depth_first: int | None = None) -> None:
         self.model, self.data = model, data
         self.period_s = period_s
         self.steps = steps
@@ -216,6 +240,7 @@ class _Recovery:
         self.qpos = qpos
         self.speeds = speeds
         self.first_rollback = first_rollback
+        self.depth_first = first_rollback if depth_first is None else depth_first
         self.warnings = warnings
 
     def _restore(self, t: int) -> None:
@@ -227,6 +252,8 @@ class _Recovery:
         n_sub = int(self.steps[t]) * factor
         self.model.opt.timestep = self.period_s / n_sub
         self.hooks.frame_step(t, n_sub)
+        if self.hooks.depth is not None:
+            self.hooks.depth()
         trouble, speed = _hard_trouble(self.data, self.warnings)
         self.warnings = int(self.data.warning.number.sum())
         return trouble, speed
@@ -237,6 +264,8 @@ class _Recovery:
         data, model = self.data, self.model
         hard, speed = _hard_trouble(data, self.warnings)
         soft = hard is None
+        if soft and not _jumped(speed, last_speed) and self.hooks.depth is not None:
+            return self.shallower(t, last_speed)
         trouble = hard or f"a speed jump ({last_speed:.1f} -> {speed:.1f} rad/s or m/s)"
         if np.isfinite(data.qvel).all():
             fastest = int(np.argmax(np.abs(data.qvel)))
@@ -247,12 +276,15 @@ class _Recovery:
         if soft:
             mujoco.mj_getState(model, data, first, _STATE)
 
-        # 1. substeps
+        # 1. substeps. A divergence that grew over the frames before (a light segment
+        # spinning up) is not undone by stepping its last frame finer: after hard trouble
+        # the finer frame passes only well clear of the speed bound too.
+        bound = MAX_SPEED if soft else _SETTLED_SPEED_FRACTION * MAX_SPEED
         finest = 2 ** max(1, self.ladder.max_retries)
         for k in range(1, self.ladder.max_retries + 1):
             self._restore(t)
             hard, speed = self._step(t, 2**k)
-            if hard is None and not _jumped(speed, last_speed):
+            if hard is None and not _jumped(speed, last_speed) and speed < bound:
                 return Recovered(t, "substeps", t, trouble, not soft)
             if hard is None and soft and k == 1:
                 # The finer step jumps too: the motion is real.
@@ -288,9 +320,47 @@ class _Recovery:
             f"({t * self.period_s:.3f} s): {trouble}; tried " + "; ".join(rungs)
             + ". Check the targets of that frame")
 
-    def _window(self, start: int, t: int, factor: int, damped: bool) -> str | None:
+    def shallower(self, t: int, last_speed: float) -> Recovered | None:
+        """The frame before t and t again, 2, 4, ... times finer, until the contacts stay
+        within `max_depth_m` (then frame t counts as recovered by `substeps`, from the frame
+        before); else the frames as first stepped stand. MuJoCo's contacts after a step are
+        those of its start, so the depth read after frame t is the one frame t - 1 reached."""
+        data, model, hooks = self.data, self.model, self.hooks
+        assert hooks.depth is not None
+        deepest = hooks.depth()
+        trouble = (f"a contact {deepest * 1000.0:.0f} mm into the floor (> "
+                   f"{self.ladder.max_depth_m * 1000.0:.0f} mm)")
+        first = np.empty(self.ring.shape[1])
+        mujoco.mj_getState(model, data, first, _STATE)
+        start = max(self.depth_first, t - 1, 0)
+        kept = self.qpos[start:t].copy()
+        best_k, best = 0, deepest
+        for k in range(1, self.ladder.max_retries + 1):
+            why = self._window(start, t, 2**k, False, jumps_ok=True)
+            if why is not None:
+                continue
+            depth = hooks.depth()
+            if depth <= self.ladder.max_depth_m:
+                return Recovered(t, "substeps", start, trouble, False)
+            if depth < best:
+                best_k, best = k, depth
+        if best_k:
+            # None keeps within the depth: the shallowest stands (stepped again, so that
+            # everything the frames set is as it was then).
+            self._window(start, t, 2**best_k, False, jumps_ok=True)
+            hooks.depth()
+            return Recovered(t, "substeps", start,
+                             f"{trouble}; {best * 1000.0:.0f} mm at best", False)
+        self.qpos[start:t] = kept
+        self._restore(t)
+        mujoco.mj_setState(model, data, first, _STATE)
+        return None
+
+    def _window(self, start: int, t: int, factor: int, damped: bool,
+                jumps_ok: bool = False) -> str | None:
         """Frames start..t again, `factor` times finer (and damped); None when every frame
-        passes (then their qpos are taken), else what failed."""
+        passes (then their qpos are taken), else what failed. With `jumps_ok` a speed jump
+        at t passes (a foot stopped by the floor)."""
         model, data = self.model, self.data
         damping = np.array(model.dof_damping) if damped else None
         if damping is not None:
@@ -312,7 +382,7 @@ class _Recovery:
                 hard, speed = self._step(u, factor)
                 if hard is not None:
                     return f"frame {u}: {hard}"
-                if u == t and _jumped(speed, last_speed):
+                if u == t and not jumps_ok and _jumped(speed, last_speed):
                     return f"frame {u}: speed jump"
                 qpos[u - start] = data.qpos
                 speeds[u - start] = last_speed = speed

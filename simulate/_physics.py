@@ -31,7 +31,7 @@ from mocap.errors import SimulateError
 from mocap.skeleton import JointType
 from mocap.units import quat_to_axis_angle
 from simulate._ik import IKSolver
-from simulate._ladder import Hooks, Ladder, Result, run_frames
+from simulate._ladder import MAX_SPEED, Hooks, Ladder, Result, run_frames
 from simulate._model import CharacterModel
 
 log = logging.getLogger(__name__)
@@ -95,6 +95,107 @@ class _FrictionSwitch:
     def set(self, planted: np.ndarray) -> None:
         for side in (0, 1):
             self.model.geom_friction[self.geoms[side], 0] = self.mu[int(bool(planted[side]))]
+
+
+@dataclass(frozen=True)
+class LiftSettings:
+    """How the floor lifts the targets of a limb that sinks into it (see `SimulateConfig`).
+
+    Attributes:
+        groups: per limb, (geom ids that meet the floor, (M,) how much each landmark's
+            target moves with the limb's lift [-]).
+        allow_m: a limb's deepest contact may go this far into the floor before its targets
+            are lifted [m] ...
+        gain: ... by this share of the excess per frame (added up over the frames) [-] ...
+        decay: ... and the lift shrinks by this factor per frame while the limb is not that
+            deep [-].
+        max_m: the largest lift [m].
+    """
+
+    groups: tuple[tuple[np.ndarray, np.ndarray], ...]
+    allow_m: float
+    gain: float
+    decay: float
+    max_m: float
+
+
+# A lift below this is none [m].
+_LIFT_ZERO_M = 1e-4
+
+
+class _FloorContacts:
+    """How deep the body is in the floor at the end of a frame, and the floor's lift of the
+    targets of a limb it cannot hold up (with `LiftSettings`).
+
+    `measure()` runs MuJoCo's kinematics and collision on the state a frame ended in (the
+    contacts `mj_step` leaves are those of its last step's start) and returns the deepest
+    contact [m] (~8 us). The lift: a limb whose markers pull it into the floor harder than the
+    contact pushes back (a giant's heel in a flip's landing, a hand the targets put below the
+    floor) has its targets lifted, frame by frame, by what its deepest contact sank beyond
+    `LiftSettings.allow_m`, added up; the lift fades once the limb is out of the floor.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData,
+                 settings: LiftSettings | None) -> None:
+        self.model, self.data = model, data
+        self.settings = settings
+        groups = settings.groups if settings is not None else ()
+        group_of = np.full(model.ngeom, -1, dtype=int)
+        for k, (geoms, _) in enumerate(groups):
+            group_of[geoms] = k
+        self.group_of_list: list[int] = group_of.tolist()
+        self.weights = np.stack([w for _, w in groups]) if groups else np.zeros((0, 0))
+        self.offset = np.zeros(len(groups))
+        self.lift: np.ndarray | None = None  # (M,) z lift of the targets, None = none
+        self.deepest = 0.0
+        self.dist = np.zeros(0)
+        # The first pose (an IK fit) may leave a limb in the floor: its lift starts there.
+        self.measure()
+        self.update()
+
+    def measure(self) -> float:
+        """The deepest contact into the floor of the present state [m] (0 when none)."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        n = int(d.ncon)
+        self.dist = d.contact.dist[:n] if n else np.zeros(0)
+        self.deepest = -float(self.dist.min()) if n else 0.0
+        return self.deepest
+
+    def update(self) -> None:
+        """Set the lift for the next frame from the last `measure()`."""
+        s = self.settings
+        if s is None or not len(self.offset):
+            return
+        if self.lift is None and self.deepest <= s.allow_m:
+            return
+        # A handful of contacts and limbs: plain Python on scalars is quicker than numpy here.
+        depth = [0.0] * len(self.offset)
+        n = len(self.dist)
+        if n:
+            group_of = self.group_of_list
+            for (g1, g2), dist in zip(self.data.contact.geom[:n].tolist(), self.dist.tolist(),
+                                      strict=True):
+                k = max(group_of[g1], group_of[g2])
+                if k >= 0 and -dist > depth[k]:
+                    depth[k] = -dist
+        offset = self.offset.tolist()
+        for k, d in enumerate(depth):
+            excess = d - s.allow_m
+            offset[k] = (min(offset[k] + s.gain * excess, s.max_m) if excess > 0.0
+                         else offset[k] * s.decay)
+            if offset[k] < _LIFT_ZERO_M:
+                offset[k] = 0.0
+        self.offset = np.array(offset)
+        self.lift = self.offset @ self.weights if any(offset) else None
+
+    def state(self) -> np.ndarray:
+        return self.offset.copy()
+
+    def restore(self, offset: np.ndarray) -> None:
+        self.offset = offset.copy()
+        self.lift = self.offset @ self.weights if self.offset.any() else None
 
 
 @dataclass(frozen=True)
@@ -265,12 +366,55 @@ def _reseeder(model: mujoco.MjModel, data: mujoco.MjData, schedule: Schedule,
     return run
 
 
+# The settling steps are this many times finer than the mapping's.
+_SETTLE_FINER = 2
+
+
+def _settle(model: mujoco.MjModel, data: mujoco.MjData, n_steps: int, damping_factor: float
+            ) -> None:
+    """Step the data `n_steps` times from rest with every joint's damping `damping_factor`
+    times stronger (the free root's as it is), the targets as they are set, then restore the
+    damping and the time. The first pose is an IK fit: the marker springs, the servos, gravity
+    and the floor do not balance there, and starting from it the body lurched in its first
+    frames (a sole 12 mm into the floor at frame 1 of CMU 85_02 onto a 0.5x character)."""
+    damping = np.array(model.dof_damping)
+    joints = np.ones(model.nv, dtype=bool)
+    for j in range(model.njnt):
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            joints[model.jnt_dofadr[j]:model.jnt_dofadr[j] + 6] = False
+    model.dof_damping[joints] = damping[joints] * damping_factor
+    data.qvel[:] = 0.0
+    kind = mujoco.mjtState.mjSTATE_INTEGRATION
+    before = np.empty(mujoco.mj_stateSize(model, kind))
+    mujoco.mj_getState(model, data, before, kind)
+    warnings = int(data.warning.number.sum())
+    step = model.opt.timestep
+    # Finer than the mapping's step: the fit may start a limb in the floor.
+    model.opt.timestep = step / _SETTLE_FINER
+    try:
+        for _ in range(n_steps * _SETTLE_FINER):
+            mujoco.mj_step(model, data)
+    finally:
+        model.dof_damping[:] = damping
+        model.opt.timestep = step
+    if (int(data.warning.number.sum()) != warnings or not np.isfinite(data.qpos).all()
+            or not float(np.abs(data.qvel).max(initial=0.0)) < MAX_SPEED):
+        # It did not settle (MuJoCo reset it): start from the fit as it was.
+        log.debug("the first pose did not settle; the mapping starts from the fit")
+        mujoco.mj_setState(model, data, before, kind)
+    data.time = 0.0
+    data.qacc_warmstart[:] = 0.0
+
+
 def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0: np.ndarray,
                steps: np.ndarray, friction_planted: float, friction_sliding: float,
-               ladder: Ladder, reseed: Reseed, pins: PinSettings | None = None) -> Result:
+               ladder: Ladder, reseed: Reseed, pins: PinSettings | None = None,
+               lift: LiftSettings | None = None, settle_steps: int = 0) -> Result:
     """The MuJoCo-native mapping (mocap bodies + soft connect equalities + qpos_spring),
-    with the sole pins of `cm` (`add_foot_pins`) when `pins` is given; frames in trouble are
-    recovered by `ladder` (its last rung re-seeds by `reseed`)."""
+    with the sole pins of `cm` (`add_foot_pins`) when `pins` is given and the floor's lift of
+    sinking limbs when `lift` is; frames in trouble are recovered by `ladder` (its last rung
+    re-seeds by `reseed`). The first pose settles for `settle_steps` steps onto the first
+    frame's targets first (`_settle`)."""
     model = cm.model
     data = mujoco.MjData(model)
     data.qpos[:] = qpos0
@@ -287,6 +431,11 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
     pinning = _Pins(cm, data, schedule.planted, pins) \
         if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
     friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
+    lift = lift if lift is not None and lift.groups else None
+    # The floor's depth at each frame's end, for the lift and the ladder's depth retries.
+    floor = _FloorContacts(model, data, lift) \
+        if lift is not None or np.isfinite(ladder.max_depth_m) else None
+    lifting = floor if lift is not None else None
     # Frames of one step take their targets from one array precomputed for the whole trial.
     frame_targets = np.stack([schedule.sample(t, 1)[0] for t in range(schedule.n_frames)])
     mocap_pos = data.mocap_pos
@@ -309,34 +458,62 @@ def run_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray, qvel0:
             friction.set(planted[t])
         if pinning is not None:
             pinning.update(t)
+        if lifting is not None:
+            lifting.update()
 
     def frame_step(t: int, n_sub: int) -> None:
-        if n_sub == 1:
+        up = lifting.lift if lifting is not None else None
+        if n_sub == 1 and up is None:
             if in_order:
                 mocap_pos[:n_markers] = frame_targets[t]
             else:
                 mocap_pos[mocap_ids] = frame_targets[t]
             mujoco.mj_step(model, data)
             return
-        for x in schedule.sample(t, n_sub):
-            mocap_pos[mocap_ids] = x
+        for x in (frame_targets[t:t + 1] if n_sub == 1 else schedule.sample(t, n_sub)):
+            if in_order:
+                mocap_pos[:n_markers] = x
+                if up is not None:
+                    mocap_pos[:n_markers, 2] += up
+            else:
+                mocap_pos[mocap_ids] = x
+                if up is not None:
+                    mocap_pos[mocap_ids, 2] += up
             mujoco.mj_step(model, data)
 
     # The ladder's rollbacks: friction lives in the model, the pins' bookkeeping in Python.
     lasts: list[list[list[float]]] = [[] for _ in range(ladder.rollback_frames + 1)]
+    lifts: list[np.ndarray] = [np.zeros(0) for _ in range(ladder.rollback_frames + 1)]
 
     def checkpoint(t: int) -> None:
         if pinning is not None:
             lasts[t % len(lasts)] = pinning.last
+        if lifting is not None:
+            lifts[t % len(lifts)] = lifting.state()
 
     def rewind(t: int) -> None:
         friction.set(planted[t])
         if pinning is not None:
             pinning.rewind(lasts[t % len(lasts)])
+        if lifting is not None:
+            lifting.restore(lifts[t % len(lifts)])
 
     hooks = Hooks(frame_step, prepare, checkpoint, rewind,
                   _reseeder(model, data, schedule, reseed,
-                            pinning.release_all if pinning is not None else None))
+                            pinning.release_all if pinning is not None else None),
+                  floor.measure if floor is not None else None)
+    if settle_steps:
+        if in_order:
+            eq_active[:n_markers] = visible[0]
+        else:
+            eq_active[eq_ids] = visible[0]
+        mocap_pos[mocap_ids] = frame_targets[0]
+        _settle(model, data, settle_steps, ladder.damping_factor)
+        data.qvel[:] = qvel0
+        if floor is not None:
+            floor.measure()
+        if lifting is not None:
+            lifting.update()
     result = run_frames(model, data, schedule.period_s, steps, ladder, hooks)
     if cm.nq_character and cm.nq_character < model.nq:
         # The pins' sliders come after the character in qpos.

@@ -55,9 +55,15 @@ class SimulateConfig:
             armature on the joint, to at least this fraction of its heaviest axis' [-]. A
             hand's twist about its forearm has ~3% of its bending inertia; on a 0.5x
             character that mode spun up to 300 rad/s (HDM05 bd, frame 5043).
-        contact_time_constant_s: foot-floor contact stiffness, solref time constant [s];
-            MuJoCo clamps it to >= 2 physics steps (16.7 ms at one step per 120 Hz frame,
-            4.2 ms on landing frames).
+        contact_time_constant_s: floor contact stiffness (soles and body), solref time
+            constant [s]; MuJoCo clamps it to >= 2 physics steps, so the default 2 ms makes
+            the contacts as stiff as each step allows: 16.7 ms at one step per 120 Hz frame,
+            8.3 ms on landing frames (`landing_substeps`), 2.1 ms on a frame the ladder steps
+            8x finer
+            (`retry_depth_m`). A character twice as tall lands twice as fast and sinks
+            speed x time constant: the finer steps its landings take are what keep its soles
+            out of the floor (with 10 ms, 2x characters' soles sank 8.6-10.4 mm on CMU 01_01,
+            85_02 and HDM05 mm, against at most 6 mm with 2 ms).
         contact_damping_ratio: foot-floor contact damping ratio [-].
         contact_impedance: solimp (d_min, d_max, width_m) of the foot-floor contacts
             [-, -, m]. Where targets ask a foot into the floor, the contact and the marker
@@ -124,6 +130,34 @@ class SimulateConfig:
             hold its sole above the floor by less than this [m] (for a leg of 0.9 m; scaled
             with the character's leg), the foot's targets are lowered onto the floor (the
             leg's by a share), as they are raised where they put it below; 0 = never.
+        floor_lift: lift, frame by frame, the targets of a foot or a hand the floor cannot hold
+            up (native form): where the deepest contact of a foot's boxes (or of a hand's
+            and forearm's capsules) is more than `floor_lift_allow_m` into the floor after a
+            frame, the targets of its landmarks (the leg's, the arm's by a share falling to
+            0 at the hip or shoulder) rise by that excess for the next frame, added up over
+            the frames it lasts, and the lift shrinks with the time constant
+            `floor_lift_decay_s` once the limb is no deeper. Its markers pull it into the
+            floor where the targets do (a 2x character's heel in CMU 85_02's flips sank 35 mm
+            against the contact's pushing with `floor_clamp` alone); this takes the floor's
+            side. Beside the depth retries (`retry_depth_m`) it cut their count on CMU 01_01
+            onto 2x from 85 to 30 and the sole depth's p95 from 4.0 to 3.5 mm.
+        floor_lift_allow_m: see `floor_lift` [m].
+        floor_lift_decay_s: see `floor_lift` [s].
+        floor_lift_max_m: the largest lift [m], for a leg of 0.9 m (scaled with the leg).
+        swing_clearance_m: with `floor_clamp`, where a foot is not tagged planted and the
+            targets sweep its soles (the bottom corners of its contact boxes) along the floor
+            faster than `swing_speed_m_per_s`, its targets rise so that the lowest corner
+            clears the floor by this [m] (all of it from twice that speed, smoothly from
+            that speed): a swinging foot skimming the floor, or one that lands or takes off
+            sliding, is in the air, not skating on it. For a leg of 0.9 m; half of it is a
+            fixed margin over the floor, half scales with the leg (6 mm at 0.5x, 12 mm at
+            2x); 0 = never.
+        swing_speed_m_per_s: see `swing_clearance_m` [m/s], for a leg of 0.9 m (scaled with
+            the character's leg).
+        settle_s: before the first frame (native form), the first pose (an IK fit) settles
+            this long onto the first frame's targets, from rest and with the recovery
+            ladder's stronger joint damping, so the springs, servos, gravity and floor start
+            in balance [s]; 0 = start from the fit.
         planted_speed_m_per_s: a foot marker slower than this counts as still where the soles
             are fitted to the data (`sole_fit_percentile`) [m/s].
         joint_limits: apply the skeleton's joint ranges (off by default, as in the paper).
@@ -131,6 +165,12 @@ class SimulateConfig:
         max_retries: the recovery ladder's first rung retries a frame in trouble with the step
             halved up to this many times; its window rungs step 2^max_retries finer
             (`simulate._ladder`).
+        retry_depth_m: a frame after which a contact (a sole, or a capsule of the body) is
+            deeper into the floor than this [m] is stepped again 2, 4, ... 2^max_retries times
+            finer until it is not (native form; the contact's stiffness follows the step,
+            `contact_time_constant_s`): a landing the contact did not stop in time. Listed in
+            `recovered_frames` (method "substeps", diverged false) when a finer step kept it
+            out; 0 = never.
         recovery_rollback_s: how far back the ladder's window rungs restart [s] (an
             instability that grew over several frames is stepped over from before it grew).
         recovery_damping_factor: joint damping multiplier of the ladder's damping rung [-].
@@ -159,7 +199,7 @@ class SimulateConfig:
     inertia_floor: float = 0.2
     body_contacts: bool = True
     friction_body: float = 1.0
-    contact_time_constant_s: float = 0.01
+    contact_time_constant_s: float = 0.002
     contact_damping_ratio: float = 1.0
     contact_impedance: tuple[float, float, float] = (0.99, 0.999, 0.001)
     sole_fit_percentile: float = 25.0
@@ -174,15 +214,23 @@ class SimulateConfig:
     pin_tag_margin_s: float = 0.1
     pin_still_speed_m_per_s: float = 1.2
     pin_toe_tips: bool = True
-    landing_substeps: int = 4
+    landing_substeps: int = 2
     landing_height_m: float = 0.005
     landing_speed_m_per_s: float = 0.3
     floor_clamp: bool = True
     planted_snap_m: float = 0.02
+    floor_lift: bool = True
+    floor_lift_allow_m: float = 0.003
+    floor_lift_decay_s: float = 0.03
+    floor_lift_max_m: float = 0.15
+    swing_clearance_m: float = 0.008
+    swing_speed_m_per_s: float = 0.25
+    settle_s: float = 0.1
     planted_speed_m_per_s: float = 0.3
     joint_limits: bool = False
     gravity: bool = True
     max_retries: int = 3
+    retry_depth_m: float = 0.006
     recovery_rollback_s: float = 0.1
     recovery_damping_factor: float = 10.0
     ik_iterations: int = 2
@@ -221,8 +269,11 @@ class SimulateConfig:
                     "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
                     "recovery_rollback_s", "recovery_damping_factor",
-                    "pin_still_speed_m_per_s", "max_joint_speed_rad_per_s")
-        non_negative = ("servo_frequency_hz", "pin_tag_margin_s", "planted_snap_m",
+                    "pin_still_speed_m_per_s", "max_joint_speed_rad_per_s",
+                    "floor_lift_allow_m", "floor_lift_decay_s", "floor_lift_max_m",
+                    "swing_speed_m_per_s")
+        non_negative = ("servo_frequency_hz", "settle_s", "retry_depth_m", "swing_clearance_m",
+                        "pin_tag_margin_s", "planted_snap_m",
                         "body_damping_per_s", "friction_planted", "inertia_floor",
                         "friction_body",
                         "friction_sliding", "ik_damping")

@@ -26,7 +26,7 @@ from mocap.markers import MarkerTrial
 from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.robot import RobotModel
 from mocap.skeleton import Skeleton
-from simulate import _contacts, _metrics, _model, _physics
+from simulate import _contacts, _floor, _metrics, _model, _physics
 from simulate._ik import IKSolver, rigid_fit_root
 from simulate._ladder import Ladder, Recovered
 from simulate.config import SimulateConfig
@@ -415,7 +415,7 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         pins = replace(pins, still=_pin_points_still(cm, pulled, rate, still_speed))
     boxes = {k: v for k, v in soles.items() if v is not None}
     sole_heights = _contacts.sole_heights_m(ch, cm.feet, boxes, pulled, floor)
-    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights, planted),
+    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights, planted, rate),
                             ch.rest_landmarks_m())
     result, landing, elapsed = _map_frames(cm, config, filled, visible, planted, weights,
                                            sole_heights, steps, rate, pins)
@@ -592,8 +592,8 @@ def _normalised_weights(weights: np.ndarray) -> np.ndarray:
 
 
 def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: np.ndarray,
-                   sole_heights_m: np.ndarray, planted: np.ndarray | None = None
-                   ) -> np.ndarray:
+                   sole_heights_m: np.ndarray, planted: np.ndarray | None = None,
+                   rate_hz: float | None = None) -> np.ndarray:
     """The targets the physics follows: with `floor_clamp`, lifted where they put a fitted
     sole below the floor (the foot's landmarks by the depth, the leg's by a share falling to 0
     at the hip); the metrics still compare with the targets as given, and IK runs on those."""
@@ -602,10 +602,15 @@ def _drive_targets(cm: _model.CharacterModel, config: SimulateConfig, targets: n
     depth = np.nan_to_num(np.maximum(0.0, -sole_heights_m), nan=0.0)
     if planted is not None and config.planted_snap_m > 0.0:
         # A planted sole the targets hold a little above the floor is put on it.
+        # The lowest part of the sole counts (on its toes, a foot stands on its toes' box).
         snap = config.planted_snap_m * _model.size_scale(cm.character)
+        lowest = (sole_heights_m if rate_hz is None
+                  else _floor.lowest_sole_m(cm, targets, sole_heights_m, rate_hz))
         with np.errstate(invalid="ignore"):
-            above = planted & (sole_heights_m > 0.0) & (sole_heights_m < snap)
-        depth = depth - np.where(above, np.nan_to_num(sole_heights_m), 0.0)
+            above = planted & (lowest > 0.0) & (lowest < snap)
+        depth = depth - np.where(above, np.nan_to_num(lowest), 0.0)
+    if planted is not None and config.swing_clearance_m > 0.0 and rate_hz is not None:
+        depth = depth + _floor.swing_lift_m(cm, config, targets, planted, rate_hz, depth)
     drive = np.array(targets)
     for side, foot in enumerate(cm.feet):
         drive[:, :, 2] += _contacts.leg_weights(cm.character, foot)[None, :] * depth[:, side, None]
@@ -639,14 +644,18 @@ def _map_frames(cm: _model.CharacterModel, config: SimulateConfig, filled: np.nd
         substeps[landing] = steps * config.landing_substeps
     ladder = Ladder(max_retries=config.max_retries,
                     rollback_frames=max(1, round(config.recovery_rollback_s * rate_hz)),
-                    damping_factor=config.recovery_damping_factor, character=cm.character.name)
+                    damping_factor=config.recovery_damping_factor, character=cm.character.name,
+                    max_depth_m=(config.retry_depth_m if config.retry_depth_m > 0.0
+                                 else float("inf")))
     reseed = _physics.Reseed(solver, config.initial_ik_iterations)
     start = time.perf_counter()
     if config.method == "ik":
         result = _physics.run_ik(cm, schedule, q0, solver, config.ik_iterations)
     elif config.physics_form == "native":
+        lift = _floor.lift_settings(cm, config, period_s) if config.floor_lift else None
         result = _physics.run_native(cm, schedule, q0, qvel0, substeps, config.friction_planted,
-                                     config.friction_sliding, ladder, reseed, pins)
+                                     config.friction_sliding, ladder, reseed, pins, lift,
+                                     round(config.settle_s * rate_hz) * int(substeps[0]))
     else:
         result = _physics.run_explicit(cm, schedule, q0, qvel0, substeps,
                                        config.friction_planted,
