@@ -378,6 +378,16 @@ class _Run:
         self.outputs: dict[str, Any] = {}
         self.entries: dict[str, Entry] = {}
 
+    def downstream(self, name: str) -> set[str]:
+        """The planned stages that depend on `name`, directly or through others."""
+        below: set[str] = set()
+        frontier = {name}
+        while frontier:
+            frontier = {n for n, p in self.planned.items()
+                        if n not in below and frontier & set(p.stage.depends_on)}
+            below |= frontier
+        return below
+
     def dep_value(self, name: str) -> Any:
         if name in self.planned:
             return self.output(name)
@@ -450,9 +460,14 @@ class _Run:
                 if staging is not None:
                     shutil.rmtree(staging, ignore_errors=True)
             if previous is not None and previous.output_hash != entry.output_hash:
+                # The stages downstream were keyed on the old result: recompute them too, so
+                # none of them serves an entry built on the output just replaced.
+                below = self.downstream(stage.name)
                 log.warning("stage %s recomputed (forced) gave a different result than its "
                             "cached entry: it is not deterministic, or its version was not "
-                            "bumped after a change", stage.name)
+                            "bumped after a change; recomputing what depends on it too (%s)",
+                            stage.name, ", ".join(sorted(below)) or "nothing")
+                self.forced |= below
             if output is not None:
                 self.outputs[stage.name] = output
             return entry, True, waited_s

@@ -161,6 +161,29 @@ def test_forcing_a_non_deterministic_stage_warns(numbers: Path, tmp_path: Path,
     assert "not deterministic" in caplog.text
 
 
+def test_a_forced_stage_with_a_new_result_recomputes_what_reads_it(numbers: Path,
+                                                                   tmp_path: Path) -> None:
+    """Code changed without a version bump, then `--force` on it: its dependents, keyed on
+    the old result, must not be served from the cache (the export would hold stale files)."""
+    go(numbers, tmp_path)
+    changed = dataclasses.replace(
+        si.SCALE, run=lambda v, c: (si.Values(np.asarray(v, float) * c.factor + 1.0, "new"),
+                                    si.Report(1, 0.0)))
+    stages = tuple(changed if st.name == "scale" else st for st in si.STAGES)
+    result = engine.run(inputs(numbers), None, out_dir=tmp_path / "out", stages=stages,
+                        cache_dir=tmp_path / "cache", force=["scale"])
+    assert result.executed == ("scale", "offset", "export")
+    # The export holds what a clean run of the new code writes.
+    engine.run(inputs(numbers), None, out_dir=tmp_path / "clean", stages=stages,
+               cache_dir=tmp_path / "fresh-cache")
+    assert (tmp_path / "out" / "values.csv").read_bytes() == \
+        (tmp_path / "clean" / "values.csv").read_bytes()
+    # Forced again with the same result: nothing else is recomputed.
+    again = engine.run(inputs(numbers), None, out_dir=tmp_path / "out", stages=stages,
+                       cache_dir=tmp_path / "cache", force=["scale"])
+    assert again.executed == ("scale",)
+
+
 def test_progress_hook_sees_every_stage(numbers: Path, tmp_path: Path) -> None:
     seen: list[tuple[str, str]] = []
 
