@@ -94,7 +94,10 @@ class RetargetConfig:
             that time, comes within `hand_floor_clearance_m` of the floor or the body moves at
             least `hand_support_motion_m` relative to it (a hand hanging still beside a still
             body rests on nothing).
-        hand_floor_clearance_m: see `hand_min_contact_s` [m].
+        hand_floor_clearance_m: see `hand_min_contact_s` [m]; also where hands are held on the
+            floor (with `correct_contacts`): within it of the floor, the character's hand
+            markers go to the actor's heights above it, scaled, fading out to twice it, and no
+            hand is put through the floor (`_contacts.hand_floor_correction`).
         hand_support_motion_m: see `hand_min_contact_s` [m].
         max_landmark_mismatch_m: largest accepted distance between the given fitted landmark
             positions and the actor's forward kinematics [m]; beyond it the inputs do not
