@@ -22,16 +22,15 @@ frames as fitted, with the reason in the report.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
+from estimate._gauge import turn_frames
 from estimate._joint_centres import sara_axis
 from mocap.motion import Motion
 from mocap.skeleton import JointType, Skeleton
-from mocap.units import matrix_to_quat, quat_to_matrix
+from mocap.units import quat_to_matrix
 
 __all__ = ["KNEES", "align_knee_twist", "turn_frames"]
 
@@ -135,41 +134,3 @@ def align_knee_twist(skeleton: Skeleton, motion: Motion, axis_motion: Motion | N
     if not turns:
         return skeleton, motion, report
     return (*turn_frames(skeleton, motion, turns), report)
-
-
-def turn_frames(skeleton: Skeleton, motion: Motion, turns: Mapping[str, np.ndarray]
-                ) -> tuple[Skeleton, Motion]:
-    """A change of segment frames (a gauge): segment `name`'s new frame has the axes
-    `turns[name]` (3x3, columns: the new axes in the old frame). Offsets, bone ends, hinge axes,
-    capsules and landmarks are re-expressed and the local rotations become
-    ``turns[parent]^T R turns[name]``, so every world pose stays as it was.
-    """
-    eye = np.eye(3)
-    segments = []
-    for seg in skeleton.segments:
-        rot = turns.get(seg.name, eye)
-        parent_rot = turns.get(seg.parent, eye) if seg.parent else eye
-        segments.append(replace(
-            seg,
-            offset_m=parent_rot.T @ np.asarray(seg.offset_m),
-            end_m=rot.T @ np.asarray(seg.end_m),
-            axis=rot.T @ np.asarray(seg.axis),
-            capsule_m=None if seg.capsule_m is None else np.asarray(seg.capsule_m) @ rot))
-    landmarks = [replace(lm, offset_m=turns.get(lm.segment, eye).T @ np.asarray(lm.offset_m))
-                 for lm in skeleton.landmarks]
-    new_skeleton = skeleton.with_segments(segments).with_landmarks(landmarks)
-    local = quat_to_matrix(motion.joint_rotations)
-    out = np.array(motion.joint_rotations)
-    for j, seg in enumerate(skeleton.segments):
-        own = turns.get(seg.name)
-        above = turns.get(seg.parent) if seg.parent else None
-        if own is None and above is None:
-            continue
-        r = local[:, j]
-        if above is not None:
-            r = above.T @ r
-        if own is not None:
-            r = r @ own
-        out[:, j] = matrix_to_quat(r)
-    return new_skeleton, Motion(motion.rate_hz, motion.segment_names, motion.root_position_m,
-                                out)

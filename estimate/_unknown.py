@@ -6,7 +6,9 @@ segment's cluster frame is fitted onto the layout of its markers, and markers th
 at one point give no frame. The data say where they are relative to each other; the template
 says where the segments are at rest. In one reference frame of the capture (the static trial
 when there is one: standing is the rest pose of the legs and trunk; else the frame that sees
-the most markers) the subject is taken to stand as the template does, turned by its heading:
+the most markers; for a subject lying there, the most upright frame that sees nearly as many)
+the subject is taken to stand as the template does, turned by its heading (or, when even that
+frame's trunk leans more than 45 deg, turned to lie along the trunk):
 
 - the heading (which way the body faces) from the markers named as left/right pairs (LASI and
   RASI, L.Knee and R.Knee, LeftHip and RightHip: the left one is +Y), preferring pairs on the
@@ -27,6 +29,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from mocap.draft import common_prefix
 from mocap.markers import MarkerSet
 from mocap.skeleton import Skeleton
 
@@ -50,20 +53,79 @@ def _mirror_name(name: str) -> str | None:
 
 
 def left_right_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
-    """Marker names that form (left, right) pairs by the usual naming conventions."""
+    """Marker names that form (left, right) pairs by the usual naming conventions, after the
+    prefix every name shares is trimmed (a subject letter: numediart's `LL_IAS` / `LR_IAS`)."""
+    prefix = common_prefix(list(names))
     have = set(names)
     pairs = []
     for n in names:
-        m = _mirror_name(n)
-        if m is not None and m in have and m != n:
-            pairs.append((n, m))
+        m = _mirror_name(n[len(prefix):])
+        if m is not None and prefix + m in have and prefix + m != n:
+            pairs.append((n, prefix + m))
     return pairs
 
 
-def _reference_frame(positions_m: np.ndarray) -> int:
+# A body whose trunk leans further than this from vertical is not standing [rad].
+_UPRIGHT_TILT_RAD = np.deg2rad(45.0)
+# Frames seeing at least this fraction of the best-seen frame's markers may be the reference.
+_WELL_SEEN_FRACTION = 0.9
+
+
+def _trunk_up_z(positions_m: np.ndarray, root: Sequence[int], upper: Sequence[int]
+                ) -> np.ndarray:
+    """(T,) vertical component of the unit direction from the root markers' centroid to the
+    upper body's (thorax and head markers); NaN where either is unseen."""
+    out = np.full(positions_m.shape[0], np.nan)
+    low_ok = np.isfinite(positions_m[:, list(root)]).all(axis=2).any(axis=1)
+    high_ok = np.isfinite(positions_m[:, list(upper)]).all(axis=2).any(axis=1)
+    ok = low_ok & high_ok
+    if ok.any():
+        low = np.nanmean(positions_m[ok][:, list(root)], axis=1)
+        high = np.nanmean(positions_m[ok][:, list(upper)], axis=1)
+        v = high - low
+        n = np.linalg.norm(v, axis=1)
+        out[ok] = np.where(n > 1e-6, v[:, 2] / np.maximum(n, 1e-12), np.nan)
+    return out
+
+
+def _reference_frame(positions_m: np.ndarray, root: Sequence[int] = (),
+                     upper: Sequence[int] = ()) -> int:
+    """The frame that sees the most markers; when the body lies there (its trunk leans more
+    than `_UPRIGHT_TILT_RAD`), the most upright of the frames that see nearly as many."""
     seen = np.isfinite(positions_m).all(axis=2).sum(axis=1)
     best = np.flatnonzero(seen == seen.max())
-    return int(best[len(best) // 2])
+    choice = int(best[len(best) // 2])
+    if not root or not upper:
+        return choice
+    up_z = _trunk_up_z(positions_m, root, upper)
+    if not np.isfinite(up_z[choice]) or up_z[choice] >= np.cos(_UPRIGHT_TILT_RAD):
+        return choice
+    candidates = np.flatnonzero((seen >= _WELL_SEEN_FRACTION * seen.max()) & np.isfinite(up_z))
+    if candidates.size == 0:
+        return choice
+    return int(candidates[np.argmax(up_z[candidates])])
+
+
+def _body_turn(ref: Mapping[str, np.ndarray], root_markers: Sequence[str],
+               upper_markers: Sequence[str], heading: np.ndarray) -> np.ndarray:
+    """The rotation that turns the template to lie as the subject does in the reference frame
+    when its trunk is far from vertical there (up along the trunk, left from the heading's
+    left axis made square to it); the heading alone otherwise."""
+    low = [ref[n] for n in root_markers if n in ref]
+    high = [ref[n] for n in upper_markers if n in ref]
+    if not low or not high:
+        return heading
+    up = np.mean(high, axis=0) - np.mean(low, axis=0)
+    if np.linalg.norm(up) < 1e-6:
+        return heading
+    up /= np.linalg.norm(up)
+    if up[2] >= np.cos(_UPRIGHT_TILT_RAD):
+        return heading
+    left = heading[:, 1] - (heading[:, 1] @ up) * up
+    if np.linalg.norm(left) < 1e-6:
+        return heading
+    left /= np.linalg.norm(left)
+    return np.stack([np.cross(left, up), left, up], axis=1)
 
 
 def _heading(ref: Mapping[str, np.ndarray], root_markers: Sequence[str],
@@ -109,17 +171,24 @@ def data_offsets(template: Skeleton, marker_set: MarkerSet, unknown: Sequence[st
         ref_names, ref_frames = list(static_names), static_m
     else:
         ref_names, ref_frames = list(names), positions_m
-    t_ref = _reference_frame(ref_frames)
+    root = template.segment_names[0]
+    upper_segments = {"thorax", "head"} & set(template.segment_names)
+    root_cols = [i for i, n in enumerate(ref_names)
+                 if n in marker_set.names and marker_set[n].segment == root]
+    upper_cols = [i for i, n in enumerate(ref_names)
+                  if n in marker_set.names and marker_set[n].segment in upper_segments]
+    t_ref = _reference_frame(ref_frames, root_cols, upper_cols)
     ref = {n: ref_frames[t_ref, i] for i, n in enumerate(ref_names)
            if np.isfinite(ref_frames[t_ref, i]).all()}
     # Markers the reference frame misses: their median over the frames that see them.
     for i, n in enumerate(ref_names):
         if n not in ref and np.isfinite(ref_frames[:, i]).all(axis=1).any():
             ref[n] = np.nanmedian(ref_frames[:, i], axis=0)
-    root = template.segment_names[0]
     root_markers = [m.name for m in marker_set.markers if m.segment == root and m.name in ref]
+    upper_markers = [m.name for m in marker_set.markers
+                     if m.segment in upper_segments and m.name in ref]
     tracks = {n: positions_m[:, i] for i, n in enumerate(names)}
-    turn = _heading(ref, root_markers, tracks)
+    turn = _body_turn(ref, root_markers, upper_markers, _heading(ref, root_markers, tracks))
     rest = template.rest_positions_m()
     tpl_root = [lm.offset_m for lm in template.landmarks if lm.segment == root]
     tpl_centroid = np.mean(tpl_root, axis=0) if tpl_root else np.zeros(3)

@@ -35,7 +35,7 @@ from estimate.stage import (
     centre_uncertainty_m,
     fell_back,
     fit_trials,
-    knee_frames_of,
+    frame_conventions,
     prepare,
 )
 from mocap.errors import EstimateError
@@ -114,7 +114,7 @@ class CalibrateReport:
             the trials in order).
         residuals: marker residuals of the fitted frames, all trials together (as
             `EstimateReport.residuals`, per frame over the fit frames).
-        bone_lengths_m, joint_centres, fell_back, scale, hinge_axes, knee_frames: as in
+        bone_lengths_m, joint_centres, fell_back, scale, hinge_axes, knee_frames, rest_pose: as in
             `EstimateReport` (knee frames from the fit frames' motion).
         preprocessing: per trial (in input order), as `EstimateReport.preprocessing`.
         timings_s: time per step [s].
@@ -132,6 +132,7 @@ class CalibrateReport:
     scale: float
     hinge_axes: dict[str, str] = field(default_factory=dict)
     knee_frames: dict[str, Any] = field(default_factory=dict)
+    rest_pose: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict."""
@@ -141,6 +142,7 @@ class CalibrateReport:
             "joint_centres": self.joint_centres, "fell_back": list(self.fell_back),
             "preprocessing": list(self.preprocessing), "timings_s": self.timings_s,
             "scale": self.scale, "hinge_axes": self.hinge_axes, "knee_frames": self.knee_frames,
+            "rest_pose": self.rest_pose,
         })
 
 
@@ -205,7 +207,8 @@ def calibrate(inputs: CalibrateInputs, config: EstimateConfig
     # Residuals of the fitted frames, on the assembled skeleton.
     rate_hz = max(t.rate_hz for t in trials)
     motion = state_to_motion(sf.top, skeleton, sf.fit.state, sf.fit.theta, rate_hz)
-    skeleton, motion, knee_frames = knee_frames_of(marker_set, sf, skeleton, motion)
+    skeleton, motion, rest_pose, knee_frames = frame_conventions(marker_set, sf, template,
+                                                                 skeleton, motion)
     fitted = landmark_positions(skeleton, motion)
     observed = np.concatenate([p.observed for p in prepared])[sf.frames]
     residuals = _residuals(fitted, observed, names, config.rejected_beyond_m)
@@ -241,6 +244,7 @@ def calibrate(inputs: CalibrateInputs, config: EstimateConfig
         scale=sf.guess.scale,
         hinge_axes=dict(sf.guess.hinge_axes),
         knee_frames=knee_frames,
+        rest_pose=rest_pose,
     )
     return CalibrateOutput(skeleton), report
 

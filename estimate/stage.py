@@ -36,6 +36,7 @@ from estimate import (
     _held_out,
     _ik,
     _joint_centres,
+    _rest_pose,
     _rules,
     _static,
     _twist,
@@ -201,6 +202,9 @@ class EstimateReport:
             turned about their bones, when the marker set asks for the flexion axis
             (`_twist`): the SARA axis and its quality, the flexion range, the turns [deg], or
             why they were left as fitted; empty otherwise.
+        rest_pose: segments whose bone pointed more than 60 deg from the template's at rest
+            and whose frames were turned onto it (`_rest_pose`), with that angle [deg];
+            empty for a standing capture.
     """
 
     status: str
@@ -216,6 +220,7 @@ class EstimateReport:
     hinge_axes: dict[str, str] = field(default_factory=dict)
     held_out: dict[str, Any] = field(default_factory=dict)
     knee_frames: dict[str, Any] = field(default_factory=dict)
+    rest_pose: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (floats, ints, strings, bools, lists, dicts)."""
@@ -233,6 +238,7 @@ class EstimateReport:
             "hinge_axes": self.hinge_axes,
             "held_out": self.held_out,
             "knee_frames": self.knee_frames,
+            "rest_pose": self.rest_pose,
         })
 
 
@@ -746,15 +752,32 @@ def fit_trials(template: Skeleton, marker_set: MarkerSet, prepared: Sequence[Pre
                        tpl_landmarks, notes, starts, virtual, rules)
 
 
-def knee_frames_of(marker_set: MarkerSet, sf: SkeletonFit, skeleton: Skeleton,
-                   motion: Motion) -> tuple[Skeleton, Motion, dict[str, Any]]:
-    """The skeleton and motion with the thigh and shank frames turned onto each knee's
-    flexion axis, found over the skeleton fit's frames, when the marker set asks for it
-    (`MarkerSet.knee_frames`, `_twist`), and the report of it; unchanged otherwise."""
-    if marker_set.knee_frames != "flexion_axis":
-        return skeleton, motion, {}
+def frame_conventions(marker_set: MarkerSet, sf: SkeletonFit, template: Skeleton,
+                      skeleton: Skeleton, motion: Motion
+                      ) -> tuple[Skeleton, Motion, dict[str, Any], dict[str, Any]]:
+    """The skeleton and motion with their segment frames set by the conventions (gauge
+    changes: every pose stays): a rest pose far from the template's turned onto its bone
+    directions (`_rest_pose`), then, when the marker set asks for it
+    (`MarkerSet.knee_frames`), the thigh and shank frames turned onto each knee's flexion axis
+    found over the skeleton fit's frames (`_twist`).
+
+    Returns:
+        (skeleton, motion, the rest-pose report, the knee-frames report).
+    """
     fit_motion = state_to_motion(sf.top, skeleton, sf.fit.state, sf.fit.theta, motion.rate_hz)
-    return _twist.align_knee_twist(skeleton, motion, fit_motion)
+    both = Motion(motion.rate_hz, motion.segment_names,
+                  np.concatenate([motion.root_position_m, fit_motion.root_position_m]),
+                  np.concatenate([motion.joint_rotations, fit_motion.joint_rotations]))
+    skeleton, both, rest = _rest_pose.straighten_rest_pose(skeleton, both, template)
+    n = motion.n_frames
+    motion = Motion(motion.rate_hz, motion.segment_names, both.root_position_m[:n],
+                    both.joint_rotations[:n])
+    fit_motion = Motion(motion.rate_hz, motion.segment_names, both.root_position_m[n:],
+                        both.joint_rotations[n:])
+    if marker_set.knee_frames != "flexion_axis":
+        return skeleton, motion, rest, {}
+    skeleton, motion, knees = _twist.align_knee_twist(skeleton, motion, fit_motion)
+    return skeleton, motion, rest, knees
 
 
 def assemble(template: Skeleton, marker_set: MarkerSet, sf: SkeletonFit) -> tuple[
@@ -833,7 +856,8 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
     # Outputs.
     skeleton, assemble_notes = assemble(template, marker_set, sf)
     motion = state_to_motion(top, skeleton, ik.state, fit.theta, trial.rate_hz)
-    skeleton, motion, knee_frames = knee_frames_of(marker_set, sf, skeleton, motion)
+    skeleton, motion, rest_pose, knee_frames = frame_conventions(marker_set, sf, template,
+                                                                 skeleton, motion)
     landmarks = landmark_positions(skeleton, motion)  # skeleton.landmarks == marker set order
     output = EstimateOutput(skeleton, motion, landmarks, names)
     timings["total"] = time.perf_counter() - t_start
@@ -854,6 +878,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         hinge_axes=dict(guess.hinge_axes),
         held_out=held.to_report(sf.model_names, timings["total"]),
         knee_frames=knee_frames,
+        rest_pose=rest_pose,
     )
     return output, report
 

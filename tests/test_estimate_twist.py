@@ -19,7 +19,8 @@ from cmu_planted_truth import CMU_DATA, planted_trial, subject_01
 
 import estimate
 import mocap
-from estimate._twist import align_knee_twist, turn_frames
+from estimate._gauge import turn_frames
+from estimate._twist import align_knee_twist
 from mocap.angles import joint_angles_deg
 from mocap.errors import MarkerSetError
 from mocap.units import axis_rotation_matrix, matrix_to_quat

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mocap.draft._names import common_prefix
 from mocap.draft._toml import format_draft
 from mocap.draft._types import REVIEW_BELOW, DraftedMarker, LeftOut, MarkerDraft
 from mocap.errors import MarkerSetError
@@ -36,6 +37,7 @@ __all__ = [
     "DraftedMarker",
     "LeftOut",
     "MarkerDraft",
+    "common_prefix",
     "draft_marker_set",
     "format_draft",
 ]

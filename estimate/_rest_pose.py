@@ -1,0 +1,62 @@
+"""A rest pose far from the template's turned onto the template's bone directions.
+
+The actor's rest pose (every joint rotation identity) is whatever the skeleton fit started
+from: a capture's markers the template does not know start where a reference frame of the
+trial puts them (`_unknown`). For a subject standing there that is a standing rest pose; for one
+who rolls on the floor or never straightens an arm the rest pose keeps that frame's bent limbs
+(an arm folded across the chest, a shank under the thigh), and what reads the rest pose
+(`mocap.contacts.feet`: the lowest leaves at rest are the feet; a character built from the
+actor; the rest-pose servos of the physics) is misled.
+
+Here every segment whose bone at rest points more than `MAX_DEVIATION_RAD` away from the
+template's bone of the same segment has its frame turned (`_gauge.turn_frames`, the smallest
+rotation) so that its bone lies along the template's: a gauge change, every joint and landmark
+stays where it is on every frame. Standing captures never come near the bound (the largest
+measured: 18-28 deg on CMU 01_01, 44-49 deg for the markerless lumbar and neck of HDM05 mm, at
+most 17 deg on the gait-lab captures), so their skeletons are left as fitted.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from estimate._gauge import turn_frames
+from mocap.motion import Motion
+from mocap.rigid import min_rotation
+from mocap.skeleton import Skeleton
+
+__all__ = ["MAX_DEVIATION_RAD", "straighten_rest_pose"]
+
+# A bone this far from the template's at rest is a reference frame's bent limb, not anatomy.
+MAX_DEVIATION_RAD = np.deg2rad(60.0)
+
+
+def straighten_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton
+                         ) -> tuple[Skeleton, Motion, dict[str, Any]]:
+    """Turn the frames of segments whose rest bone is far from the template's onto it.
+
+    Returns:
+        (the skeleton, the motion, {segment: the bone's angle from the template's before
+        [deg]} for every segment turned; empty when none was).
+    """
+    turns: dict[str, np.ndarray] = {}
+    report: dict[str, Any] = {}
+    for seg in skeleton.segments[1:]:
+        if seg.name not in template.segment_names:
+            continue
+        bone = np.asarray(seg.end_m, dtype=float)
+        want = np.asarray(template.segment(seg.name).end_m, dtype=float)
+        if np.linalg.norm(bone) < 1e-9 or np.linalg.norm(want) < 1e-9:
+            continue
+        cos = float(bone @ want / (np.linalg.norm(bone) * np.linalg.norm(want)))
+        angle = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        if angle > MAX_DEVIATION_RAD:
+            # New axes in the old frame: the template's bone direction maps onto the bone.
+            turns[seg.name] = min_rotation(want, bone)
+            report[seg.name] = float(np.rad2deg(angle))
+    if not turns:
+        return skeleton, motion, report
+    new_skeleton, new_motion = turn_frames(skeleton, motion, turns)
+    return new_skeleton, new_motion, report
