@@ -56,6 +56,10 @@ GHOST_SPREAD_M = 0.04
 # while the trial's markers move more than BODY_MOVES_M is still in the room.
 STILL_IN_ROOM_M = 0.005
 BODY_MOVES_M = 0.05
+# ... unless two other markers stay within this distance [m] of it (median): a planted foot
+# (its heel, ankle and toe markers lie 5-20 cm apart) keeps still through a short trial
+# while the arms move; a reflection in the room lies apart from the body.
+PLANTED_NEAR_M = 0.25
 # Two markers this close [m] on every frame (median and spread) are one point recorded twice
 # (HDM05's `*0`-`*2` repeat LFWT, CLAV, LFHD; hybrid systems record each marker once per
 # system).
@@ -220,6 +224,8 @@ def _mirror_consistent(markers: list[DraftedMarker]) -> list[DraftedMarker]:
 
 
 def _still_in_room(trial: MarkerTrial, left_out: dict[int, str]) -> None:
+    from mocap.draft._distances import sample_frames
+
     p = trial.positions_m
     with np.errstate(all="ignore"):
         centre = np.nanmedian(p, axis=0)
@@ -228,7 +234,16 @@ def _still_in_room(trial: MarkerTrial, left_out: dict[int, str]) -> None:
     fin = np.isfinite(p95)
     if not fin.any() or np.nanmedian(p95) < BODY_MOVES_M:
         return
-    for i in np.flatnonzero(fin & (p95 < STILL_IN_ROOM_M)):
+    still = np.flatnonzero(fin & (p95 < STILL_IN_ROOM_M))
+    if not still.size:
+        return
+    q = p[sample_frames(p.shape[0])]
+    with np.errstate(all="ignore"):
+        near = np.nanmedian(np.linalg.norm(q[:, still, None] - q[:, None], axis=3), axis=0)
+    for k, i in enumerate(still):
+        others = np.delete(near[k], i)
+        if np.sum(others[np.isfinite(others)] < PLANTED_NEAR_M) >= 2:
+            continue
         left_out.setdefault(int(i), f"still in the room (moves {p95[i] * 1000:.1f} mm while "
                                     "the body moves): not on the subject")
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocap.draft._body import BodyFrame, body_frame, is_upright, still_labels, template_geometry
 from mocap.draft._tree import ClusterTree
 
 # A limb reaches at least this far [m] from its root joint (a leg about 0.9 m, an arm from
@@ -171,9 +172,16 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     """
     notes: list[str] = []
     pairs = _limb_pairs(p, tree)
+    every = _markers(tree, list(range(len(tree.clusters))))
     if not pairs:
-        raise ValueError("no pair of limbs found (two alike branches of the cluster tree "
-                         f"reaching >= {MIN_LIMB_REACH_M} m)")
+        still = body_frame(p)
+        if still is None:
+            raise ValueError("no pair of limbs found (two alike branches of the cluster tree "
+                             f"reaching >= {MIN_LIMB_REACH_M} m) and the body is not upright "
+                             "with its feet on the floor (its geometry cannot stand in)")
+        notes.append("no pair of limbs moved apart from the trunk: every marker drafted from "
+                     "the still body's geometry (review all)")
+        return _from_geometry(p, every, still), notes
     first = pairs[0]
     second = next((q for q in pairs[1:] if _disjoint(tree, first, q)), None)
     legs, arms = first, second
@@ -185,6 +193,9 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
                                       min(first[1].reach_m, first[2].reach_m)):
             legs, arms = second, first
     else:
+        lone = _arms_alone(p, tree, first)
+        if lone is not None:
+            return _arms_on_still_body(p, spread_m, tree, first, lone, every, notes)
         notes.append("one pair of limbs found: taken as the legs")
     pelvis = _hubs(tree, legs)
     thorax = _hubs(tree, arms) if arms is not None else []
@@ -235,7 +246,18 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     if thorax and not head_nodes:
         notes.append("no head cluster found")
 
-    left = _sides(p, tree, limbs, pel_c, tho_c, sides_from_names)
+    frame = _upright_frame(p, tree, limbs[:2])
+    left = _sides(p, tree, limbs, pel_c, tho_c, sides_from_names, frame)
+    if arms is None and frame is not None:
+        # The arms did not move apart from the trunk: the trunk's markers by the still body's
+        # geometry (head above the neck, arms beyond the shoulders).
+        trunk = [c for c, ch in choices.items() if ch.segment in ("thorax", "head")]
+        geo = _from_geometry(p, trunk, frame)
+        moved = {c: g for c, g in geo.items() if not g.segment.endswith(LEG_SEGMENTS)}
+        choices.update(moved)
+        if any(g.segment != choices[c].segment for c, g in moved.items()):
+            notes.append("no arms moved apart from the trunk: its markers drafted from the "
+                         "still body's geometry (review)")
     notes += _mirror_roots(p, tree, limbs[:2], left, pel_c, tho_c)
     for limb in limbs:
         _segment_limb(p, spread_m, tree, limb, choices, thorax_cols)
@@ -336,6 +358,62 @@ def _trunk_fixes(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, arms: l
                 round(0.6 * arm.side_confidence, 2))
 
 
+# --- the still body --------------------------------------------------------------------------
+
+# Confidence of a segment drafted from the still body's geometry (always for review).
+STILL_CONFIDENCE = 0.55
+
+
+def _from_geometry(p: np.ndarray, cols: list[int], frame: BodyFrame) -> dict[int, Choice]:
+    return {c: Choice(seg, why, STILL_CONFIDENCE)
+            for c, (seg, why) in still_labels(p, cols, frame).items()}
+
+
+def _arms_alone(p: np.ndarray, tree: ClusterTree, pair: tuple[float, _Limb, _Limb]
+                ) -> BodyFrame | None:
+    """The body's frame when the only limb pair found is the arms (an upright body whose pair
+    ends above the knees: feet reach the floor); None otherwise."""
+    if not is_upright(p):
+        return None
+    with np.errstate(all="ignore"):
+        floor = _nanmedian(np.nanmin(p[..., 2], axis=1), 0.0)
+    frame = _upright_frame(p, tree, [pair[1], pair[2]]) or body_frame(p)
+    if frame is None:
+        return None
+    knee = frame.scale * template_geometry().cuts_m[("shank", "thigh")]
+    low = min(pair[1].end_height_m, pair[2].end_height_m) - floor
+    return frame if low > knee else None
+
+
+def _arms_on_still_body(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
+                        pair: tuple[float, _Limb, _Limb], frame: BodyFrame, every: list[int],
+                        notes: list[str]) -> tuple[dict[int, Choice], list[str]]:
+    """The arms from the motion, the rest (trunk and still legs, one rigid body) from the
+    still body's geometry."""
+    a, b = pair[1], pair[2]
+    ra = tree.joint(a.hub, a.root).centre_m
+    rb = tree.joint(b.hub, b.root).centre_m
+    s = np.sum((ra - rb) * frame.left, axis=1)
+    s = s[np.isfinite(s) & (s != 0)]
+    frac = float(np.mean(s > 0)) if s.size else 0.5
+    a.side, b.side = ("l", "r") if frac >= 0.5 else ("r", "l")
+    for limb in (a, b):
+        limb.kind = "arm"
+        limb.side_confidence = 0.5 + 0.5 * abs(2.0 * frac - 1.0)
+        limb.side_evidence = (f"body's left-right axis ({100 * max(frac, 1 - frac):.0f} % of "
+                              f"frames), forward from the feet "
+                              f"({100 * frame.feet_agree:.0f} % of frames)")
+    in_arms = set(_markers(tree, a.nodes + b.nodes))
+    choices = _from_geometry(p, [c for c in every if c not in in_arms], frame)
+    thorax = [c for c, ch in choices.items() if ch.segment == "thorax"]
+    for limb in (a, b):
+        _segment_limb(p, spread_m, tree, limb, choices, thorax)
+    notes.append("one pair of limbs found, ending above the knees: taken as the arms; the "
+                 "legs did not move apart from the trunk, so the trunk and the legs are "
+                 "drafted from the still body's geometry (review)")
+    return choices, notes
+
+
 # --- sides -------------------------------------------------------------------------------------
 
 def _chain(tree: ClusterTree, limb: _Limb, p: np.ndarray) -> list[int]:
@@ -351,7 +429,8 @@ def _chain(tree: ClusterTree, limb: _Limb, p: np.ndarray) -> list[int]:
 
 
 def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray,
-           tho: np.ndarray | None, names: list[str] | None) -> np.ndarray:
+           tho: np.ndarray | None, names: list[str] | None, frame: BodyFrame | None
+           ) -> np.ndarray:
     """Sets each limb's side; returns the body's unit left axis per frame (F, 3)."""
     legs = limbs[:2]
     if tho is not None:
@@ -374,6 +453,12 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
         up_n = up / np.linalg.norm(up, axis=1, keepdims=True)
         forward -= np.sum(forward * up_n, axis=1, keepdims=True) * up_n
         left = np.cross(up_n, forward)
+    feet = ""
+    if frame is not None:
+        # Upright: forward from the feet, across the hips' axis (fitted hip and knee centres
+        # of near-still legs can point the heel-to-toe estimate anywhere).
+        left = frame.left
+        feet = f", forward from the feet ({100 * frame.feet_agree:.0f} % of frames)"
     pairs = [(limbs[0], limbs[1])] + ([(limbs[2], limbs[3])] if len(limbs) == 4 else [])
     for a, b in pairs:
         ra = tree.joint(a.hub, a.root).centre_m
@@ -383,7 +468,8 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
         frac = float(np.mean(s > 0)) if s.size else 0.5
         geo_conf = abs(2.0 * frac - 1.0)
         a_left = frac >= 0.5
-        evidence = f"body's left-right axis ({100 * max(frac, 1 - frac):.0f} % of frames)"
+        evidence = (f"body's left-right axis ({100 * max(frac, 1 - frac):.0f} % of frames)"
+                    + feet)
         conf = 0.5 + 0.5 * geo_conf
         if names is not None:
             votes = {}
@@ -405,6 +491,15 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
         a.side_evidence = b.side_evidence = evidence
     with np.errstate(invalid="ignore", divide="ignore"):
         return left / np.linalg.norm(left, axis=1, keepdims=True)
+
+
+def _upright_frame(p: np.ndarray, tree: ClusterTree, pair: list[_Limb]) -> BodyFrame | None:
+    """The axes of an upright body whose left-right axis is the line between a limb pair's
+    root joints (mirror images of each other), forward from the feet; None when the body is
+    not upright or the feet do not agree."""
+    ra = tree.joint(pair[0].hub, pair[0].root).centre_m
+    rb = tree.joint(pair[1].hub, pair[1].root).centre_m
+    return body_frame(p, ra - rb)
 
 
 # A pair of limbs' root joints (the hips) are mirror images across the body's midplane: when

@@ -1,0 +1,349 @@
+"""The body's geometry when the motion cannot tell its bones apart (a still body).
+
+An upright body (z up, feet on the floor) shows its parts by where they lie, whatever it does:
+its left-right axis from its mirror symmetry (the vertical plane that maps the markers onto
+each other best), forward from the feet (their lowest markers, the toes, lie ahead of the
+ankle and the heel: along the forward axis the foot's markers lie the farther ahead the lower
+they are), and, against the template's proportions (`mocap.skeleton.human_template` scaled to
+the body's height), each marker's part by its height, its distance to the side of the
+midplane and its distance from the limb's root joint (`still_labels`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+# A body is upright when its markers span at least this much height [m] (median over frames):
+# a standing adult's 1.5-1.8 m; crouching, lying or rolling 0.3-1.0 m.
+UPRIGHT_SPAN_M = 1.2
+# The foot zone: markers at most this high [m] above the frame's lowest marker (a foot's toe,
+# heel and ankle markers lie 0-12 cm up; a shank marker 30 cm).
+FOOT_ZONE_M = 0.15
+# Forward is trusted when the feet agree on at least this fraction of the frames (of those
+# with a foot on the floor): measured 86-100 % in the 2 s slices of CMU 01_01, HDM05 bd and
+# mm where the subject stands or walks, 20-75 % where it crouches or lies.
+FEET_AGREE = 0.75
+# Mirror planes tried: this many directions over half a turn (3 degrees apart), fitted on at
+# most MIRROR_FRAMES frames (a plane per frame; the frames between take the nearest one's).
+MIRROR_DIRECTIONS = 60
+MIRROR_FRAMES = 40
+
+
+@dataclass(frozen=True)
+class BodyFrame:
+    """An upright body's axes on every sampled frame.
+
+    Attributes:
+        left: (F, 3) unit horizontal left axis.
+        forward: (F, 3) unit horizontal forward axis (left = up x forward).
+        origin_m: (F, 3) a point of the midplane at the height of the frame's lowest marker [m].
+        scale: the body's size over the template's (height of its head markers above its
+            feet's).
+        feet_agree: fraction of the frames whose feet gave that forward [-].
+    """
+
+    left: np.ndarray
+    forward: np.ndarray
+    origin_m: np.ndarray
+    scale: float
+    feet_agree: float
+
+    def coordinates(self, p: np.ndarray) -> np.ndarray:
+        """(F, K, 3) positions -> (F, K, 3) body coordinates [m]: left, forward, height."""
+        d = p - self.origin_m[:, None]
+        return np.stack([np.einsum("fki,fi->fk", d, self.left),
+                         np.einsum("fki,fi->fk", d, self.forward), d[..., 2]], axis=-1)
+
+
+def is_upright(p: np.ndarray) -> bool:
+    """Whether the (F, M, 3) sampled markers stand as an upright body (UPRIGHT_SPAN_M)."""
+    with np.errstate(all="ignore"):
+        span = np.nanmax(p[..., 2], axis=1) - np.nanmin(p[..., 2], axis=1)
+    span = span[np.isfinite(span)]
+    return bool(span.size) and float(np.median(span)) >= UPRIGHT_SPAN_M
+
+
+def feet_forward(p: np.ndarray, candidate: np.ndarray) -> np.ndarray:
+    """Per frame +1 when `candidate` (F, 3) points forward by the feet, -1 when backward, 0
+    when the frame has too few markers in the foot zone: the sign of how much farther along
+    it the foot zone's lower markers lie (minus their height-position covariance)."""
+    z = p[..., 2]
+    with np.errstate(all="ignore"):
+        h = z - np.nanmin(z, axis=1, keepdims=True)
+        low = h < FOOT_ZONE_M
+        along = np.einsum("fmi,fi->fm", p, candidate)
+        hz = np.where(low, h, np.nan)
+        fa = np.where(low, along, np.nan)
+        cov = np.nanmean((hz - np.nanmean(hz, axis=1, keepdims=True)) *
+                         (fa - np.nanmean(fa, axis=1, keepdims=True)), axis=1)
+    enough = low.sum(axis=1) >= 3
+    return np.where(enough & np.isfinite(cov), -np.sign(np.nan_to_num(cov)), 0.0)
+
+
+def mirror_plane(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertical plane that best maps (K, 3) points onto each other: its unit horizontal
+    normal and a point on it (the median distance of a mirrored point to its nearest point,
+    over MIRROR_DIRECTIONS directions; the plane's offset from the mirrored pairs' midpoints).
+    """
+    th = np.linspace(0.0, np.pi, MIRROR_DIRECTIONS, endpoint=False)
+    normals = np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], axis=1)
+    centre = np.median(points_m, axis=0)
+    best = normals[0]
+    for _ in range(2):
+        s = (points_m - centre) @ normals.T  # (K, A)
+        mirrored = points_m[None] - 2.0 * s.T[:, :, None] * normals[:, None, :]
+        d = np.linalg.norm(mirrored[:, :, None] - points_m[None, None], axis=3)
+        a = int(np.argmin(np.median(d.min(axis=2), axis=1)))
+        best = normals[a]
+        twin = d[a].argmin(axis=1)
+        mid = 0.5 * (points_m @ best + points_m[twin] @ best)
+        centre = centre + (float(np.median(mid)) - float(centre @ best)) * best
+    return best, centre
+
+
+def body_frame(p: np.ndarray, axis: np.ndarray | None = None) -> BodyFrame | None:
+    """The axes of an upright body from its (F, M, 3) sampled markers, or None when the body
+    is not upright or its feet do not agree on forward (FEET_AGREE).
+
+    Args:
+        p: sampled positions [m].
+        axis: (F, 3) a left-right direction (either sign) known from a pair of limbs (their
+            root joints); default: each frame's mirror plane.
+    """
+    if not is_upright(p):
+        return None
+    n_f = p.shape[0]
+    origin = np.full((n_f, 3), np.nan)
+    if axis is None:
+        axis = np.full((n_f, 3), np.nan)
+        picks = np.unique(np.linspace(0, n_f - 1, min(n_f, MIRROR_FRAMES)).round().astype(int))
+        for f in picks:
+            seen = np.isfinite(p[f]).all(axis=1)
+            if seen.sum() >= 6:
+                axis[f], origin[f] = mirror_plane(p[f, seen])
+        axis, origin = _nearest_fill(axis), _nearest_fill(origin)
+    axis = axis.copy()
+    axis[:, 2] = 0.0
+    with np.errstate(all="ignore"):
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    cand = np.cross(axis, [0.0, 0.0, 1.0])
+    vote = feet_forward(p, np.nan_to_num(cand))
+    counted = vote != 0
+    if not counted.any():
+        return None
+    agree = float(np.mean(vote[counted] > 0))
+    # Frames without a foot on the floor take the majority's sign.
+    sign = np.where(counted, vote, 1.0 if agree >= 0.5 else -1.0)
+    agree = max(agree, 1.0 - agree)
+    if agree < FEET_AGREE:
+        return None
+    forward = cand * sign[:, None]
+    left = np.cross([0.0, 0.0, 1.0], forward)
+    with np.errstate(all="ignore"):
+        floor = np.nanmin(p[..., 2], axis=1)
+        if not np.isfinite(origin).any():
+            # The midplane through the markers' median, along the left axis.
+            mid = np.nanmedian(p, axis=1)
+            origin = mid
+    origin = origin.copy()
+    origin[:, 2] = floor
+    frame = BodyFrame(left, forward, origin, 1.0, agree)
+    return BodyFrame(left, forward, origin, _scale(p, frame), agree)
+
+
+def _nearest_fill(x: np.ndarray) -> np.ndarray:
+    """Rows of NaN take the nearest finite row's value."""
+    ok = np.flatnonzero(np.isfinite(x).all(axis=1))
+    if not ok.size:
+        return x
+    idx = ok[np.abs(np.arange(len(x))[:, None] - ok[None]).argmin(axis=1)]
+    return x[idx]
+
+
+def _scale(p: np.ndarray, frame: BodyFrame) -> float:
+    """The body's size over the template's: its highest markers near the midline (the head;
+    arms held out are off it) above its lowest, against the template's."""
+    t = template_geometry()
+    c = frame.coordinates(p)
+    with np.errstate(all="ignore"):
+        near = np.where(np.abs(c[..., 0]) < t.clavicle_lateral_m, c[..., 2], np.nan)
+        top = np.nanmax(near, axis=1)
+    top = top[np.isfinite(top)]
+    return float(np.median(top)) / t.top_m if top.size else 1.0
+
+
+# --- the template's proportions ---------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TemplateGeometry:
+    """Heights and lateral offsets [m] of the template's parts, above its lowest marker.
+
+    Attributes:
+        top_m: its highest marker's height.
+        cuts_m: segment pairs (lower, upper) -> the height between the upper one's lowest
+            marker and the lower one's highest (head/thorax, thorax/pelvis, pelvis/thigh,
+            thigh/shank).
+        clavicle_lateral_m: between the thorax's most lateral marker and the clavicle's.
+        arm_lateral_m: between the clavicle's marker and the upper arm's nearest.
+        shoulder_m: (lateral, height) of the shoulder joint (the upper arm's root).
+        acromion_m: height of the clavicle's (shoulder) marker.
+        arm_cuts_m: distances from the shoulder joint between upper arm and forearm, forearm
+            and hand markers.
+        foot_zone_m: below this height a leg's markers are the ankle's and the foot's.
+    """
+
+    top_m: float
+    cuts_m: dict[tuple[str, str], float]
+    clavicle_lateral_m: float
+    arm_lateral_m: float
+    shoulder_m: tuple[float, float]
+    acromion_m: float
+    arm_cuts_m: tuple[float, float]
+    foot_zone_m: float
+
+
+@lru_cache(maxsize=1)
+def template_geometry() -> TemplateGeometry:
+    """The template's proportions (`mocap.skeleton.human_template`, rest pose: x forward,
+    y left, z up), from its landmarks' positions."""
+    from mocap.skeleton import human_template
+
+    sk = human_template()
+    marks = sk.rest_landmarks_m()
+    floor = float(marks[:, 2].min())
+    by_seg: dict[str, list[np.ndarray]] = {}
+    for lm, pos in zip(sk.landmarks, marks, strict=True):
+        seg = lm.segment[2:] if lm.segment[:2] in ("l_", "r_") else lm.segment
+        by_seg.setdefault(seg, []).append(pos - [0.0, 0.0, floor])
+    z = {s: np.array([v[2] for v in vs]) for s, vs in by_seg.items()}
+    lat = {s: np.array([abs(v[1]) for v in vs]) for s, vs in by_seg.items()}
+
+    def cut(lower: str, upper: str) -> float:
+        return 0.5 * (float(z[lower].max()) + float(z[upper].min()))
+
+    joints = sk.rest_positions_m()
+    shoulder = joints[sk.index("l_upperarm")] - [0.0, 0.0, floor]
+    dist = {s: np.array([float(np.linalg.norm(v * [1.0, np.sign(v[1]), 1.0] - shoulder))
+                         for v in by_seg[s]])
+            for s in ("upperarm", "forearm", "hand")}
+    return TemplateGeometry(
+        top_m=float(max(z[s].max() for s in z)),
+        cuts_m={("thorax", "head"): cut("thorax", "head"),
+                ("pelvis", "thorax"): cut("pelvis", "thorax"),
+                ("thigh", "pelvis"): cut("thigh", "pelvis"),
+                ("shank", "thigh"): cut("shank", "thigh")},
+        clavicle_lateral_m=0.5 * (float(lat["thorax"].max()) + float(lat["clavicle"].min())),
+        arm_lateral_m=0.5 * (float(lat["clavicle"].max()) + float(lat["upperarm"].min())),
+        shoulder_m=(float(abs(shoulder[1])), float(shoulder[2])),
+        acromion_m=float(z["clavicle"].max()),
+        arm_cuts_m=(0.5 * (float(dist["upperarm"].max()) + float(dist["forearm"].min())),
+                    0.5 * (float(dist["forearm"].max()) + float(dist["hand"].min()))),
+        foot_zone_m=0.5 * (float(z["shank"].min()) + float(z["shank"].max())),
+    )
+
+
+# --- labels by geometry -----------------------------------------------------------------------
+
+def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame) -> dict[int, tuple[str, str]]:
+    """Segments for the markers `cols` by where they lie on the body, and why.
+
+    Height above the lowest marker against the template's cuts (head above the neck, thorax,
+    pelvis, thigh, shank), side by the sign of the distance from the midplane, the arm's bones
+    (markers beyond the shoulders) by their distance from the template's shoulder joint; in
+    each foot zone the highest marker is the ankle's (the shank's), the others the foot's.
+    """
+    t = template_geometry()
+    k = frame.scale
+    c = frame.coordinates(p[:, cols])
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(c, axis=0)  # (K, 3): left, forward, height
+    out: dict[int, tuple[str, str]] = {}
+    zones: dict[str, list[int]] = {"l": [], "r": []}
+    for j, col in enumerate(cols):
+        lat, fwd, h = (float(x) for x in med[j])
+        if not np.isfinite([lat, fwd, h]).all():
+            continue
+        side = "l" if lat > 0 else "r"
+        where = (f"still body: {h * 1000:.0f} mm up, {abs(lat) * 1000:.0f} mm to the "
+                 f"{'left' if lat > 0 else 'right'} (template x{k:.2f})")
+        if h >= k * t.cuts_m[("thorax", "head")] and abs(lat) < k * t.clavicle_lateral_m:
+            out[col] = ("head", where + ", above the neck")
+        elif abs(lat) >= k * t.arm_lateral_m and h >= k * t.cuts_m[("shank", "thigh")] and \
+                (h >= k * t.cuts_m[("thigh", "pelvis")] or
+                 abs(lat) >= 2 * k * t.clavicle_lateral_m):
+            d = float(np.hypot(np.hypot(abs(lat) - k * t.shoulder_m[0], fwd),
+                               h - k * t.shoulder_m[1]))
+            bone = "upperarm" if d < k * t.arm_cuts_m[0] else \
+                "forearm" if d < k * t.arm_cuts_m[1] else "hand"
+            out[col] = (f"{side}_{bone}", where + f", beyond the shoulder, {d * 1000:.0f} mm "
+                        "from its joint")
+        elif h >= k * t.cuts_m[("thigh", "pelvis")]:
+            if abs(lat) >= k * t.clavicle_lateral_m and h >= k * t.cuts_m[("pelvis", "thorax")]:
+                out[col] = (f"{side}_clavicle", where + ", at the shoulder")
+            elif h >= k * t.cuts_m[("pelvis", "thorax")]:
+                out[col] = ("thorax", where + ", on the trunk above the waist")
+            else:
+                out[col] = ("pelvis", where + ", on the trunk below the waist")
+        elif h >= k * t.cuts_m[("shank", "thigh")]:
+            out[col] = (f"{side}_thigh", where + ", above the knee")
+        elif h >= t.foot_zone_m * k:
+            out[col] = (f"{side}_shank", where + ", below the knee")
+        else:
+            zones[side].append(j)
+    _shoulders(cols, med, out, k)
+    for side, zone in zones.items():
+        top = max(zone, key=lambda j: med[j, 2]) if len(zone) > 1 else None
+        for j in zone:
+            h = float(med[j, 2])
+            where = f"still body: {h * 1000:.0f} mm up, in the {side} foot zone"
+            out[cols[j]] = ((f"{side}_shank", where + ", its highest marker (the ankle)")
+                            if j == top else (f"{side}_foot", where))
+    return out
+
+
+# A shoulder candidate lies at least this fraction of the template's clavicle cut to the side
+# of the midplane (C7, CLAV, STRN, T10 lie on it); an upper-arm marker at least SHOULDER_TO_ARM_M
+# [m] farther out than the shoulder's (template: LUPA 14 cm beyond LSHO; HDM05's 12 cm).
+SHOULDER_MEDIAL = 0.5
+SHOULDER_TO_ARM_M = 0.05
+
+
+def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]],
+               k: float) -> None:
+    """Per side, of the trunk's markers beside the midline above the waist, the highest is the
+    shoulder's (the acromion: the clavicle's); one well farther out is the upper arm's, the
+    others the thorax's (a back marker). Arm markers farther out take their bone by their
+    distance from the shoulder joint found under that marker (the template's offset)."""
+    t = template_geometry()
+    trunk = ("thorax", "l_clavicle", "r_clavicle")
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        cand = [j for j, c in enumerate(cols) if out.get(c, ("", ""))[0] in trunk and
+                sign * med[j, 0] >= SHOULDER_MEDIAL * k * t.clavicle_lateral_m]
+        if not cand:
+            continue
+        top = max(cand, key=lambda j: med[j, 2])
+        lat0 = sign * float(med[top, 0])
+        out[cols[top]] = (f"{side}_clavicle", out[cols[top]][1] + ", the highest marker "
+                          "beside the midline at the shoulder")
+        joint = np.array([lat0, float(med[top, 1]),
+                          float(med[top, 2]) - k * (t.shoulder_m[1] - t.acromion_m)])
+        for j in cand:
+            if j == top:
+                continue
+            if sign * med[j, 0] - lat0 >= SHOULDER_TO_ARM_M:
+                out[cols[j]] = (f"{side}_upperarm", out[cols[j]][1] + ", beside the shoulder, "
+                                "farther out")
+            else:
+                out[cols[j]] = ("thorax", out[cols[j]][1] + ", below the shoulder's marker")
+        for j, c in enumerate(cols):
+            seg = out.get(c, ("", ""))[0]
+            if seg in (f"{side}_upperarm", f"{side}_forearm", f"{side}_hand") and j not in cand:
+                pos = np.array([sign * med[j, 0], med[j, 1], med[j, 2]])
+                d = float(np.linalg.norm(pos - joint))
+                bone = "upperarm" if d < k * t.arm_cuts_m[0] else \
+                    "forearm" if d < k * t.arm_cuts_m[1] else "hand"
+                out[c] = (f"{side}_{bone}", out[c][1].split(", beyond")[0] +
+                          f", beyond the shoulder, {d * 1000:.0f} mm from its joint")
