@@ -56,10 +56,14 @@ GHOST_SPREAD_M = 0.04
 # while the trial's markers move more than BODY_MOVES_M is still in the room.
 STILL_IN_ROOM_M = 0.005
 BODY_MOVES_M = 0.05
-# ... unless two other markers stay within this distance [m] of it (median): a planted foot
-# (its heel, ankle and toe markers lie 5-20 cm apart) keeps still through a short trial
-# while the arms move; a reflection in the room lies apart from the body.
+# ... unless two other still markers stay within this distance [m] of it (median): a planted
+# foot (its heel, ankle and toe markers lie 5-20 cm apart) keeps still through a short trial
+# while the arms move; a reflection in the room lies apart from the body, a marker fallen by
+# a foot stays still while the foot moves on.
 PLANTED_NEAR_M = 0.25
+# A planted foot's markers move less than this [m] (95th percentile from their median place:
+# skin and noise), a foot that steps on moves by its step.
+PLANTED_MOVES_M = 0.02
 # Two markers this close [m] on every frame (median and spread) are one point recorded twice
 # (HDM05's `*0`-`*2` repeat LFWT, CLAV, LFHD; hybrid systems record each marker once per
 # system).
@@ -240,9 +244,11 @@ def _still_in_room(trial: MarkerTrial, left_out: dict[int, str]) -> None:
     q = p[sample_frames(p.shape[0])]
     with np.errstate(all="ignore"):
         near = np.nanmedian(np.linalg.norm(q[:, still, None] - q[:, None], axis=3), axis=0)
+    planted = np.flatnonzero(fin & (p95 < PLANTED_MOVES_M))
     for k, i in enumerate(still):
-        others = np.delete(near[k], i)
-        if np.sum(others[np.isfinite(others)] < PLANTED_NEAR_M) >= 2:
+        # Two planted markers beside it: a planted foot (a ghost still beside a foot that
+        # moves on other frames, or alone in the room, stays out).
+        if np.sum(near[k, planted] < PLANTED_NEAR_M) >= 3:  # itself and two others
             continue
         left_out.setdefault(int(i), f"still in the room (moves {p95[i] * 1000:.1f} mm while "
                                     "the body moves): not on the subject")
