@@ -262,8 +262,8 @@ def _choose(trial: MarkerTrial, stats: PairStats, kept: list[int], use_names: bo
     from mocap.draft._tree import cluster_tree
 
     clusters = rigid_clusters(stats.spread_m, kept)
-    tree = cluster_tree(stats.positions_m, stats.spread_m, clusters)
     sides = name_sides(trial.names) if use_names else None
+    tree = cluster_tree(stats.positions_m, stats.spread_m, clusters, sides)
     try:
         choices, notes = label_tree(stats.positions_m, stats.spread_m, tree, sides)
     except ValueError as exc:

@@ -45,6 +45,9 @@ HEAD_DEPTH_M = 0.12
 # Without a head cluster, thorax markers this far [m] above the shoulder centres (along the
 # body's up axis) are the head's (template: head markers 0.26 m above, C7 0.05 m, CLAV 0).
 HEAD_ABOVE_SHOULDERS_M = 0.12
+# Candidate pairs weighed against each other (best first): enough for every pairing of a
+# body's branches, few enough to stay quick.
+MAX_PAIRS = 40
 # Far ends this much lower [m] (median height) make a pair the legs.
 LEGS_LOWER_M = 0.15
 # About a joint, a marker goes to the bone above when it is at most this many times less rigid
@@ -101,13 +104,17 @@ def _markers(tree: ClusterTree, nodes: list[int]) -> list[int]:
     return sorted(c for n in nodes for c in tree.clusters[n])
 
 
-def _reach(p: np.ndarray, tree: ClusterTree, hub: int, root: int) -> float:
+def _reach(p: np.ndarray, tree: ClusterTree, hub: int, root: int,
+           percentile: float = 50.0) -> float:
+    """How far [m] the branch's farthest marker lies from its root joint (a percentile over
+    frames: the median, or the 90th for the branch stretched)."""
     centre = tree.joint(hub, root).centre_m
     cols = _markers(tree, tree.subtree(root, hub))
     d = np.linalg.norm(p[:, cols] - centre[:, None], axis=2)
     with np.errstate(all="ignore"):
         far = np.nanmax(np.where(np.isnan(d), -np.inf, d), axis=1)
-    return _nanmedian(np.where(np.isfinite(far), far, np.nan), 0.0)
+    far = far[np.isfinite(far)]
+    return float(np.percentile(far, percentile)) if far.size else 0.0
 
 
 def _limb_pairs(p: np.ndarray, tree: ClusterTree) -> list[tuple[float, _Limb, _Limb]]:
@@ -119,9 +126,11 @@ def _limb_pairs(p: np.ndarray, tree: ClusterTree) -> list[tuple[float, _Limb, _L
     branches = []
     for hub in range(len(tree.clusters)):
         for v in tree.neighbours(hub):
-            reach = _reach(p, tree, hub, v)
-            if reach < MIN_LIMB_REACH_M:
+            # A limb reaches MIN_LIMB_REACH_M when stretched (arms bent through a roll reach
+            # 0.31 m on the median frame, 0.4 m and more stretched).
+            if _reach(p, tree, hub, v, STRETCHED_PERCENTILE) < MIN_LIMB_REACH_M:
                 continue
+            reach = _reach(p, tree, hub, v)
             nodes = tree.subtree(v, hub)
             cols = _markers(tree, nodes)
             low = float(np.min(np.nan_to_num(np.nanmedian(p[:, cols, 2], axis=0), nan=np.inf)))
@@ -182,8 +191,12 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         notes.append("no pair of limbs moved apart from the trunk: every marker drafted from "
                      "the still body's geometry (review all)")
         return _from_geometry(p, every, still), notes
-    first = pairs[0]
-    second = next((q for q in pairs[1:] if _disjoint(tree, first, q)), None)
+    # Legs and arms: the two disjoint pairs that score best together (a branch that holds
+    # the trunk, the head and both arms can pair with a leg when the legs move as one: with
+    # it no second pair is left, with the two legs the arms are).
+    combos = [(x[0] + y[0], x, y) for i, x in enumerate(pairs[:MAX_PAIRS])
+              for y in pairs[i + 1:MAX_PAIRS] if _disjoint(tree, x, y)]
+    first, second = (pairs[0], None) if not combos else max(combos, key=lambda c: c[0])[1:]
     legs, arms = first, second
     if second is not None:
         h1 = min(first[1].end_height_m, first[2].end_height_m)

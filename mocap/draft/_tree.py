@@ -55,9 +55,30 @@ class ClusterTree:
         return out[::-1]
 
 
+# Cost [m] added to an edge that joins a cluster named all on the left to one named all on the
+# right (L_TH2 to R_FLE): the body's two sides meet only through the trunk, so such an edge
+# joins two alike limbs directly (legs held together move as one); the tree takes it only
+# when nothing else joins them (far above any joint's cost, 5-30 mm).
+ACROSS_SIDES_COST_M = 1.0
+
+
+def cluster_side(cols: list[int] | tuple[int, ...], sides: list[str]) -> str:
+    """'l' or 'r' when every named marker of a cluster is on that side (one at least)."""
+    named = {sides[c] for c in cols if sides[c]}
+    return next(iter(named)) if len(named) == 1 else ""
+
+
 def cluster_tree(positions_m: np.ndarray, spread_m: np.ndarray,
-                 clusters: list[list[int]]) -> ClusterTree:
-    """The minimum spanning tree of the clusters under their joint costs (`_joints`)."""
+                 clusters: list[list[int]], sides: list[str] | None = None) -> ClusterTree:
+    """The minimum spanning tree of the clusters under their joint costs (`_joints`).
+
+    Args:
+        positions_m: (F, M, 3) sampled positions [m].
+        spread_m: (M, M) pair spreads [m].
+        clusters: the rigid clusters (column lists).
+        sides: per column 'l', 'r' or '' from the names (None: names not used); an edge
+            between a left-named and a right-named cluster costs ACROSS_SIDES_COST_M more.
+    """
     from scipy.sparse.csgraph import minimum_spanning_tree
 
     frames = {i: cluster_frames(positions_m, c) for i, c in enumerate(clusters)}
@@ -69,6 +90,9 @@ def cluster_tree(positions_m: np.ndarray, spread_m: np.ndarray,
             joint = fit_joint(positions_m, spread_m, clusters[i], clusters[j], frames, i, j)
             joints[(i, j)] = joint
             cost[i, j] = cost[j, i] = joint.cost_m + 1e-9
+            if sides is not None and {cluster_side(clusters[i], sides),
+                                      cluster_side(clusters[j], sides)} == {"l", "r"}:
+                cost[i, j] = cost[j, i] = cost[i, j] + ACROSS_SIDES_COST_M
     edges: dict[tuple[int, int], Joint] = {}
     if k > 1:
         mst = minimum_spanning_tree(cost).toarray()
