@@ -162,13 +162,80 @@ def test_too_few_markers() -> None:
         draft_marker_set(trial)
 
 
-def test_no_motion_is_refused() -> None:
-    """A subject standing still shows no joints: the draft says so instead of guessing."""
+def _still_subject(lying: bool = False) -> MarkerTrial:
+    """The synthetic subject's first pose held for 200 frames (0.5 mm noise), standing or laid
+    on its back (z -> x)."""
     case = make_synthetic_trial(0, gap_fraction=0.0)
     still = np.repeat(case.trial.positions_m[:1], 200, axis=0)
     still = still + np.random.default_rng(0).normal(0.0, 0.0005, still.shape)
-    with pytest.raises(MarkerSetError, match="no pair of limbs found"):
-        draft_marker_set(MarkerTrial(case.trial.names, still, 120.0, "still"))
+    if lying:
+        still = still[..., [2, 1, 0]]
+    return MarkerTrial(case.trial.names, still, 120.0, "still")
+
+
+def test_still_body_drafted_from_its_geometry() -> None:
+    """A subject standing still shows no joints: every marker is drafted from the body's
+    geometry, for review, each on its own side (left-right axis from the mirror plane,
+    forward from the feet)."""
+    trial = _still_subject()
+    anonymous, truth = hidden(trial, np.random.default_rng(0))
+    draft = draft_marker_set(anonymous, use_names=False)
+    assert any("still body's geometry" in n for n in draft.notes)
+    assert all(m.review for m in draft.markers)
+    names = {f"M{k:02d}": t for k, t in enumerate(truth)}
+    planted = {m.name: m.segment for m in make_synthetic_trial(0).marker_set.markers}
+    sided = [m for m in draft.markers if m.segment[:2] in ("l_", "r_")]
+    assert len(sided) >= 0.5 * len(draft.markers)
+    for m in sided:
+        want = planted[names[m.name]]
+        if want[:2] in ("l_", "r_"):
+            assert m.segment[:2] == want[:2], (names[m.name], m.segment)
+
+
+def test_still_lying_body_is_refused() -> None:
+    """Lying still, neither the motion nor the upright body's geometry can tell the parts:
+    the draft says so instead of guessing."""
+    with pytest.raises(MarkerSetError, match="no pair of limbs found.*not upright"):
+        draft_marker_set(_still_subject(lying=True))
+
+
+def test_still_legs_t_pose(shared_data: Path) -> None:
+    """HDM05 bd's first 2 s: the subject stands in a T-pose (legs and trunk one rigid cluster,
+    both arms another): drafted from the body's geometry."""
+    trial = read_trial(shared_data / "hdm05/HDM_bd_05-01_01_120.c3d").frames(0, 240)
+    assert _agreement(trial) >= AGREEMENT_MIN
+
+
+def test_feet_point_forward() -> None:
+    """Planted: a foot's toe marker lies ahead of and below its heel and ankle markers: the
+    forward candidate along +x is forward, along -x backward; a frame without three markers
+    in the foot zone gives no vote."""
+    from mocap.draft._body import feet_forward
+
+    foot = np.array([[0.15, 0.1, 0.02], [-0.05, 0.1, 0.06], [0.0, 0.1, 0.09],
+                     [0.15, -0.1, 0.02], [0.0, -0.1, 0.5], [0.0, 0.0, 1.5]])
+    p = np.stack([foot, foot])
+    p[1, :3, 2] += 1.0  # second frame: only one marker low
+    x = np.tile([1.0, 0.0, 0.0], (2, 1))
+    assert feet_forward(p, x).tolist() == [1.0, 0.0]
+    assert feet_forward(p, -x).tolist() == [-1.0, 0.0]
+
+
+def test_edges_across_named_sides_cost_more() -> None:
+    """Planted: a left-named and a right-named one-marker cluster move as one (legs held
+    together in a roll: distance spread 1 mm), each 10 mm against a trunk marker. Without
+    names the tree joins the two directly; with names both hang from the trunk."""
+    from mocap.draft._tree import cluster_side, cluster_tree
+
+    sides = ["l", "r", ""]
+    assert (cluster_side([0], sides), cluster_side([1], sides), cluster_side([0, 1], sides)) \
+        == ("l", "r", "")
+    p = np.random.default_rng(0).normal(0.0, 0.01, (20, 3, 3))
+    spread = np.array([[0.0, 0.001, 0.01], [0.001, 0.0, 0.01], [0.01, 0.01, 0.0]])
+    clusters = [[0], [1], [2]]
+    assert set(cluster_tree(p, spread, clusters).edges) == {(0, 1), (0, 2)} or \
+        set(cluster_tree(p, spread, clusters).edges) == {(0, 1), (1, 2)}
+    assert set(cluster_tree(p, spread, clusters, sides).edges) == {(0, 2), (1, 2)}
 
 
 def test_cli_unreadable_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
