@@ -19,6 +19,9 @@
   fitted from the forearm. The arm's nearest marker is the clavicle's (the acromion), and
   thorax markers at the shoulders too; markers well above the shoulders are the head's.
 - Pairs of markers named as mirrors (L_FTC, R_FTC) are made to agree (`mocap.draft`).
+- Where the motion does not separate the bones (no pair found; a lone pair ending above the
+  knees, the arms; no arms apart from the thorax) an upright body is drafted from its geometry
+  (`_body.still_labels`), and an upright body's forward comes from its feet (`_body`).
 """
 
 from __future__ import annotations
