@@ -19,6 +19,9 @@
   fitted from the forearm. The arm's nearest marker is the clavicle's (the acromion), and
   thorax markers at the shoulders too; markers well above the shoulders are the head's.
 - Pairs of markers named as mirrors (L_FTC, R_FTC) are made to agree (`mocap.draft`).
+- Where the motion does not separate the bones (no pair found; a lone pair ending above the
+  knees, the arms; no arms apart from the thorax) an upright body is drafted from its geometry
+  (`_body.still_labels`), and an upright body's forward comes from its feet (`_body`).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocap.draft._body import BodyFrame, body_frame, is_upright, still_labels, template_geometry
 from mocap.draft._tree import ClusterTree
 
 # A limb reaches at least this far [m] from its root joint (a leg about 0.9 m, an arm from
@@ -44,6 +48,9 @@ HEAD_DEPTH_M = 0.12
 # Without a head cluster, thorax markers this far [m] above the shoulder centres (along the
 # body's up axis) are the head's (template: head markers 0.26 m above, C7 0.05 m, CLAV 0).
 HEAD_ABOVE_SHOULDERS_M = 0.12
+# Candidate pairs weighed against each other (best first): enough for every pairing of a
+# body's branches, few enough to stay quick.
+MAX_PAIRS = 40
 # Far ends this much lower [m] (median height) make a pair the legs.
 LEGS_LOWER_M = 0.15
 # About a joint, a marker goes to the bone above when it is at most this many times less rigid
@@ -100,13 +107,17 @@ def _markers(tree: ClusterTree, nodes: list[int]) -> list[int]:
     return sorted(c for n in nodes for c in tree.clusters[n])
 
 
-def _reach(p: np.ndarray, tree: ClusterTree, hub: int, root: int) -> float:
+def _reach(p: np.ndarray, tree: ClusterTree, hub: int, root: int,
+           percentile: float = 50.0) -> float:
+    """How far [m] the branch's farthest marker lies from its root joint (a percentile over
+    frames: the median, or the 90th for the branch stretched)."""
     centre = tree.joint(hub, root).centre_m
     cols = _markers(tree, tree.subtree(root, hub))
     d = np.linalg.norm(p[:, cols] - centre[:, None], axis=2)
     with np.errstate(all="ignore"):
         far = np.nanmax(np.where(np.isnan(d), -np.inf, d), axis=1)
-    return _nanmedian(np.where(np.isfinite(far), far, np.nan), 0.0)
+    far = far[np.isfinite(far)]
+    return float(np.percentile(far, percentile)) if far.size else 0.0
 
 
 def _limb_pairs(p: np.ndarray, tree: ClusterTree) -> list[tuple[float, _Limb, _Limb]]:
@@ -118,9 +129,11 @@ def _limb_pairs(p: np.ndarray, tree: ClusterTree) -> list[tuple[float, _Limb, _L
     branches = []
     for hub in range(len(tree.clusters)):
         for v in tree.neighbours(hub):
-            reach = _reach(p, tree, hub, v)
-            if reach < MIN_LIMB_REACH_M:
+            # A limb reaches MIN_LIMB_REACH_M when stretched (arms bent through a roll reach
+            # 0.31 m on the median frame, 0.4 m and more stretched).
+            if _reach(p, tree, hub, v, STRETCHED_PERCENTILE) < MIN_LIMB_REACH_M:
                 continue
+            reach = _reach(p, tree, hub, v)
             nodes = tree.subtree(v, hub)
             cols = _markers(tree, nodes)
             low = float(np.min(np.nan_to_num(np.nanmedian(p[:, cols, 2], axis=0), nan=np.inf)))
@@ -171,11 +184,22 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     """
     notes: list[str] = []
     pairs = _limb_pairs(p, tree)
+    every = _markers(tree, list(range(len(tree.clusters))))
     if not pairs:
-        raise ValueError("no pair of limbs found (two alike branches of the cluster tree "
-                         f"reaching >= {MIN_LIMB_REACH_M} m)")
-    first = pairs[0]
-    second = next((q for q in pairs[1:] if _disjoint(tree, first, q)), None)
+        still = body_frame(p)
+        if still is None:
+            raise ValueError("no pair of limbs found (two alike branches of the cluster tree "
+                             f"reaching >= {MIN_LIMB_REACH_M} m) and the body is not upright "
+                             "with its feet on the floor (its geometry cannot stand in)")
+        notes.append("no pair of limbs moved apart from the trunk: every marker drafted from "
+                     "the still body's geometry (review all)")
+        return _from_geometry(p, every, still), notes
+    # Legs and arms: the two disjoint pairs that score best together (a branch that holds
+    # the trunk, the head and both arms can pair with a leg when the legs move as one: with
+    # it no second pair is left, with the two legs the arms are).
+    combos = [(x[0] + y[0], x, y) for i, x in enumerate(pairs[:MAX_PAIRS])
+              for y in pairs[i + 1:MAX_PAIRS] if _disjoint(tree, x, y)]
+    first, second = (pairs[0], None) if not combos else max(combos, key=lambda c: c[0])[1:]
     legs, arms = first, second
     if second is not None:
         h1 = min(first[1].end_height_m, first[2].end_height_m)
@@ -185,6 +209,9 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
                                       min(first[1].reach_m, first[2].reach_m)):
             legs, arms = second, first
     else:
+        lone = _arms_alone(p, tree, first)
+        if lone is not None:
+            return _arms_on_still_body(p, spread_m, tree, first, lone, every, notes)
         notes.append("one pair of limbs found: taken as the legs")
     pelvis = _hubs(tree, legs)
     thorax = _hubs(tree, arms) if arms is not None else []
@@ -235,7 +262,18 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     if thorax and not head_nodes:
         notes.append("no head cluster found")
 
-    left = _sides(p, tree, limbs, pel_c, tho_c, sides_from_names)
+    frame = _upright_frame(p, tree, limbs[:2])
+    left = _sides(p, tree, limbs, pel_c, tho_c, sides_from_names, frame)
+    if arms is None and frame is not None:
+        # The arms did not move apart from the trunk: the trunk's markers by the still body's
+        # geometry (head above the neck, arms beyond the shoulders).
+        trunk = [c for c, ch in choices.items() if ch.segment in ("thorax", "head")]
+        geo = _from_geometry(p, trunk, frame)
+        moved = {c: g for c, g in geo.items() if not g.segment.endswith(LEG_SEGMENTS)}
+        choices.update(moved)
+        if any(g.segment != choices[c].segment for c, g in moved.items()):
+            notes.append("no arms moved apart from the trunk: its markers drafted from the "
+                         "still body's geometry (review)")
     notes += _mirror_roots(p, tree, limbs[:2], left, pel_c, tho_c)
     for limb in limbs:
         _segment_limb(p, spread_m, tree, limb, choices, thorax_cols)
@@ -336,6 +374,62 @@ def _trunk_fixes(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, arms: l
                 round(0.6 * arm.side_confidence, 2))
 
 
+# --- the still body --------------------------------------------------------------------------
+
+# Confidence of a segment drafted from the still body's geometry (always for review).
+STILL_CONFIDENCE = 0.55
+
+
+def _from_geometry(p: np.ndarray, cols: list[int], frame: BodyFrame) -> dict[int, Choice]:
+    return {c: Choice(seg, why, STILL_CONFIDENCE)
+            for c, (seg, why) in still_labels(p, cols, frame).items()}
+
+
+def _arms_alone(p: np.ndarray, tree: ClusterTree, pair: tuple[float, _Limb, _Limb]
+                ) -> BodyFrame | None:
+    """The body's frame when the only limb pair found is the arms (an upright body whose pair
+    ends above the knees: feet reach the floor); None otherwise."""
+    if not is_upright(p):
+        return None
+    with np.errstate(all="ignore"):
+        floor = _nanmedian(np.nanmin(p[..., 2], axis=1), 0.0)
+    frame = _upright_frame(p, tree, [pair[1], pair[2]]) or body_frame(p)
+    if frame is None:
+        return None
+    knee = frame.scale * template_geometry().cuts_m[("shank", "thigh")]
+    low = min(pair[1].end_height_m, pair[2].end_height_m) - floor
+    return frame if low > knee else None
+
+
+def _arms_on_still_body(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
+                        pair: tuple[float, _Limb, _Limb], frame: BodyFrame, every: list[int],
+                        notes: list[str]) -> tuple[dict[int, Choice], list[str]]:
+    """The arms from the motion, the rest (trunk and still legs, one rigid body) from the
+    still body's geometry."""
+    a, b = pair[1], pair[2]
+    ra = tree.joint(a.hub, a.root).centre_m
+    rb = tree.joint(b.hub, b.root).centre_m
+    s = np.sum((ra - rb) * frame.left, axis=1)
+    s = s[np.isfinite(s) & (s != 0)]
+    frac = float(np.mean(s > 0)) if s.size else 0.5
+    a.side, b.side = ("l", "r") if frac >= 0.5 else ("r", "l")
+    for limb in (a, b):
+        limb.kind = "arm"
+        limb.side_confidence = 0.5 + 0.5 * abs(2.0 * frac - 1.0)
+        limb.side_evidence = (f"body's left-right axis ({100 * max(frac, 1 - frac):.0f} % of "
+                              f"frames), forward from the feet "
+                              f"({100 * frame.feet_agree:.0f} % of frames)")
+    in_arms = set(_markers(tree, a.nodes + b.nodes))
+    choices = _from_geometry(p, [c for c in every if c not in in_arms], frame)
+    thorax = [c for c, ch in choices.items() if ch.segment == "thorax"]
+    for limb in (a, b):
+        _segment_limb(p, spread_m, tree, limb, choices, thorax)
+    notes.append("one pair of limbs found, ending above the knees: taken as the arms; the "
+                 "legs did not move apart from the trunk, so the trunk and the legs are "
+                 "drafted from the still body's geometry (review)")
+    return choices, notes
+
+
 # --- sides -------------------------------------------------------------------------------------
 
 def _chain(tree: ClusterTree, limb: _Limb, p: np.ndarray) -> list[int]:
@@ -351,7 +445,8 @@ def _chain(tree: ClusterTree, limb: _Limb, p: np.ndarray) -> list[int]:
 
 
 def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray,
-           tho: np.ndarray | None, names: list[str] | None) -> np.ndarray:
+           tho: np.ndarray | None, names: list[str] | None, frame: BodyFrame | None
+           ) -> np.ndarray:
     """Sets each limb's side; returns the body's unit left axis per frame (F, 3)."""
     legs = limbs[:2]
     if tho is not None:
@@ -374,6 +469,12 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
         up_n = up / np.linalg.norm(up, axis=1, keepdims=True)
         forward -= np.sum(forward * up_n, axis=1, keepdims=True) * up_n
         left = np.cross(up_n, forward)
+    feet = ""
+    if frame is not None:
+        # Upright: forward from the feet, across the hips' axis (fitted hip and knee centres
+        # of near-still legs can point the heel-to-toe estimate anywhere).
+        left = frame.left
+        feet = f", forward from the feet ({100 * frame.feet_agree:.0f} % of frames)"
     pairs = [(limbs[0], limbs[1])] + ([(limbs[2], limbs[3])] if len(limbs) == 4 else [])
     for a, b in pairs:
         ra = tree.joint(a.hub, a.root).centre_m
@@ -383,7 +484,8 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
         frac = float(np.mean(s > 0)) if s.size else 0.5
         geo_conf = abs(2.0 * frac - 1.0)
         a_left = frac >= 0.5
-        evidence = f"body's left-right axis ({100 * max(frac, 1 - frac):.0f} % of frames)"
+        evidence = (f"body's left-right axis ({100 * max(frac, 1 - frac):.0f} % of frames)"
+                    + feet)
         conf = 0.5 + 0.5 * geo_conf
         if names is not None:
             votes = {}
@@ -405,6 +507,15 @@ def _sides(p: np.ndarray, tree: ClusterTree, limbs: list[_Limb], pel: np.ndarray
         a.side_evidence = b.side_evidence = evidence
     with np.errstate(invalid="ignore", divide="ignore"):
         return left / np.linalg.norm(left, axis=1, keepdims=True)
+
+
+def _upright_frame(p: np.ndarray, tree: ClusterTree, pair: list[_Limb]) -> BodyFrame | None:
+    """The axes of an upright body whose left-right axis is the line between a limb pair's
+    root joints (mirror images of each other), forward from the feet; None when the body is
+    not upright or the feet do not agree."""
+    ra = tree.joint(pair[0].hub, pair[0].root).centre_m
+    rb = tree.joint(pair[1].hub, pair[1].root).centre_m
+    return body_frame(p, ra - rb)
 
 
 # A pair of limbs' root joints (the hips) are mirror images across the body's midplane: when
