@@ -16,9 +16,20 @@ The first frame's pose is an IK fit, which may put a hand into the torso (the IK
 01_01's frame 0 has the G1's left hand 44 mm into it): before frame 0 the model settles for
 `SETTLE_S` under frame 0's targets, so that the contacts push the bodies apart, and starts
 from there with the fitted velocity.
+
+At one step per frame a hand arriving at 2-5 m/s moves 20-40 mm per step, so its contact with
+a hip, or a foot's with the floor, is first seen ~20 mm deep and the contact (whose time
+constant cannot be shorter than two steps) pushes back from there. So a frame after whose steps
+a contact is deeper than `DEPTH_RETRY_M` and deeper than at the frame's start by more than
+`DEPTH_GROWTH_M` is stepped again from its start `DEPTH_RETRY_FACTOR` times finer: the contact
+is met earlier, and MuJoCo's two-step floor on the contact time constant falls with the step.
+The check is one `mj_kinematics` + `mj_collision` per frame; a frame without new depth pays
+nothing else.
 """
 
 from __future__ import annotations
+
+import logging
 
 import mujoco
 import numpy as np
@@ -28,9 +39,28 @@ from simulate._ladder import Hooks, Ladder, Result, run_frames
 from simulate._model import CharacterModel
 from simulate._physics import PinSettings, Reseed, Schedule, _FrictionSwitch, _Pins, _reseeder
 
+log = logging.getLogger(__name__)
+# Everything mj_step reads or changes (as `simulate._ladder` keeps it).
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
 # How long the model settles under frame 0's targets before frame 0 [s]: the contacts' time
 # constant is two steps (16.7 ms at 120 Hz), so a few tens of them.
 SETTLE_S = 0.25
+# The depth retry (module docstring): a contact deeper than this after a frame's steps [m] ...
+DEPTH_RETRY_M = 0.003
+# ... that grew by more than this over the frame [m] ...
+DEPTH_GROWTH_M = 0.002
+# ... has the frame stepped again this many times finer [-].
+DEPTH_RETRY_FACTOR = 4
+
+
+def _deepest_m(model: mujoco.MjModel, data: mujoco.MjData) -> float:
+    """The deepest contact of the data's present pose [m] (0 when none overlaps)."""
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_collision(model, data)
+    if data.ncon == 0:
+        return 0.0
+    return max(0.0, -float(data.contact.dist.min()))
 
 
 class HardStops:
@@ -84,7 +114,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                      qvel0: np.ndarray, steps: np.ndarray, friction_planted: float,
                      friction_sliding: float, ladder: Ladder, reseed: Reseed,
                      stops: HardStops, pins: PinSettings | None = None,
-                     settle_s: float = SETTLE_S) -> Result:
+                     settle_s: float = SETTLE_S,
+                     depth_retry_factor: int = DEPTH_RETRY_FACTOR) -> Result:
     """`simulate._physics.run_native` with the hard stops applied after every step.
 
     Args:
@@ -100,6 +131,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
         pins: when the sole pins hold (None: no pins).
         settle_s: how long the model settles at rest under frame 0's targets before
             frame 0 [s] (then it starts from the settled pose with `qvel0`).
+        depth_retry_factor: a frame that drives a contact deep is stepped again this many
+            times finer (module docstring); 1: never.
     """
     model = cm.model
     data = mujoco.MjData(model)
@@ -143,7 +176,7 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
         if pinning is not None:
             pinning.update(t)
 
-    def frame_step(t: int, n_sub: int) -> None:
+    def steps_of(t: int, n_sub: int) -> None:
         if n_sub == 1:
             if in_order:
                 mocap_pos[:n_markers] = frame_targets[t]
@@ -156,6 +189,26 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
             mocap_pos[mocap_ids] = x
             mujoco.mj_step(model, data)
             stops.apply(data)
+
+    if depth_retry_factor <= 1:
+        frame_step = steps_of
+    else:
+        state = np.empty(mujoco.mj_stateSize(model, _STATE))
+        depth = [_deepest_m(model, data), 0.0]  # at the frame's start; retried frames
+
+        def frame_step(t: int, n_sub: int) -> None:
+            mujoco.mj_getState(model, data, state, _STATE)
+            steps_of(t, n_sub)
+            before, after = depth[0], _deepest_m(model, data)
+            if after > DEPTH_RETRY_M and after > before + DEPTH_GROWTH_M:
+                mujoco.mj_setState(model, data, state, _STATE)
+                dt = float(model.opt.timestep)
+                model.opt.timestep = dt / depth_retry_factor
+                steps_of(t, n_sub * depth_retry_factor)
+                model.opt.timestep = dt
+                after = _deepest_m(model, data)
+                depth[1] += 1
+            depth[0] = after
 
     lasts: list[list[list[float]]] = [[] for _ in range(ladder.rollback_frames + 1)]
 
@@ -180,6 +233,9 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
 
     hooks = Hooks(frame_step, prepare, checkpoint, rewind, reseed_in_range)
     result = run_frames(model, data, schedule.period_s, steps, ladder, hooks)
+    if depth_retry_factor > 1:
+        log.info("robot: %d of %d frames stepped %dx finer for a deep contact", int(depth[1]),
+                 len(steps), depth_retry_factor)
     if cm.nq_character and cm.nq_character < model.nq:
         # The pins' sliders come after the robot in qpos.
         result = Result(np.ascontiguousarray(result.qpos[:, :cm.nq_character]),
