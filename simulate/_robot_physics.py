@@ -50,6 +50,10 @@ SETTLE_S = 0.25
 DEPTH_RETRY_M = 0.003
 # ... that grew by more than this over the frame [m] ...
 DEPTH_GROWTH_M = 0.002
+# A contact deeper than this after a frame's steps has it stepped again finer even where it did
+# not grow [m]: a foot the targets press into the floor sinks slowly (CMU 85_02: to 25 mm over
+# 15 frames), and the finer step's stiffer contact pushes it back out.
+DEPTH_HOLD_M = 0.006
 # ... has the frame stepped again this many times finer [-].
 DEPTH_RETRY_FACTOR = 4
 
@@ -200,7 +204,7 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
             mujoco.mj_getState(model, data, state, _STATE)
             steps_of(t, n_sub)
             before, after = depth[0], _deepest_m(model, data)
-            if after > DEPTH_RETRY_M and after > before + DEPTH_GROWTH_M:
+            if after > DEPTH_HOLD_M or (after > DEPTH_RETRY_M and after > before + DEPTH_GROWTH_M):
                 mujoco.mj_setState(model, data, state, _STATE)
                 dt = float(model.opt.timestep)
                 model.opt.timestep = dt / depth_retry_factor
