@@ -198,6 +198,7 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
         frame_step = steps_of
     else:
         state = np.empty(mujoco.mj_stateSize(model, _STATE))
+        solref_tc = np.array(model.geom_solref[:, 0])
         depth = [_deepest_m(model, data), 0.0]  # at the frame's start; retried frames
 
         def frame_step(t: int, n_sub: int) -> None:
@@ -208,7 +209,10 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                 mujoco.mj_setState(model, data, state, _STATE)
                 dt = float(model.opt.timestep)
                 model.opt.timestep = dt / depth_retry_factor
+                # The contacts as stiff as the finer step allows (two of its steps).
+                model.geom_solref[:, 0] = np.minimum(solref_tc, 2.0 * dt / depth_retry_factor)
                 steps_of(t, n_sub * depth_retry_factor)
+                model.geom_solref[:, 0] = solref_tc
                 model.opt.timestep = dt
                 after = _deepest_m(model, data)
                 depth[1] += 1
