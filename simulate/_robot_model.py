@@ -51,6 +51,8 @@ FOOT_TOLERANCE_M = 0.005
 # Bodies whose collision geoms are closer than this at rest are adjacent: they neither collide
 # nor count for self-penetration [m].
 REST_GAP_M = 0.005
+# Joint limits act this far inside the range [rad] (see `build_robot`).
+LIMIT_MARGIN_RAD = 0.005
 # Collision bits of what the mapping adds (high bits, clear of the usual low ones a model uses).
 FLOOR_BIT = 1 << 20
 SELF_BIT = 1 << 21
@@ -343,6 +345,10 @@ def build_robot(robot: RobotModel, character: Skeleton, floor_height_m: float,
         # sank a model's soft limit (solimp from 0) by 10 degrees.
         joint.solref_limit = solref
         joint.solimp_limit = [0.9999, 0.9999, 0.001, 0.5, 2.0]
+        # Active from just inside the range: the stage's hard stop leaves a joint exactly on
+        # its stop, where a limit without margin is off and a contact pushing the body through
+        # the stop is undone by the next stop (a foot held in the floor, HDM05 mm: 33 mm).
+        joint.margin = LIMIT_MARGIN_RAD
     model = _compile(spec, where)
     if not np.array_equal(model.geom_bodyid[geoms], base.geom_bodyid[geoms - 1]):
         raise SimulateError(f"internal: robot model {where}: geoms renumbered unexpectedly")

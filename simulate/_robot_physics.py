@@ -199,6 +199,7 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
     else:
         state = np.empty(mujoco.mj_stateSize(model, _STATE))
         solref_tc = np.array(model.geom_solref[:, 0])
+        limit_tc = np.array(model.jnt_solref[:, 0])
         depth = [_deepest_m(model, data), 0.0]  # at the frame's start; retried frames
 
         def frame_step(t: int, n_sub: int) -> None:
@@ -210,9 +211,15 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                 dt = float(model.opt.timestep)
                 model.opt.timestep = dt / depth_retry_factor
                 # The contacts as stiff as the finer step allows (two of its steps).
-                model.geom_solref[:, 0] = np.minimum(solref_tc, 2.0 * dt / depth_retry_factor)
+                # The contacts and joint limits as stiff as the finer step allows (two of its
+                # steps): limits softer than the contacts let the contact push a foot through
+                # a joint's stop, and the stop puts the foot back into the floor.
+                fine_tc = 2.0 * dt / depth_retry_factor
+                model.geom_solref[:, 0] = np.minimum(solref_tc, fine_tc)
+                model.jnt_solref[:, 0] = np.minimum(limit_tc, fine_tc)
                 steps_of(t, n_sub * depth_retry_factor)
                 model.geom_solref[:, 0] = solref_tc
+                model.jnt_solref[:, 0] = limit_tc
                 model.opt.timestep = dt
                 after = _deepest_m(model, data)
                 depth[1] += 1
