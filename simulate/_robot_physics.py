@@ -53,7 +53,7 @@ DEPTH_GROWTH_M = 0.002
 # A contact deeper than this after a frame's steps has it stepped again finer even where it did
 # not grow [m]: a foot the targets press into the floor sinks slowly (CMU 85_02: to 25 mm over
 # 15 frames), and the finer step's stiffer contact pushes it back out.
-DEPTH_HOLD_M = 0.006
+DEPTH_HOLD_M = 0.004
 # ... has the frame stepped again this many times finer [-].
 DEPTH_RETRY_FACTOR = 4
 
@@ -202,27 +202,32 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
         limit_tc = np.array(model.jnt_solref[:, 0])
         depth = [_deepest_m(model, data), 0.0]  # at the frame's start; retried frames
 
+        def deep(before: float, after: float) -> bool:
+            return after > DEPTH_HOLD_M or (after > DEPTH_RETRY_M
+                                            and after > before + DEPTH_GROWTH_M)
+
         def frame_step(t: int, n_sub: int) -> None:
             mujoco.mj_getState(model, data, state, _STATE)
             steps_of(t, n_sub)
             before, after = depth[0], _deepest_m(model, data)
-            if after > DEPTH_HOLD_M or (after > DEPTH_RETRY_M and after > before + DEPTH_GROWTH_M):
+            factor = depth_retry_factor
+            while deep(before, after) and factor <= depth_retry_factor ** 2:
                 mujoco.mj_setState(model, data, state, _STATE)
                 dt = float(model.opt.timestep)
-                model.opt.timestep = dt / depth_retry_factor
-                # The contacts as stiff as the finer step allows (two of its steps).
+                model.opt.timestep = dt / factor
                 # The contacts and joint limits as stiff as the finer step allows (two of its
                 # steps): limits softer than the contacts let the contact push a foot through
                 # a joint's stop, and the stop puts the foot back into the floor.
-                fine_tc = 2.0 * dt / depth_retry_factor
+                fine_tc = 2.0 * dt / factor
                 model.geom_solref[:, 0] = np.minimum(solref_tc, fine_tc)
                 model.jnt_solref[:, 0] = np.minimum(limit_tc, fine_tc)
-                steps_of(t, n_sub * depth_retry_factor)
+                steps_of(t, n_sub * factor)
                 model.geom_solref[:, 0] = solref_tc
                 model.jnt_solref[:, 0] = limit_tc
                 model.opt.timestep = dt
                 after = _deepest_m(model, data)
                 depth[1] += 1
+                factor *= depth_retry_factor
             depth[0] = after
 
     lasts: list[list[list[float]]] = [[] for _ in range(ladder.rollback_frames + 1)]
