@@ -96,6 +96,42 @@ class HardStops:
             data.qvel[self.dof_adr[outward]] = 0.0
 
 
+class PinLock:
+    """Static friction as a hard stop: after a step, the horizontal velocity of every pinned
+    sole point is removed by the smallest mass-weighted change of the generalised velocity
+    (the impulse an unyielding pin would give). The soft pins alone let a pinned point creep
+    ~0.1 mm a frame at one step per frame (their time constant cannot be below two steps).
+    The step's displacement of the points by that velocity is taken back too.
+
+    Args:
+        model: the model with the sole pins.
+        sites: (P,) the pinned points' site ids (`CharacterModel.pin_site_ids`).
+    """
+
+    def __init__(self, model: mujoco.MjModel, sites: np.ndarray) -> None:
+        self.model = model
+        self.sites = [int(s) for s in sites]
+        self.jac = np.zeros((3, model.nv))
+
+    def apply(self, data: mujoco.MjData, pinned: list[bool]) -> None:
+        rows = []
+        for k, on in enumerate(pinned):
+            if on:
+                mujoco.mj_jacSite(self.model, data, self.jac, None, self.sites[k])
+                rows.append(self.jac[:2].copy())
+        if not rows:
+            return
+        jac = np.vstack(rows)
+        minv_jt = np.empty_like(jac)
+        mujoco.mj_solveM(self.model, data, minv_jt, jac)  # rows: (M^-1 J^T)^T
+        a = jac @ minv_jt.T
+        a[np.diag_indices_from(a)] += 1e-9 * float(np.trace(a)) + 1e-12
+        dv = minv_jt.T @ np.linalg.solve(a, jac @ data.qvel)
+        data.qvel[:] -= dv
+        # The step moved the point by its speed times the step: move it back.
+        mujoco.mj_integratePos(self.model, data.qpos, dv, -float(self.model.opt.timestep))
+
+
 def _settle(model: mujoco.MjModel, data: mujoco.MjData, cm: CharacterModel,
             targets_m: np.ndarray, visible: np.ndarray, stops: HardStops, n_steps: int) -> None:
     """Step the data from rest `n_steps` times under one frame's targets (markers pulling
@@ -119,7 +155,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                      friction_sliding: float, ladder: Ladder, reseed: Reseed,
                      stops: HardStops, pins: PinSettings | None = None,
                      settle_s: float = SETTLE_S,
-                     depth_retry_factor: int = DEPTH_RETRY_FACTOR) -> Result:
+                     depth_retry_factor: int = DEPTH_RETRY_FACTOR,
+                     pin_lock: bool = True) -> Result:
     """`simulate._physics.run_native` with the hard stops applied after every step.
 
     Args:
@@ -137,6 +174,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
             frame 0 [s] (then it starts from the settled pose with `qvel0`).
         depth_retry_factor: a frame that drives a contact deep is stepped again this many
             times finer (module docstring); 1: never.
+        pin_lock: the pinned sole points' horizontal speed is removed after every step
+            (`PinLock`).
     """
     model = cm.model
     data = mujoco.MjData(model)
@@ -160,6 +199,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
     mujoco.mj_kinematics(model, data)
     pinning = _Pins(cm, data, schedule.planted, pins) \
         if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
+    lock = PinLock(model, cm.pin_site_ids) \
+        if pin_lock and pinning is not None and cm.pin_site_ids is not None else None
     mocap_pos = data.mocap_pos
     eq_active = data.eq_active
     visible = schedule.visible
@@ -188,11 +229,15 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                 mocap_pos[mocap_ids] = frame_targets[t]
             mujoco.mj_step(model, data)
             stops.apply(data)
+            if lock is not None and pinning is not None and pinning.n_pinned:
+                lock.apply(data, pinning.pinned)
             return
         for x in schedule.sample(t, n_sub):
             mocap_pos[mocap_ids] = x
             mujoco.mj_step(model, data)
             stops.apply(data)
+            if lock is not None and pinning is not None and pinning.n_pinned:
+                lock.apply(data, pinning.pinned)
 
     if depth_retry_factor <= 1:
         frame_step = steps_of
