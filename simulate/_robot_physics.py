@@ -228,16 +228,16 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
             else:
                 mocap_pos[mocap_ids] = frame_targets[t]
             mujoco.mj_step(model, data)
-            stops.apply(data)
             if lock is not None and pinning is not None and pinning.n_pinned:
                 lock.apply(data, pinning.pinned)
+            stops.apply(data)
             return
         for x in schedule.sample(t, n_sub):
             mocap_pos[mocap_ids] = x
             mujoco.mj_step(model, data)
-            stops.apply(data)
             if lock is not None and pinning is not None and pinning.n_pinned:
                 lock.apply(data, pinning.pinned)
+            stops.apply(data)
 
     if depth_retry_factor <= 1:
         frame_step = steps_of
