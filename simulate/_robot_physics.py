@@ -111,25 +111,34 @@ class PinLock:
     def __init__(self, model: mujoco.MjModel, sites: np.ndarray) -> None:
         self.model = model
         self.sites = [int(s) for s in sites]
-        self.jac = np.zeros((3, model.nv))
+        n = len(self.sites)
+        self.jac3 = np.zeros((3, model.nv))
+        self.jac = np.zeros((2 * n, model.nv))  # the pinned points' rows first
+        self.minv_jt = np.zeros((2 * n, model.nv))
+        self.dv = np.zeros(model.nv)
 
     def apply(self, data: mujoco.MjData, pinned: list[bool]) -> None:
-        rows = []
+        model, jac3 = self.model, self.jac3
+        r = 0
         for k, on in enumerate(pinned):
             if on:
-                mujoco.mj_jacSite(self.model, data, self.jac, None, self.sites[k])
-                rows.append(self.jac[:2].copy())
-        if not rows:
+                mujoco.mj_jacSite(model, data, jac3, None, self.sites[k])
+                self.jac[r:r + 2] = jac3[:2]
+                r += 2
+        if not r:
             return
-        jac = np.vstack(rows)
-        minv_jt = np.empty_like(jac)
-        mujoco.mj_solveM(self.model, data, minv_jt, jac)  # rows: (M^-1 J^T)^T
+        jac, minv_jt = self.jac[:r], self.minv_jt[:r]
+        mujoco.mj_solveM(model, data, minv_jt, jac)  # rows: (M^-1 J^T)^T
         a = jac @ minv_jt.T
-        a[np.diag_indices_from(a)] += 1e-9 * float(np.trace(a)) + 1e-12
-        dv = minv_jt.T @ np.linalg.solve(a, jac @ data.qvel)
+        a.flat[::r + 1] += 1e-9 * float(a.trace()) + 1e-12
+        mujoco.mju_cholFactor(a, 0.0)
+        lam = jac @ data.qvel
+        mujoco.mju_cholSolve(lam, a, lam)
+        dv = self.dv
+        np.dot(lam, minv_jt, out=dv)
         data.qvel[:] -= dv
         # The step moved the point by its speed times the step: move it back.
-        mujoco.mj_integratePos(self.model, data.qpos, dv, -float(self.model.opt.timestep))
+        mujoco.mj_integratePos(model, data.qpos, dv, -float(model.opt.timestep))
 
 
 def _settle(model: mujoco.MjModel, data: mujoco.MjData, cm: CharacterModel,
