@@ -30,6 +30,7 @@ nothing else.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -94,6 +95,60 @@ class HardStops:
         outward = (low & (v < 0.0)) | (high & (v > 0.0))
         if outward.any():
             data.qvel[self.dof_adr[outward]] = 0.0
+
+
+class DepthRetry:
+    """A frame that drives a contact deep, stepped again finer (see the module docstring):
+    `DEPTH_RETRY_FACTOR` times, then its square if the contact is still deep, with the
+    contacts' and joint limits' time constants down to two of the finer steps (limits softer
+    than the contacts let a contact push a foot through a joint's stop, and the hard stop put
+    the foot back into the floor).
+
+    Args:
+        model, data: the model and its data at the first frame's start.
+        factor: how many times finer the first retry steps [-] (> 1).
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, factor: int) -> None:
+        self.model, self.data = model, data
+        self.factor = int(factor)
+        self.state = np.empty(mujoco.mj_stateSize(model, _STATE))
+        self.contact_tc = np.array(model.geom_solref[:, 0])
+        self.limit_tc = np.array(model.jnt_solref[:, 0])
+        self.depth_m = _deepest_m(model, data)  # at the next frame's start
+        self.retries = 0
+
+    @staticmethod
+    def deep(before_m: float, after_m: float) -> bool:
+        """Whether a frame that took the deepest contact from `before_m` to `after_m` [m] is
+        stepped again."""
+        return after_m > DEPTH_HOLD_M or (after_m > DEPTH_RETRY_M
+                                          and after_m > before_m + DEPTH_GROWTH_M)
+
+    def step(self, steps_of: Callable[[int, int], None], t: int, n_sub: int) -> None:
+        """Frame t by `steps_of(t, n)` (n equal steps of the frame), again finer if deep."""
+        model, data = self.model, self.data
+        mujoco.mj_getState(model, data, self.state, _STATE)
+        steps_of(t, n_sub)
+        before, after = self.depth_m, _deepest_m(model, data)
+        factor = self.factor
+        while self.deep(before, after) and factor <= self.factor**2:
+            mujoco.mj_setState(model, data, self.state, _STATE)
+            dt = float(model.opt.timestep)
+            model.opt.timestep = dt / factor
+            fine_tc = 2.0 * dt / factor
+            model.geom_solref[:, 0] = np.minimum(self.contact_tc, fine_tc)
+            model.jnt_solref[:, 0] = np.minimum(self.limit_tc, fine_tc)
+            try:
+                steps_of(t, n_sub * factor)
+            finally:
+                model.geom_solref[:, 0] = self.contact_tc
+                model.jnt_solref[:, 0] = self.limit_tc
+                model.opt.timestep = dt
+            after = _deepest_m(model, data)
+            self.retries += 1
+            factor *= self.factor
+        self.depth_m = after
 
 
 class PinLock:
@@ -248,41 +303,13 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                 lock.apply(data, pinning.pinned)
             stops.apply(data)
 
-    if depth_retry_factor <= 1:
-        frame_step = steps_of
-    else:
-        state = np.empty(mujoco.mj_stateSize(model, _STATE))
-        solref_tc = np.array(model.geom_solref[:, 0])
-        limit_tc = np.array(model.jnt_solref[:, 0])
-        depth = [_deepest_m(model, data), 0.0]  # at the frame's start; retried frames
+    retry = DepthRetry(model, data, depth_retry_factor) if depth_retry_factor > 1 else None
 
-        def deep(before: float, after: float) -> bool:
-            return after > DEPTH_HOLD_M or (after > DEPTH_RETRY_M
-                                            and after > before + DEPTH_GROWTH_M)
-
-        def frame_step(t: int, n_sub: int) -> None:
-            mujoco.mj_getState(model, data, state, _STATE)
+    def frame_step(t: int, n_sub: int) -> None:
+        if retry is None:
             steps_of(t, n_sub)
-            before, after = depth[0], _deepest_m(model, data)
-            factor = depth_retry_factor
-            while deep(before, after) and factor <= depth_retry_factor ** 2:
-                mujoco.mj_setState(model, data, state, _STATE)
-                dt = float(model.opt.timestep)
-                model.opt.timestep = dt / factor
-                # The contacts and joint limits as stiff as the finer step allows (two of its
-                # steps): limits softer than the contacts let the contact push a foot through
-                # a joint's stop, and the stop puts the foot back into the floor.
-                fine_tc = 2.0 * dt / factor
-                model.geom_solref[:, 0] = np.minimum(solref_tc, fine_tc)
-                model.jnt_solref[:, 0] = np.minimum(limit_tc, fine_tc)
-                steps_of(t, n_sub * factor)
-                model.geom_solref[:, 0] = solref_tc
-                model.jnt_solref[:, 0] = limit_tc
-                model.opt.timestep = dt
-                after = _deepest_m(model, data)
-                depth[1] += 1
-                factor *= depth_retry_factor
-            depth[0] = after
+        else:
+            retry.step(steps_of, t, n_sub)
 
     lasts: list[list[list[float]]] = [[] for _ in range(ladder.rollback_frames + 1)]
 
@@ -307,9 +334,9 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
 
     hooks = Hooks(frame_step, prepare, checkpoint, rewind, reseed_in_range)
     result = run_frames(model, data, schedule.period_s, steps, ladder, hooks)
-    if depth_retry_factor > 1:
-        log.info("robot: %d of %d frames stepped %dx finer for a deep contact", int(depth[1]),
-                 len(steps), depth_retry_factor)
+    if retry is not None:
+        log.info("robot: %d retries %dx / %dx finer for a deep contact over %d frames",
+                 retry.retries, depth_retry_factor, depth_retry_factor**2, len(steps))
     if cm.nq_character and cm.nq_character < model.nq:
         # The pins' sliders come after the robot in qpos.
         result = Result(np.ascontiguousarray(result.qpos[:, :cm.nq_character]),
