@@ -362,3 +362,70 @@ def test_settle_pushes_a_penetrating_first_pose_apart() -> None:
     depth = -data.contact.dist.min() if data.ncon else 0.0
     assert depth < 0.001  # the contact's solimp width (MuJoCo's default)
     assert data.time == 0.0
+
+
+_BALL_ON_BLOCK = (
+    "<mujoco><option timestep='0.008333' gravity='0 0 0' integrator='implicitfast'/>"
+    "<worldbody><geom type='box' size='0.2 0.2 0.1' pos='0 0 -0.1' solref='0.01 1'/>"
+    "<body pos='0 0 0.0843'><freejoint/><geom size='0.05' mass='0.25' solref='0.01 1'/></body>"
+    "</worldbody></mujoco>")
+
+
+def _deepest_of_a_fall(factor: int) -> float:
+    """A ball shot down onto a block at 4 m/s (33 mm a step, as a hand into a hip), 20 frames
+    of one step: its deepest contact after any frame [m]."""
+    from simulate._robot_physics import DepthRetry, _deepest_m
+
+    model = mujoco.MjModel.from_xml_string(_BALL_ON_BLOCK)
+    data = mujoco.MjData(model)
+    data.qvel[2] = -4.0
+    mujoco.mj_forward(model, data)
+
+    def steps_of(t: int, n_sub: int) -> None:
+        for _ in range(n_sub):
+            mujoco.mj_step(model, data)
+
+    retry = DepthRetry(model, data, factor) if factor > 1 else None
+    deepest = 0.0
+    for t in range(20):
+        if retry is None:
+            steps_of(t, 1)
+        else:
+            retry.step(steps_of, t, 1)
+        deepest = max(deepest, _deepest_m(model, data))
+    return deepest
+
+
+def test_depth_retry_meets_a_fast_contact_shallower() -> None:
+    """At one step per frame the ball is first seen deep in the block and the contact (two
+    steps' time constant) stops it deeper still; the depth retry steps those frames 4x / 16x
+    finer with contacts to match and keeps it within a few mm."""
+    coarse = _deepest_of_a_fall(1)
+    retried = _deepest_of_a_fall(4)
+    # Measured: see the assertion message; the bounds leave room for solver changes.
+    assert coarse > 0.02, f"coarse {coarse * 1e3:.1f} mm"
+    assert retried < 0.006 and retried < 0.25 * coarse, \
+        f"retried {retried * 1e3:.1f} mm vs coarse {coarse * 1e3:.1f} mm"
+
+
+def test_pin_lock_holds_a_pinned_point_still() -> None:
+    """A free ball sliding at (1, 0.5) m/s and rising at 0.2 m/s, its centre pinned: after a
+    step and the lock the centre is back where it was horizontally and does not move
+    horizontally; its rise, which the pin does not hold, is kept."""
+    from simulate._robot_physics import PinLock
+
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><option timestep='0.008333' gravity='0 0 0'/><worldbody><body pos='0 0 0.1'>"
+        "<freejoint/><geom size='0.05' mass='0.25' contype='0' conaffinity='0'/>"
+        "<site name='c'/></body></worldbody></mujoco>")
+    data = mujoco.MjData(model)
+    data.qvel[:3] = [1.0, 0.5, 0.2]
+    mujoco.mj_forward(model, data)
+    lock = PinLock(model, np.array([model.site("c").id]))
+    mujoco.mj_step(model, data)
+    lock.apply(data, [True])
+    np.testing.assert_allclose(data.qpos[:2], [0.0, 0.0], atol=1e-9)  # the regulariser
+    np.testing.assert_allclose(data.qvel[:3], [0.0, 0.0, 0.2], atol=1e-8)
+    assert data.qpos[2] == pytest.approx(0.1 + 0.2 * model.opt.timestep, abs=1e-12)
+    lock.apply(data, [False])  # nothing pinned: nothing changes
+    np.testing.assert_allclose(data.qvel[:3], [0.0, 0.0, 0.2], atol=1e-8)
