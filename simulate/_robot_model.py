@@ -15,8 +15,9 @@ servos move the robot). Added (`build_robot`):
 - self-collision, where the model lets no geoms of two bodies that are not parent and child
   collide: every collision geom pair of other bodies, except pairs of bodies that already
   touch at rest (within `REST_GAP_M`; excluded, counted as adjacent);
-- joint limits as stiff as the floor contacts (the ranges are the model's; the stage also
-  puts a joint past its range back onto its stop after every step, `simulate._robot_physics`);
+- joint limits as stiff as the floor contacts, acting from `LIMIT_MARGIN_RAD` inside the range
+  (the ranges are the model's; the stage also puts a joint past its range back onto its stop
+  after every step, `simulate._robot_physics`);
 - with `add_robot_pins`, the sole pins of `simulate._model.add_foot_pins` at the heel and
   ball points of each foot's sole;
 - rest-pose servos toward `qpos0` or a named keyframe (hinges; ball joints toward `qpos0`):

@@ -21,10 +21,14 @@ At one step per frame a hand arriving at 2-5 m/s moves 20-40 mm per step, so its
 a hip, or a foot's with the floor, is first seen ~20 mm deep and the contact (whose time
 constant cannot be shorter than two steps) pushes back from there. So a frame after whose steps
 a contact is deeper than `DEPTH_RETRY_M` and deeper than at the frame's start by more than
-`DEPTH_GROWTH_M` is stepped again from its start `DEPTH_RETRY_FACTOR` times finer: the contact
-is met earlier, and MuJoCo's two-step floor on the contact time constant falls with the step.
-The check is one `mj_kinematics` + `mj_collision` per frame; a frame without new depth pays
-nothing else.
+`DEPTH_GROWTH_M`, or deeper than `DEPTH_HOLD_M` at all, is stepped again from its start
+`DEPTH_RETRY_FACTOR` times finer (`DepthRetry`): the contact is met earlier, and MuJoCo's
+two-step floor on the contact time constant falls with the step. The check is one
+`mj_kinematics` + `mj_collision` per frame; a frame without new depth pays nothing else.
+
+The sole pins are soft for the same reason (two steps' time constant): a pinned ball point
+creeps ~0.1 mm a frame under the marker springs. So after every step the pinned points'
+horizontal speed, and the step's displacement by it, are removed (`PinLock`).
 """
 
 from __future__ import annotations
@@ -221,7 +225,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                      settle_s: float = SETTLE_S,
                      depth_retry_factor: int = DEPTH_RETRY_FACTOR,
                      pin_lock: bool = True) -> Result:
-    """`simulate._physics.run_native` with the hard stops applied after every step.
+    """`simulate._physics.run_native` with the pin lock and the hard stops applied after every
+    step and the depth retry (module docstring).
 
     Args:
         cm: the robot's model with its marker targets (`add_marker_targets`) and, when
