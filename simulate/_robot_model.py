@@ -15,8 +15,9 @@ servos move the robot). Added (`build_robot`):
 - self-collision, where the model lets no geoms of two bodies that are not parent and child
   collide: every collision geom pair of other bodies, except pairs of bodies that already
   touch at rest (within `REST_GAP_M`; excluded, counted as adjacent);
-- joint limits as stiff as the floor contacts (the ranges are the model's; the stage also
-  puts a joint past its range back onto its stop after every step, `simulate._robot_physics`);
+- joint limits as stiff as the floor contacts, acting from `LIMIT_MARGIN_RAD` inside the range
+  (the ranges are the model's; the stage also puts a joint past its range back onto its stop
+  after every step, `simulate._robot_physics`);
 - with `add_robot_pins`, the sole pins of `simulate._model.add_foot_pins` at the heel and
   ball points of each foot's sole;
 - rest-pose servos toward `qpos0` or a named keyframe (hinges; ball joints toward `qpos0`):
@@ -51,6 +52,8 @@ FOOT_TOLERANCE_M = 0.005
 # Bodies whose collision geoms are closer than this at rest are adjacent: they neither collide
 # nor count for self-penetration [m].
 REST_GAP_M = 0.005
+# Joint limits act this far inside the range [rad] (see `build_robot`).
+LIMIT_MARGIN_RAD = 0.005
 # Collision bits of what the mapping adds (high bits, clear of the usual low ones a model uses).
 FLOOR_BIT = 1 << 20
 SELF_BIT = 1 << 21
@@ -343,6 +346,10 @@ def build_robot(robot: RobotModel, character: Skeleton, floor_height_m: float,
         # sank a model's soft limit (solimp from 0) by 10 degrees.
         joint.solref_limit = solref
         joint.solimp_limit = [0.9999, 0.9999, 0.001, 0.5, 2.0]
+        # Active from just inside the range: the stage's hard stop leaves a joint exactly on
+        # its stop, where a limit without margin is off and a contact pushing the body through
+        # the stop is undone by the next stop (a foot held in the floor, HDM05 mm: 33 mm).
+        joint.margin = LIMIT_MARGIN_RAD
     model = _compile(spec, where)
     if not np.array_equal(model.geom_bodyid[geoms], base.geom_bodyid[geoms - 1]):
         raise SimulateError(f"internal: robot model {where}: geoms renumbered unexpectedly")

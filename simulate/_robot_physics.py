@@ -16,9 +16,25 @@ The first frame's pose is an IK fit, which may put a hand into the torso (the IK
 01_01's frame 0 has the G1's left hand 44 mm into it): before frame 0 the model settles for
 `SETTLE_S` under frame 0's targets, so that the contacts push the bodies apart, and starts
 from there with the fitted velocity.
+
+At one step per frame a hand arriving at 2-5 m/s moves 20-40 mm per step, so its contact with
+a hip, or a foot's with the floor, is first seen ~20 mm deep and the contact (whose time
+constant cannot be shorter than two steps) pushes back from there. So a frame after whose steps
+a contact is deeper than `DEPTH_RETRY_M` and deeper than at the frame's start by more than
+`DEPTH_GROWTH_M`, or deeper than `DEPTH_HOLD_M` at all, is stepped again from its start
+`DEPTH_RETRY_FACTOR` times finer (`DepthRetry`): the contact is met earlier, and MuJoCo's
+two-step floor on the contact time constant falls with the step. The check is one
+`mj_kinematics` + `mj_collision` per frame; a frame without new depth pays nothing else.
+
+The sole pins are soft for the same reason (two steps' time constant): a pinned ball point
+creeps ~0.1 mm a frame under the marker springs. So after every step the pinned points'
+horizontal speed, and the step's displacement by it, are removed (`PinLock`).
 """
 
 from __future__ import annotations
+
+import logging
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -28,9 +44,32 @@ from simulate._ladder import Hooks, Ladder, Result, run_frames
 from simulate._model import CharacterModel
 from simulate._physics import PinSettings, Reseed, Schedule, _FrictionSwitch, _Pins, _reseeder
 
+log = logging.getLogger(__name__)
+# Everything mj_step reads or changes (as `simulate._ladder` keeps it).
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
 # How long the model settles under frame 0's targets before frame 0 [s]: the contacts' time
 # constant is two steps (16.7 ms at 120 Hz), so a few tens of them.
 SETTLE_S = 0.25
+# The depth retry (module docstring): a contact deeper than this after a frame's steps [m] ...
+DEPTH_RETRY_M = 0.003
+# ... that grew by more than this over the frame [m] ...
+DEPTH_GROWTH_M = 0.002
+# A contact deeper than this after a frame's steps has it stepped again finer even where it did
+# not grow [m]: a foot the targets press into the floor sinks slowly (CMU 85_02: to 25 mm over
+# 15 frames), and the finer step's stiffer contact pushes it back out.
+DEPTH_HOLD_M = 0.004
+# ... has the frame stepped again this many times finer [-].
+DEPTH_RETRY_FACTOR = 4
+
+
+def _deepest_m(model: mujoco.MjModel, data: mujoco.MjData) -> float:
+    """The deepest contact of the data's present pose [m] (0 when none overlaps)."""
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_collision(model, data)
+    if data.ncon == 0:
+        return 0.0
+    return max(0.0, -float(data.contact.dist.min()))
 
 
 class HardStops:
@@ -62,6 +101,105 @@ class HardStops:
             data.qvel[self.dof_adr[outward]] = 0.0
 
 
+class DepthRetry:
+    """A frame that drives a contact deep, stepped again finer (see the module docstring):
+    `DEPTH_RETRY_FACTOR` times, then its square if the contact is still deep, with the
+    contacts' and joint limits' time constants down to two of the finer steps (limits softer
+    than the contacts let a contact push a foot through a joint's stop, and the hard stop put
+    the foot back into the floor).
+
+    Args:
+        model, data: the model and its data at the first frame's start.
+        factor: how many times finer the first retry steps [-] (> 1).
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, factor: int) -> None:
+        self.model, self.data = model, data
+        self.factor = int(factor)
+        self.state = np.empty(mujoco.mj_stateSize(model, _STATE))
+        self.contact_tc = np.array(model.geom_solref[:, 0])
+        self.limit_tc = np.array(model.jnt_solref[:, 0])
+        self.depth_m = _deepest_m(model, data)  # at the next frame's start
+        self.retries = 0
+
+    @staticmethod
+    def deep(before_m: float, after_m: float) -> bool:
+        """Whether a frame that took the deepest contact from `before_m` to `after_m` [m] is
+        stepped again."""
+        return after_m > DEPTH_HOLD_M or (after_m > DEPTH_RETRY_M
+                                          and after_m > before_m + DEPTH_GROWTH_M)
+
+    def step(self, steps_of: Callable[[int, int], None], t: int, n_sub: int) -> None:
+        """Frame t by `steps_of(t, n)` (n equal steps of the frame), again finer if deep."""
+        model, data = self.model, self.data
+        mujoco.mj_getState(model, data, self.state, _STATE)
+        steps_of(t, n_sub)
+        before, after = self.depth_m, _deepest_m(model, data)
+        factor = self.factor
+        while self.deep(before, after) and factor <= self.factor**2:
+            mujoco.mj_setState(model, data, self.state, _STATE)
+            dt = float(model.opt.timestep)
+            model.opt.timestep = dt / factor
+            fine_tc = 2.0 * dt / factor
+            model.geom_solref[:, 0] = np.minimum(self.contact_tc, fine_tc)
+            model.jnt_solref[:, 0] = np.minimum(self.limit_tc, fine_tc)
+            try:
+                steps_of(t, n_sub * factor)
+            finally:
+                model.geom_solref[:, 0] = self.contact_tc
+                model.jnt_solref[:, 0] = self.limit_tc
+                model.opt.timestep = dt
+            after = _deepest_m(model, data)
+            self.retries += 1
+            factor *= self.factor
+        self.depth_m = after
+
+
+class PinLock:
+    """Static friction as a hard stop: after a step, the horizontal velocity of every pinned
+    sole point is removed by the smallest mass-weighted change of the generalised velocity
+    (the impulse an unyielding pin would give). The soft pins alone let a pinned point creep
+    ~0.1 mm a frame at one step per frame (their time constant cannot be below two steps).
+    The step's displacement of the points by that velocity is taken back too.
+
+    Args:
+        model: the model with the sole pins.
+        sites: (P,) the pinned points' site ids (`CharacterModel.pin_site_ids`).
+    """
+
+    def __init__(self, model: mujoco.MjModel, sites: np.ndarray) -> None:
+        self.model = model
+        self.sites = [int(s) for s in sites]
+        n = len(self.sites)
+        self.jac3 = np.zeros((3, model.nv))
+        self.jac = np.zeros((2 * n, model.nv))  # the pinned points' rows first
+        self.minv_jt = np.zeros((2 * n, model.nv))
+        self.dv = np.zeros(model.nv)
+
+    def apply(self, data: mujoco.MjData, pinned: list[bool]) -> None:
+        model, jac3 = self.model, self.jac3
+        r = 0
+        for k, on in enumerate(pinned):
+            if on:
+                mujoco.mj_jacSite(model, data, jac3, None, self.sites[k])
+                self.jac[r:r + 2] = jac3[:2]
+                r += 2
+        if not r:
+            return
+        jac, minv_jt = self.jac[:r], self.minv_jt[:r]
+        mujoco.mj_solveM(model, data, minv_jt, jac)  # rows: (M^-1 J^T)^T
+        a = jac @ minv_jt.T
+        a.flat[::r + 1] += 1e-9 * float(a.trace()) + 1e-12
+        mujoco.mju_cholFactor(a, 0.0)
+        lam = jac @ data.qvel
+        mujoco.mju_cholSolve(lam, a, lam)
+        dv = self.dv
+        np.dot(lam, minv_jt, out=dv)
+        data.qvel[:] -= dv
+        # The step moved the point by its speed times the step: move it back.
+        mujoco.mj_integratePos(model, data.qpos, dv, -float(model.opt.timestep))
+
+
 def _settle(model: mujoco.MjModel, data: mujoco.MjData, cm: CharacterModel,
             targets_m: np.ndarray, visible: np.ndarray, stops: HardStops, n_steps: int) -> None:
     """Step the data from rest `n_steps` times under one frame's targets (markers pulling
@@ -84,8 +222,11 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                      qvel0: np.ndarray, steps: np.ndarray, friction_planted: float,
                      friction_sliding: float, ladder: Ladder, reseed: Reseed,
                      stops: HardStops, pins: PinSettings | None = None,
-                     settle_s: float = SETTLE_S) -> Result:
-    """`simulate._physics.run_native` with the hard stops applied after every step.
+                     settle_s: float = SETTLE_S,
+                     depth_retry_factor: int = DEPTH_RETRY_FACTOR,
+                     pin_lock: bool = True) -> Result:
+    """`simulate._physics.run_native` with the pin lock and the hard stops applied after every
+    step and the depth retry (module docstring).
 
     Args:
         cm: the robot's model with its marker targets (`add_marker_targets`) and, when
@@ -100,6 +241,10 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
         pins: when the sole pins hold (None: no pins).
         settle_s: how long the model settles at rest under frame 0's targets before
             frame 0 [s] (then it starts from the settled pose with `qvel0`).
+        depth_retry_factor: a frame that drives a contact deep is stepped again this many
+            times finer (module docstring); 1: never.
+        pin_lock: the pinned sole points' horizontal speed is removed after every step
+            (`PinLock`).
     """
     model = cm.model
     data = mujoco.MjData(model)
@@ -123,6 +268,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
     mujoco.mj_kinematics(model, data)
     pinning = _Pins(cm, data, schedule.planted, pins) \
         if pins is not None and cm.pin_site_ids is not None and len(cm.pin_site_ids) else None
+    lock = PinLock(model, cm.pin_site_ids) \
+        if pin_lock and pinning is not None and cm.pin_site_ids is not None else None
     mocap_pos = data.mocap_pos
     eq_active = data.eq_active
     visible = schedule.visible
@@ -143,19 +290,31 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
         if pinning is not None:
             pinning.update(t)
 
-    def frame_step(t: int, n_sub: int) -> None:
+    def steps_of(t: int, n_sub: int) -> None:
         if n_sub == 1:
             if in_order:
                 mocap_pos[:n_markers] = frame_targets[t]
             else:
                 mocap_pos[mocap_ids] = frame_targets[t]
             mujoco.mj_step(model, data)
+            if lock is not None and pinning is not None and pinning.n_pinned:
+                lock.apply(data, pinning.pinned)
             stops.apply(data)
             return
         for x in schedule.sample(t, n_sub):
             mocap_pos[mocap_ids] = x
             mujoco.mj_step(model, data)
+            if lock is not None and pinning is not None and pinning.n_pinned:
+                lock.apply(data, pinning.pinned)
             stops.apply(data)
+
+    retry = DepthRetry(model, data, depth_retry_factor) if depth_retry_factor > 1 else None
+
+    def frame_step(t: int, n_sub: int) -> None:
+        if retry is None:
+            steps_of(t, n_sub)
+        else:
+            retry.step(steps_of, t, n_sub)
 
     lasts: list[list[list[float]]] = [[] for _ in range(ladder.rollback_frames + 1)]
 
@@ -180,6 +339,9 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
 
     hooks = Hooks(frame_step, prepare, checkpoint, rewind, reseed_in_range)
     result = run_frames(model, data, schedule.period_s, steps, ladder, hooks)
+    if retry is not None:
+        log.info("robot: %d retries %dx / %dx finer for a deep contact over %d frames",
+                 retry.retries, depth_retry_factor, depth_retry_factor**2, len(steps))
     if cm.nq_character and cm.nq_character < model.nq:
         # The pins' sliders come after the robot in qpos.
         result = Result(np.ascontiguousarray(result.qpos[:, :cm.nq_character]),
