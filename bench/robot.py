@@ -3,6 +3,9 @@ on the same robot, in one run, with the robot checks of issue 13.
 
     .venv/bin/python bench/robot.py [--trials cmu_01_01 ...]
 
+The trials: CMU 01_01 and 85_02, HDM05 bd and mm (the `cmu` marker set) and numediart
+03_rolling (its own set, examples/markers/numediart.markers.toml, z up).
+
 Each trial runs `marionette run --character g1_collision.xml --config examples/g1.toml` twice
 (physics, then `--set simulate.method=ik`, sharing the cached estimate and retarget) and prints
 one row per method: marker error, sole skate, joint-limit violation frames, frames above the
@@ -35,16 +38,22 @@ TRIALS = {
     "cmu_85_02": SHARED / "data/cmu_mocap/85_02.c3d",
     "hdm_bd": SHARED / "data/hdm05/HDM_bd_05-01_01_120.c3d",
     "hdm_mm": SHARED / "data/hdm05/HDM_mm_01-02_03_120.c3d",
+    "numediart": SHARED / "data/numediart/03_rolling.c3d",
+}
+# Trials whose markers are not the `cmu` set's, and how they are read.
+TRIAL_OPTIONS = {
+    "numediart": ["--marker-set", str(ROOT / "examples/markers/numediart.markers.toml"),
+                  "--up", "z"],
 }
 
 
-def run(markers: Path, method: str, tmp: Path) -> dict:
+def run(markers: Path, method: str, tmp: Path, options: list[str]) -> dict:
     out = tmp / method
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         code = cli_main(["run", "--markers", str(markers), "--character", str(ROBOT),
                          "--config", str(ROOT / "examples/g1.toml"), "--out", str(out),
                          "--cache", str(tmp / "cache"), "--set", f"simulate.method={method}",
-                         "--set", "export.preview=false"])
+                         "--set", "export.preview=false", *options])
     if code != 0:
         return {"failed": code}
     sim = json.loads((out / "report.json").read_text())["simulate"]
@@ -76,8 +85,9 @@ def main() -> None:
             print(f"{name}: skipped, {markers} is absent")
             continue
         with tempfile.TemporaryDirectory() as tmp:
-            phys = run(markers, "physics", Path(tmp))
-            ik = run(markers, "ik", Path(tmp))
+            options = TRIAL_OPTIONS.get(name, [])
+            phys = run(markers, "physics", Path(tmp), options)
+            ik = run(markers, "ik", Path(tmp), options)
         print(row(name, "physics", phys))
         print(row(name, "ik", ik))
         if "failed" not in phys and "failed" not in ik:
