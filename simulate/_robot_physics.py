@@ -29,6 +29,14 @@ two-step floor on the contact time constant falls with the step. The check is on
 The sole pins are soft for the same reason (two steps' time constant): a pinned ball point
 creeps ~0.1 mm a frame under the marker springs. So after every step the pinned points'
 horizontal speed, and the step's displacement by it, are removed (`PinLock`).
+
+A limb can end on the wrong branch: on numediart 03_rolling the G1's right arm was pushed (under
+the rolling body) to shoulder yaw, elbow and wrist roll all on their opposite stops, and stayed
+there for 1,500 frames, as the marker springs pull it further into the stops from there
+(200 mm marker error on the arm). So every `BRANCH_CHECK_FRAMES` a shadow IK pose follows the
+targets (`BranchCheck`); where the physics pose fits the targets worse than it and a hinge is
+more than `BRANCH_RAD` from its IK angle, those hinges are put onto their IK angles at rest,
+unless that puts a contact deeper than `DEPTH_RETRY_M` (and than before).
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ import mujoco
 import numpy as np
 
 from mocap.errors import SimulateError
+from simulate._ik import IKSolver
 from simulate._ladder import Hooks, Ladder, Result, run_frames
 from simulate._model import CharacterModel
 from simulate._physics import PinSettings, Reseed, Schedule, _FrictionSwitch, _Pins, _reseeder
@@ -61,6 +70,13 @@ DEPTH_GROWTH_M = 0.002
 DEPTH_HOLD_M = 0.004
 # ... has the frame stepped again this many times finer [-].
 DEPTH_RETRY_FACTOR = 4
+
+# The branch check (module docstring): every this many frames [-] ...
+BRANCH_CHECK_FRAMES = 16
+# ... the shadow IK pose takes this many iterations toward the frame's targets [-] ...
+BRANCH_IK_ITERATIONS = 4
+# ... and a hinge this far from its IK angle [rad] where the physics fits worse is put onto it.
+BRANCH_RAD = 1.5
 
 
 def _deepest_m(model: mujoco.MjModel, data: mujoco.MjData) -> float:
@@ -200,6 +216,68 @@ class PinLock:
         mujoco.mj_integratePos(model, data.qpos, dv, -float(model.opt.timestep))
 
 
+class BranchCheck:
+    """Limbs on the wrong branch put back onto the IK's (see the module docstring).
+
+    Args:
+        model, data: the model and its data.
+        solver: an IK solver on the model's marker sites.
+        stops: the hard stops (their hinges are the ones checked; the IK pose is clipped to
+            their ranges).
+        targets_m, visible: (T, M, 3) the filled per-frame targets [m] and (T, M) which pull.
+        qpos0: the initial pose the shadow IK starts from.
+        every: check every this many frames [-] (>= 1).
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, solver: IKSolver,
+                 stops: HardStops, targets_m: np.ndarray, visible: np.ndarray,
+                 qpos0: np.ndarray, every: int = BRANCH_CHECK_FRAMES) -> None:
+        self.model, self.data, self.solver, self.stops = model, data, solver, stops
+        self.targets_m, self.visible = targets_m, visible
+        self.q_ref = np.array(qpos0[:solver.model.nq], dtype=float)
+        self.every = max(1, int(every))
+        self.snaps = 0  # checks that moved a hinge
+        self.snapped = 0  # hinges moved
+
+    def _error_m(self, site_xpos: np.ndarray, t: int) -> float:
+        vis = self.visible[t]
+        if not vis.any():
+            return 0.0
+        d = site_xpos[self.solver.site_ids][vis] - self.targets_m[t][vis]
+        return float(np.sqrt(np.einsum("ij,ij->i", d, d)).mean())
+
+    def check(self, t: int) -> None:
+        """Before frame t's steps: the shadow IK's step, and the snap where due."""
+        if t % self.every:
+            return
+        solver, q, stops = self.solver, self.q_ref, self.stops
+        for _ in range(BRANCH_IK_ITERATIONS):
+            solver.iterate(q, self.targets_m[t], self.visible[t])
+            q[stops.qpos_adr] = np.clip(q[stops.qpos_adr], stops.lo, stops.hi)
+        model, data = self.model, self.data
+        off = np.abs(data.qpos[stops.qpos_adr] - q[stops.qpos_adr]) > BRANCH_RAD
+        if not off.any():
+            return
+        sd = solver.data
+        sd.qpos[:] = q
+        mujoco.mj_kinematics(solver.model, sd)
+        mujoco.mj_kinematics(model, data)
+        if self._error_m(data.site_xpos, t) <= self._error_m(sd.site_xpos, t):
+            return
+        before_m = _deepest_m(model, data)
+        kept = data.qpos[stops.qpos_adr[off]].copy()
+        data.qpos[stops.qpos_adr[off]] = q[stops.qpos_adr[off]]
+        if _deepest_m(model, data) > max(before_m, DEPTH_RETRY_M):
+            # The IK's branch would put the limb into the body or the floor: not there.
+            data.qpos[stops.qpos_adr[off]] = kept
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_collision(model, data)
+            return
+        data.qvel[stops.dof_adr[off]] = 0.0
+        self.snaps += 1
+        self.snapped += int(off.sum())
+
+
 def _settle(model: mujoco.MjModel, data: mujoco.MjData, cm: CharacterModel,
             targets_m: np.ndarray, visible: np.ndarray, stops: HardStops, n_steps: int) -> None:
     """Step the data from rest `n_steps` times under one frame's targets (markers pulling
@@ -224,7 +302,7 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                      stops: HardStops, pins: PinSettings | None = None,
                      settle_s: float = SETTLE_S,
                      depth_retry_factor: int = DEPTH_RETRY_FACTOR,
-                     pin_lock: bool = True) -> Result:
+                     pin_lock: bool = True, branch: IKSolver | None = None) -> Result:
     """`simulate._physics.run_native` with the pin lock and the hard stops applied after every
     step and the depth retry (module docstring).
 
@@ -245,6 +323,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
             times finer (module docstring); 1: never.
         pin_lock: the pinned sole points' horizontal speed is removed after every step
             (`PinLock`).
+        branch: an IK solver on the marker sites for the branch check (`BranchCheck`);
+            None: no check.
     """
     model = cm.model
     data = mujoco.MjData(model)
@@ -279,7 +359,12 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
     planted_changes = np.ones(len(planted), dtype=bool)
     planted_changes[1:] = np.any(planted[1:] != planted[:-1], axis=1)
 
+    brancher = BranchCheck(model, data, branch, stops, schedule.targets_m, visible, qpos0) \
+        if branch is not None else None
+
     def prepare(t: int) -> None:
+        if brancher is not None:
+            brancher.check(t)
         if visible_changes[t]:
             if in_order:
                 eq_active[:n_markers] = visible[t]
@@ -342,6 +427,9 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
     if retry is not None:
         log.info("robot: %d retries %dx / %dx finer for a deep contact over %d frames",
                  retry.retries, depth_retry_factor, depth_retry_factor**2, len(steps))
+    if brancher is not None:
+        log.info("robot: %d hinges put back onto the IK's branch at %d of %d checks",
+                 brancher.snapped, brancher.snaps, len(steps) // brancher.every)
     if cm.nq_character and cm.nq_character < model.nq:
         # The pins' sliders come after the robot in qpos.
         result = Result(np.ascontiguousarray(result.qpos[:, :cm.nq_character]),

@@ -729,7 +729,8 @@ def _run_robot(inputs: SimulateInputs, config: SimulateConfig
         result = _robot_physics.run_robot_native(
             cm, schedule, q0, qvel0, np.full(len(filled), steps, dtype=int),
             config.friction_planted, config.friction_sliding, ladder,
-            _physics.Reseed(solver, config.initial_ik_iterations), stops, pins)
+            _physics.Reseed(solver, config.initial_ik_iterations), stops, pins,
+            branch=IKSolver(cm.model, cm.site_ids, w_norm, config.ik_damping))
         qpos, recovered = result.qpos, result.recovered
     else:
         qpos = _robot_model.run_ik(cm, parts, solver, filled, visible, q0, config.ik_iterations)
