@@ -429,3 +429,41 @@ def test_pin_lock_holds_a_pinned_point_still() -> None:
     assert data.qpos[2] == pytest.approx(0.1 + 0.2 * model.opt.timestep, abs=1e-12)
     lock.apply(data, [False])  # nothing pinned: nothing changes
     np.testing.assert_allclose(data.qvel[:3], [0.0, 0.0, 0.2], atol=1e-8)
+
+
+def _branch_arm(wall: bool) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """A 1 m link on a hinge about z (range +-3 rad) with a marker site at its tip; with
+    `wall`, a box where the link lies at angle 0.2 rad."""
+    box = ("<geom type='box' size='0.05 0.05 0.05' pos='0.7 0.14 0'/>" if wall else "")
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><compiler angle='radian'/><option gravity='0 0 0'/><worldbody>" + box +
+        "<body><joint name='a' axis='0 0 1' range='-3 3'/>"
+        "<geom type='capsule' fromto='0.1 0 0 1 0 0' size='0.02'/>"
+        "<site name='tip' pos='1 0 0'/></body></worldbody></mujoco>")
+    return model, mujoco.MjData(model)
+
+
+@pytest.mark.parametrize(("start", "wall", "expected"), [
+    (2.9, False, 0.2),   # the wrong branch, 2.7 rad away, fits worse: put onto the IK angle
+    (0.5, False, 0.5),   # 0.3 rad away (< BRANCH_RAD): left to the springs
+    (2.9, True, 2.9),    # the IK angle lies in the box: not put there
+])
+def test_branch_check_puts_a_limb_on_the_wrong_branch_back(start: float, wall: bool,
+                                                           expected: float) -> None:
+    """Planted truth: the target is the tip at 0.2 rad; the check (from the IK pose 0.2 rad)
+    moves the hinge onto it only where it is more than `BRANCH_RAD` away and the move drives
+    no contact deep."""
+    from simulate._ik import IKSolver
+    from simulate._robot_physics import BRANCH_RAD, BranchCheck, HardStops
+
+    model, data = _branch_arm(wall)
+    data.qpos[0], data.qvel[0] = start, 1.0
+    target = np.array([[np.cos(0.2), np.sin(0.2), 0.0]])
+    solver = IKSolver(model, np.array([model.site("tip").id]), np.ones(1), 1e-6)
+    check = BranchCheck(model, data, solver, HardStops([0], [0], model.jnt_range),
+                        target[None], np.ones((1, 1), dtype=bool), np.array([0.2]))
+    check.check(0)
+    assert abs(start - 0.2) > BRANCH_RAD or expected == start
+    # The IK's 4 Gauss-Newton steps from the planted pose stay on it to 1e-6 rad.
+    assert data.qpos[0] == pytest.approx(expected, abs=1e-6)
+    assert data.qvel[0] == (0.0 if expected != start else 1.0)
