@@ -118,7 +118,7 @@ __getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 # Bumped by hand whenever the stage's results change.
-STAGE_VERSION = 4
+STAGE_VERSION = 5
 
 __all__ = [
     "STAGE_VERSION",

@@ -194,6 +194,30 @@ def sole_heights_m(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str
     return out
 
 
+def sole_up_z(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str, Sole],
+              targets_m: np.ndarray) -> np.ndarray:
+    """(T, 2) world-up component of each foot's sole normal (its ankle-segment contact box's
+    +z) where the targets put the segment (a rigid fit of its landmarks per frame) [-]: 1 the
+    sole flat and facing down, 0 the foot on its side, -1 on its top; NaN where fewer than 3
+    of them are seen or the foot has no box given."""
+    n = targets_m.shape[0]
+    out = np.full((n, 2), np.nan)
+    for side, foot in enumerate(feet):
+        box = boxes.get(foot.ankle_segment)
+        idx = [i for i, lm in enumerate(character.landmarks) if lm.segment == foot.ankle_segment]
+        if box is None or len(idx) < 3:
+            continue
+        tracks = targets_m[:, idx]
+        ok = np.all(np.isfinite(tracks), axis=(1, 2))
+        if not ok.any():
+            continue
+        points = np.array([character.landmarks[i].offset_m for i in idx])
+        rot, _ = _rigid_fits(points, tracks[ok])
+        normal = quat_to_matrix(np.array(box.quat))[:, 2]  # the box's +z, segment frame
+        out[ok, side] = rot[:, 2, :] @ normal
+    return out
+
+
 def sole_sweep(character: Skeleton, foot: Foot, boxes: dict[str, Sole], targets_m: np.ndarray,
                floor_height_m: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """Where the targets carry a foot's soles: (T, P) the heights above the floor of the

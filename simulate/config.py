@@ -130,6 +130,19 @@ class SimulateConfig:
             hold its sole above the floor by less than this [m] (for a leg of 0.9 m; scaled
             with the character's leg), the foot's targets are lowered onto the floor (the
             leg's by a share), as they are raised where they put it below; 0 = never.
+        planted_sole_max_m: the output's planted tags (`motion.npz` `planted`, the
+            metrics) are the contact tags (input or detected) where the targets put the
+            foot's lowest sole part (heel, ball or toes, of its fitted contact boxes) within
+            this of the floor [m] (for a leg of 0.9 m; scaled with the character's leg): a
+            subject rolling on the floor lies still on the side or the top of a foot, its
+            markers low and slow (a contact), its sole 20-140 mm up (numediart 03_rolling,
+            ~10% of its contact frames). The physics keeps the contact tags (the planted
+            friction, the pins, the snap): the foot rests on the floor with whatever face
+            meets it. 0 = keep every tag (`planted_tilt_max_rad` too).
+        planted_tilt_max_rad: ... and where its sole (the ankle segment's contact box) is
+            tilted less than this from level [rad]: on the side or the top of a foot the
+            lowest sole corner is not what meets the floor (60 deg: a foot on its toes
+            stands pitched 30-50 deg).
         floor_lift: lift, frame by frame, the targets of a foot or a hand the floor cannot hold
             up (native form): where the deepest contact of a foot's boxes (or of a hand's
             and forearm's capsules) is more than `floor_lift_allow_m` into the floor after a
@@ -219,6 +232,8 @@ class SimulateConfig:
     landing_speed_m_per_s: float = 0.3
     floor_clamp: bool = True
     planted_snap_m: float = 0.02
+    planted_sole_max_m: float = 0.02
+    planted_tilt_max_rad: float = math.radians(60.0)
     floor_lift: bool = True
     floor_lift_allow_m: float = 0.003
     floor_lift_decay_s: float = 0.03
@@ -265,7 +280,7 @@ class SimulateConfig:
             object.__setattr__(self, name, value)
         positive = ("servo_damping_ratio", "marker_time_constant_s", "marker_damping_ratio",
                     "contact_time_constant_s", "contact_damping_ratio",
-                    "planted_speed_m_per_s",
+                    "planted_speed_m_per_s", "planted_tilt_max_rad",
                     "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
                     "recovery_rollback_s", "recovery_damping_factor",
@@ -273,7 +288,7 @@ class SimulateConfig:
                     "floor_lift_allow_m", "floor_lift_decay_s", "floor_lift_max_m",
                     "swing_speed_m_per_s")
         non_negative = ("servo_frequency_hz", "settle_s", "retry_depth_m", "swing_clearance_m",
-                        "pin_tag_margin_s", "planted_snap_m",
+                        "pin_tag_margin_s", "planted_snap_m", "planted_sole_max_m",
                         "body_damping_per_s", "friction_planted", "inertia_floor",
                         "friction_body",
                         "friction_sliding", "ik_damping")

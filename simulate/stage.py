@@ -223,6 +223,9 @@ class SimulateReport:
         floor_height_m, floor_source: the floor [m] and "input" or "estimated".
         planted_source: "input" or "detected"; planted_fraction: (left, right) share of
             frames tagged planted.
+        planted_dropped: (left, right) input or detected tags dropped because the targets
+            hold that foot's sole off the floor (`SimulateConfig.planted_sole_max_m`); in
+            `to_dict` only where some were.
         marker_error_mm: per-frame mean landmark-target distance [mm], mean/p95/max over frames.
         skate_mm_per_frame: horizontal displacement of the soles' heel and ball points
             (the middles of the back and front bottom edges of each foot's contact box)
@@ -282,6 +285,7 @@ class SimulateReport:
     ignored_markers: tuple[str, ...] = ()
     unpulled_landmarks: tuple[str, ...] = ()
     robot: Mapping[str, Any] | None = None
+    planted_dropped: tuple[int, int] = (0, 0)
 
     def to_dict(self) -> dict[str, Any]:
         doc = {
@@ -316,6 +320,8 @@ class SimulateReport:
         }
         if self.robot is not None:
             doc["robot"] = dict(self.robot)
+        if any(self.planted_dropped):
+            doc["planted_dropped"] = list(self.planted_dropped)
         return doc
 
 
@@ -415,9 +421,13 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         pins = replace(pins, still=_pin_points_still(cm, pulled, rate, still_speed))
     boxes = {k: v for k, v in soles.items() if v is not None}
     sole_heights = _contacts.sole_heights_m(ch, cm.feet, boxes, pulled, floor)
-    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights, planted, rate),
+    # The physics holds a foot still on whatever face it rests on (the contact tags); the
+    # output's `planted` says where its sole stands on the floor.
+    contact = planted
+    planted, dropped = _planted_on_soles(cm, config, boxes, pulled, sole_heights, contact, rate)
+    filled = _fill_occluded(_drive_targets(cm, config, targets, sole_heights, contact, rate),
                             ch.rest_landmarks_m())
-    result, landing, elapsed = _map_frames(cm, config, filled, visible, planted, weights,
+    result, landing, elapsed = _map_frames(cm, config, filled, visible, contact, weights,
                                            sole_heights, steps, rate, pins)
     motion = cm.motion_from_qpos(result.qpos, rate)
     poses = forward_kinematics(ch, motion)
@@ -450,7 +460,7 @@ def _run(inputs: SimulateInputs, config: SimulateConfig
         frames_per_s=inputs.targets.n_frames / elapsed if elapsed > 0 else float("inf"),
         landing_frames=int(landing.sum()),
         recovered_frames=tuple(result.recovered),
-        ignored_markers=ignored, unpulled_landmarks=unpulled)
+        ignored_markers=ignored, unpulled_landmarks=unpulled, planted_dropped=dropped)
     log.info("simulate %s: marker error %.2f mm mean, skate %.3f mm/frame, %.0f frames/s",
              config.method, metrics.marker_error_mm.mean, metrics.skate_mm_per_frame.mean,
              report.frames_per_s)
@@ -521,6 +531,27 @@ def _floor_and_planted(inputs: SimulateInputs, pulled: np.ndarray, visible: np.n
     planted = np.stack([masks.get(f"{side}_foot", np.zeros(n_frames, dtype=bool))
                         for side in ("left", "right")], axis=1)
     return floor, floor_source, planted, "detected"
+
+
+def _planted_on_soles(cm: _model.CharacterModel, config: SimulateConfig,
+                      boxes: dict[str, _model.Sole], targets: np.ndarray,
+                      sole_heights_m: np.ndarray, planted: np.ndarray, rate_hz: float
+                      ) -> tuple[np.ndarray, tuple[int, int]]:
+    """The (T, 2) planted tags where the targets put the foot's lowest sole part within
+    `config.planted_sole_max_m` (scaled with the leg) of the floor and its sole within
+    `config.planted_tilt_max_rad` of level, and how many tags of each foot were dropped. A
+    foot with no fitted sole (NaN heights) keeps its tags."""
+    if config.planted_sole_max_m <= 0.0:
+        return planted, (0, 0)
+    limit = config.planted_sole_max_m * _model.size_scale(cm.character)
+    lowest = _floor.lowest_sole_m(cm, targets, sole_heights_m, rate_hz)
+    up = _contacts.sole_up_z(cm.character, cm.feet, boxes, targets)
+    with np.errstate(invalid="ignore"):
+        off = planted & ((lowest > limit) | (up < math.cos(config.planted_tilt_max_rad)))
+    if not off.any():
+        return planted, (0, 0)
+    kept = planted & ~off
+    return kept, (int(off[:, 0].sum()), int(off[:, 1].sum()))
 
 
 def _character_model(ch: Skeleton, config: SimulateConfig, floor: float,
