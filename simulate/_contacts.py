@@ -194,14 +194,15 @@ def sole_heights_m(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str
     return out
 
 
-def sole_up_z(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str, Sole],
-              targets_m: np.ndarray) -> np.ndarray:
-    """(T, 2) world-up component of each foot's sole normal (its ankle-segment contact box's
-    +z) where the targets put the segment (a rigid fit of its landmarks per frame) [-]: 1 the
-    sole flat and facing down, 0 the foot on its side, -1 on its top; NaN where fewer than 3
-    of them are seen or the foot has no box given."""
+def sole_axes_z(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str, Sole],
+                targets_m: np.ndarray) -> np.ndarray:
+    """(T, 2, 3) world-up components of each foot's sole axes (its ankle-segment contact
+    box's +x forward, +y across, +z the sole's normal) where the targets put the segment (a
+    rigid fit of its landmarks per frame) [-]: (0, 0, 1) the sole flat on the floor; +-1 in y
+    the foot on its side; < 0 in z the sole facing up (on its top); NaN where fewer than 3 of
+    its landmarks are seen or the foot has no box given."""
     n = targets_m.shape[0]
-    out = np.full((n, 2), np.nan)
+    out = np.full((n, 2, 3), np.nan)
     for side, foot in enumerate(feet):
         box = boxes.get(foot.ankle_segment)
         idx = [i for i, lm in enumerate(character.landmarks) if lm.segment == foot.ankle_segment]
@@ -213,8 +214,8 @@ def sole_up_z(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str, Sol
             continue
         points = np.array([character.landmarks[i].offset_m for i in idx])
         rot, _ = _rigid_fits(points, tracks[ok])
-        normal = quat_to_matrix(np.array(box.quat))[:, 2]  # the box's +z, segment frame
-        out[ok, side] = rot[:, 2, :] @ normal
+        axes = quat_to_matrix(np.array(box.quat))  # columns: the box's axes, segment frame
+        out[ok, side] = rot[:, 2, :] @ axes
     return out
 
 

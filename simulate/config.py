@@ -138,11 +138,11 @@ class SimulateConfig:
             markers low and slow (a contact), its sole 20-140 mm up (numediart 03_rolling,
             ~10% of its contact frames). The physics keeps the contact tags (the planted
             friction, the pins, the snap): the foot rests on the floor with whatever face
-            meets it. 0 = keep every tag (`planted_tilt_max_rad` too).
-        planted_tilt_max_rad: ... and where its sole (the ankle segment's contact box) is
-            tilted less than this from level [rad]: on the side or the top of a foot the
-            lowest sole corner is not what meets the floor (60 deg: a foot on its toes
-            stands pitched 30-50 deg).
+            meets it. 0 = keep every tag (`planted_roll_max_rad` too).
+        planted_roll_max_rad: ... and where its sole (the ankle segment's contact box)
+            faces down and is rolled (turned about the foot's long axis) less than this
+            [rad]: on its side or its top a foot does not stand on its sole. Pitch is free:
+            on its toes or its heel it does (HDM05 mm, pitched 60-75 deg).
         floor_lift: lift, frame by frame, the targets of a foot or a hand the floor cannot hold
             up (native form): where the deepest contact of a foot's boxes (or of a hand's
             and forearm's capsules) is more than `floor_lift_allow_m` into the floor after a
@@ -233,7 +233,7 @@ class SimulateConfig:
     floor_clamp: bool = True
     planted_snap_m: float = 0.02
     planted_sole_max_m: float = 0.02
-    planted_tilt_max_rad: float = math.radians(60.0)
+    planted_roll_max_rad: float = math.radians(60.0)
     floor_lift: bool = True
     floor_lift_allow_m: float = 0.003
     floor_lift_decay_s: float = 0.03
@@ -280,7 +280,7 @@ class SimulateConfig:
             object.__setattr__(self, name, value)
         positive = ("servo_damping_ratio", "marker_time_constant_s", "marker_damping_ratio",
                     "contact_time_constant_s", "contact_damping_ratio",
-                    "planted_speed_m_per_s", "planted_tilt_max_rad",
+                    "planted_speed_m_per_s", "planted_roll_max_rad",
                     "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
                     "recovery_rollback_s", "recovery_damping_factor",

@@ -538,16 +538,20 @@ def _planted_on_soles(cm: _model.CharacterModel, config: SimulateConfig,
                       sole_heights_m: np.ndarray, planted: np.ndarray, rate_hz: float
                       ) -> tuple[np.ndarray, tuple[int, int]]:
     """The (T, 2) planted tags where the targets put the foot's lowest sole part within
-    `config.planted_sole_max_m` (scaled with the leg) of the floor and its sole within
-    `config.planted_tilt_max_rad` of level, and how many tags of each foot were dropped. A
+    `config.planted_sole_max_m` (scaled with the leg) of the floor, its sole facing down and
+    rolled less than `config.planted_roll_max_rad`, and how many tags of each foot were
+    dropped. A
     foot with no fitted sole (NaN heights) keeps its tags."""
     if config.planted_sole_max_m <= 0.0:
         return planted, (0, 0)
     limit = config.planted_sole_max_m * _model.size_scale(cm.character)
     lowest = _floor.lowest_sole_m(cm, targets, sole_heights_m, rate_hz)
-    up = _contacts.sole_up_z(cm.character, cm.feet, boxes, targets)
+    axes_z = _contacts.sole_axes_z(cm.character, cm.feet, boxes, targets)
     with np.errstate(invalid="ignore"):
-        off = planted & ((lowest > limit) | (up < math.cos(config.planted_tilt_max_rad)))
+        # Pitched onto its toes or its heel a foot stands on its sole; on its side (rolled)
+        # or on its top (the sole facing up) it does not.
+        off = planted & ((lowest > limit) | (axes_z[..., 2] <= 0.0)
+                         | (np.abs(axes_z[..., 1]) > math.sin(config.planted_roll_max_rad)))
     if not off.any():
         return planted, (0, 0)
     kept = planted & ~off
