@@ -69,6 +69,11 @@ bench/simulate.py; ../shared/MEASUREMENTS.md for the formulations):
   sole up to 20 mm (for a 0.9 m leg, scaled) above the floor, the physics follows them
   lowered onto it, as the floor clamp raises them where they are below (on CMU 01_01 onto
   2x and 1.8x characters the planted float p95 fell from 9.3 and 7.9 mm to 2.9 and 2.7).
+- Planted soles (`planted_sole_max_m`, `planted_roll_max_rad`): the output's planted tags
+  are the contact tags where the targets hold the sole within 20 mm (scaled) of the floor,
+  facing down and rolled under 60 deg; a subject rolling on the floor lies still on the side
+  or top of a foot (numediart 03_rolling: float p95 24-109 mm -> 1.8-4.4). The physics runs
+  on the contact tags either way.
 - Light bodies (`inertia_floor`): a leaf ball joint's inertia about its lightest axis is
   lifted by armature to 0.2x its heaviest (a hand's twist is 3% of its bending inertia; on
   HDM05 bd onto a 0.5x character it spun up to 300 rad/s at frame 5043). Lifting every

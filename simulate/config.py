@@ -136,7 +136,7 @@ class SimulateConfig:
             this of the floor [m] (for a leg of 0.9 m; scaled with the character's leg): a
             subject rolling on the floor lies still on the side or the top of a foot, its
             markers low and slow (a contact), its sole 20-140 mm up (numediart 03_rolling,
-            ~10% of its contact frames). The physics keeps the contact tags (the planted
+            ~13% of its contact frames). The physics keeps the contact tags (the planted
             friction, the pins, the snap): the foot rests on the floor with whatever face
             meets it. 0 = keep every tag (`planted_roll_max_rad` too).
         planted_roll_max_rad: ... and where its sole (the ankle segment's contact box)
