@@ -241,6 +241,7 @@ class _Recovery:
         self.speeds = speeds
         self.first_rollback = first_rollback
         self.depth_first = first_rollback if depth_first is None else depth_first
+        self.window_depth_m = 0.0  # the deepest frame end of the last `_window` [m]
         self.warnings = warnings
 
     def _restore(self, t: int) -> None:
@@ -336,10 +337,11 @@ class _Recovery:
         kept = self.qpos[start:t].copy()
         best_k, best = 0, deepest
         for k in range(1, self.ladder.max_retries + 1):
-            why = self._window(start, t, 2**k, False, jumps_ok=True)
+            why = self._window(start, t, 2**k, False, jumps_ok=True, depths=True)
             if why is not None:
                 continue
-            depth = hooks.depth()
+            # Every frame of the window counts: frame t - 1 stepped again ends somewhere new.
+            depth = max(self.window_depth_m, hooks.depth())
             if depth <= self.ladder.max_depth_m:
                 return Recovered(t, "substeps", start, trouble, False)
             if depth < best:
@@ -347,7 +349,7 @@ class _Recovery:
         if best_k:
             # None keeps within the depth: the shallowest stands (stepped again, so that
             # everything the frames set is as it was then).
-            self._window(start, t, 2**best_k, False, jumps_ok=True)
+            self._window(start, t, 2**best_k, False, jumps_ok=True, depths=True)
             hooks.depth()
             return Recovered(t, "substeps", start,
                              f"{trouble}; {best * 1000.0:.0f} mm at best", False)
@@ -357,10 +359,12 @@ class _Recovery:
         return None
 
     def _window(self, start: int, t: int, factor: int, damped: bool,
-                jumps_ok: bool = False) -> str | None:
+                jumps_ok: bool = False, depths: bool = False) -> str | None:
         """Frames start..t again, `factor` times finer (and damped); None when every frame
         passes (then their qpos are taken), else what failed. With `jumps_ok` a speed jump
-        at t passes (a foot stopped by the floor)."""
+        at t passes (a foot stopped by the floor). With `depths` the depth is read after each
+        frame before t too (`Hooks.depth`, as the frame loop does, so the floor's lift of the
+        next frame sees it), the deepest in `window_depth_m`."""
         model, data = self.model, self.data
         damping = np.array(model.dof_damping) if damped else None
         if damping is not None:
@@ -369,6 +373,7 @@ class _Recovery:
                 if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
                     joints[model.jnt_dofadr[j]:model.jnt_dofadr[j] + 6] = False
             model.dof_damping[joints] = damping[joints] * self.ladder.damping_factor
+        self.window_depth_m = 0.0
         try:
             qpos = np.empty((t - start + 1, model.nq))
             speeds = np.empty(t - start + 1)
@@ -386,6 +391,8 @@ class _Recovery:
                     return f"frame {u}: speed jump"
                 qpos[u - start] = data.qpos
                 speeds[u - start] = last_speed = speed
+                if depths and u < t and self.hooks.depth is not None:
+                    self.window_depth_m = max(self.window_depth_m, self.hooks.depth())
         finally:
             if damping is not None:
                 model.dof_damping[:] = damping
