@@ -84,3 +84,39 @@ def test_a_frame_left_too_deep_is_stepped_again_finer(monkeypatch: pytest.Monkey
     assert steps_of_20 == [1, 2, 4]
     assert report.status == "ok"  # nothing diverged
 
+
+
+def test_a_depth_retry_counts_every_frame_it_steps_again(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # Frame 20 is deep (20 mm) unless stepped 4x finer, frame 21 unless stepped 2x finer.
+    # Frame 21's retry steps frame 20 again too (it was recovered by a finer step): at 2x
+    # frame 21 passes but frame 20 ends 20 mm deep again, so the retry goes on to 4x.
+    scene = synthetic_scenes.stance(duration_s=0.4)
+    inputs = simulate.SimulateInputs(scene.character, scene.targets)
+    real = _ladder.run_frames
+    steps_of_20: list[int] = []
+    steps_of_21: list[int] = []
+
+    def run_frames(model, data, period_s, steps, ladder, hooks):  # type: ignore[no-untyped-def]
+        last = {"t": -1, "n": 1}
+
+        def frame_step(t: int, n_sub: int) -> None:
+            hooks.frame_step(t, n_sub)
+            last.update(t=t, n=n_sub)
+            {20: steps_of_20, 21: steps_of_21}.get(t, []).append(n_sub)
+
+        def depth() -> float:
+            deep = (last["t"] == 20 and last["n"] < 4) or (last["t"] == 21 and last["n"] < 2)
+            return 0.02 if deep else 0.0
+
+        wrapped = _ladder.Hooks(frame_step, hooks.prepare, hooks.checkpoint, hooks.rewind,
+                                hooks.reseed, depth)
+        return real(model, data, period_s, steps, ladder, wrapped)
+
+    monkeypatch.setattr(_physics, "run_frames", run_frames)
+    _, report = simulate.run(inputs, simulate.SimulateConfig())
+    (rec,) = [r for r in report.recovered_frames if r.frame == 21]
+    assert (rec.method, rec.from_frame) == ("substeps", 20)
+    assert "at best" not in rec.trouble  # 4x kept both frames within the depth
+    assert steps_of_20 == [1, 2, 4, 2, 4]
+    assert steps_of_21 == [1, 2, 4]
