@@ -180,7 +180,8 @@ class SimulateConfig:
             (`simulate._ladder`).
         retry_depth_m: a frame after which a contact (a sole, or a capsule of the body) is
             deeper into the floor than this [m] is stepped again 2, 4, ... 2^max_retries times
-            finer until it is not (native form; the contact's stiffness follows the step,
+            finer, with the frame before it, until no frame stepped again ends deeper
+            (native form; the contact's stiffness follows the step,
             `contact_time_constant_s`): a landing the contact did not stop in time. Listed in
             `recovered_frames` (method "substeps", diverged false) when a finer step kept it
             out; 0 = never.
