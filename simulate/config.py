@@ -130,6 +130,19 @@ class SimulateConfig:
             hold its sole above the floor by less than this [m] (for a leg of 0.9 m; scaled
             with the character's leg), the foot's targets are lowered onto the floor (the
             leg's by a share), as they are raised where they put it below; 0 = never.
+        planted_sole_max_m: the output's planted tags (`motion.npz` `planted`, the
+            metrics) are the contact tags (input or detected) where the targets put the
+            foot's lowest sole part (heel, ball or toes, of its fitted contact boxes) within
+            this of the floor [m] (for a leg of 0.9 m; scaled with the character's leg): a
+            subject rolling on the floor lies still on the side or the top of a foot, its
+            markers low and slow (a contact), its sole 20-140 mm up (numediart 03_rolling,
+            ~13% of its contact frames). The physics keeps the contact tags (the planted
+            friction, the pins, the snap): the foot rests on the floor with whatever face
+            meets it. 0 = keep every tag (`planted_roll_max_rad` too).
+        planted_roll_max_rad: ... and where its sole (the ankle segment's contact box)
+            faces down and is rolled (turned about the foot's long axis) less than this
+            [rad]: on its side or its top a foot does not stand on its sole. Pitch is free:
+            on its toes or its heel it does (HDM05 mm, pitched 60-75 deg).
         floor_lift: lift, frame by frame, the targets of a foot or a hand the floor cannot hold
             up (native form): where the deepest contact of a foot's boxes (or of a hand's
             and forearm's capsules) is more than `floor_lift_allow_m` into the floor after a
@@ -167,7 +180,8 @@ class SimulateConfig:
             (`simulate._ladder`).
         retry_depth_m: a frame after which a contact (a sole, or a capsule of the body) is
             deeper into the floor than this [m] is stepped again 2, 4, ... 2^max_retries times
-            finer until it is not (native form; the contact's stiffness follows the step,
+            finer, with the frame before it, until no frame stepped again ends deeper
+            (native form; the contact's stiffness follows the step,
             `contact_time_constant_s`): a landing the contact did not stop in time. Listed in
             `recovered_frames` (method "substeps", diverged false) when a finer step kept it
             out; 0 = never.
@@ -219,6 +233,8 @@ class SimulateConfig:
     landing_speed_m_per_s: float = 0.3
     floor_clamp: bool = True
     planted_snap_m: float = 0.02
+    planted_sole_max_m: float = 0.02
+    planted_roll_max_rad: float = math.radians(60.0)
     floor_lift: bool = True
     floor_lift_allow_m: float = 0.003
     floor_lift_decay_s: float = 0.03
@@ -265,7 +281,7 @@ class SimulateConfig:
             object.__setattr__(self, name, value)
         positive = ("servo_damping_ratio", "marker_time_constant_s", "marker_damping_ratio",
                     "contact_time_constant_s", "contact_damping_ratio",
-                    "planted_speed_m_per_s",
+                    "planted_speed_m_per_s", "planted_roll_max_rad",
                     "pin_damping_ratio", "pin_touch_height_m", "pin_touch_speed_m_per_s",
                     "pin_release_height_m", "landing_height_m", "landing_speed_m_per_s",
                     "recovery_rollback_s", "recovery_damping_factor",
@@ -273,7 +289,7 @@ class SimulateConfig:
                     "floor_lift_allow_m", "floor_lift_decay_s", "floor_lift_max_m",
                     "swing_speed_m_per_s")
         non_negative = ("servo_frequency_hz", "settle_s", "retry_depth_m", "swing_clearance_m",
-                        "pin_tag_margin_s", "planted_snap_m",
+                        "pin_tag_margin_s", "planted_snap_m", "planted_sole_max_m",
                         "body_damping_per_s", "friction_planted", "inertia_floor",
                         "friction_body",
                         "friction_sliding", "ik_damping")
