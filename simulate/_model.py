@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -496,6 +497,28 @@ def toe_tip_m(cm: CharacterModel, side: int) -> tuple[str, np.ndarray] | None:
         [size[0], 0.0, -size[2]])
 
 
+def add_pin(spec: mujoco.MjSpec, body: Any, name: str, pos_m: np.ndarray,
+            slider_mass_kg: float, time_constant_s: float, damping_ratio: float,
+            impedance: tuple[float, float, float]) -> None:
+    """One static-friction pin: a site `name` on `body` at `pos_m` (body frame [m]), a mocap
+    anchor body with a light slider [kg] on a vertical slide joint below it, and a soft
+    `connect` equality between the two sites, inactive until the stage pins the point. The
+    anchor holds x, y; the slider leaves the height free, so the pin never fights the floor
+    contact (a `connect` alone constrains all three axes)."""
+    body.add_site(name=name, pos=np.asarray(pos_m).tolist(), size=[0.005, 0, 0])
+    anchor = spec.worldbody.add_body(name=name, mocap=True)
+    slider = anchor.add_body(name=f"{name}_slider", gravcomp=1.0)
+    slider.add_joint(name=f"{name}_slider", type=mujoco.mjtJoint.mjJNT_SLIDE,
+                     axis=[0.0, 0.0, 1.0])
+    slider.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.005, 0.0, 0.0],
+                    mass=slider_mass_kg, contype=0, conaffinity=0)
+    slider.add_site(name=f"{name}_anchor", size=[0.005, 0, 0])
+    spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                      name=name, name1=name, name2=f"{name}_anchor", active=False,
+                      solref=[float(time_constant_s), float(damping_ratio)],
+                      solimp=[*impedance, 0.5, 2.0])
+
+
 def add_foot_pins(cm: CharacterModel, time_constant_s: float, damping_ratio: float,
                   impedance: tuple[float, float, float], toe_tips: bool = False) -> None:
     """Add the static-friction pins: per foot, a site at the heel and at the ball of the sole
@@ -526,21 +549,8 @@ def add_foot_pins(cm: CharacterModel, time_constant_s: float, damping_ratio: flo
             slider_mass = _PIN_SLIDER_MASS_FRACTION * float(
                 cm.masses_kg[cm.character.index(foot.ankle_segment)])
             name = f"{PIN_PREFIX}{foot.side}_{point}"
-            body.add_site(name=name, pos=p.tolist(), size=[0.005, 0, 0])
-            # The anchor holds x, y; a light slider on a vertical slide joint below it leaves
-            # the height free, so the pin never fights the floor contact (a `connect` alone
-            # constrains all three axes).
-            anchor = spec.worldbody.add_body(name=name, mocap=True)
-            slider = anchor.add_body(name=f"{name}_slider", gravcomp=1.0)
-            slider.add_joint(name=f"{name}_slider", type=mujoco.mjtJoint.mjJNT_SLIDE,
-                             axis=[0.0, 0.0, 1.0])
-            slider.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.005, 0.0, 0.0],
-                            mass=slider_mass, contype=0, conaffinity=0)
-            slider.add_site(name=f"{name}_anchor", size=[0.005, 0, 0])
-            spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
-                              name=name, name1=name, name2=f"{name}_anchor", active=False,
-                              solref=[float(time_constant_s), float(damping_ratio)],
-                              solimp=[*impedance, 0.5, 2.0])
+            add_pin(spec, body, name, p, slider_mass, time_constant_s, damping_ratio,
+                    impedance)
             names.append((side, name))
     model = _compile(spec, cm.character)
     # MuJoCo scales a constraint's softness by its bodies' inverse weights at qpos0; a light

@@ -43,7 +43,7 @@ from mocap.robot import RobotModel
 from mocap.skeleton import Skeleton
 from mocap.units import GRAVITY_M_PER_S2, matrix_to_quat
 from simulate._ik import IKSolver
-from simulate._model import FLOOR_GEOM, CharacterModel, ModelParams, find_feet
+from simulate._model import FLOOR_GEOM, CharacterModel, ModelParams, add_pin, find_feet
 
 log = logging.getLogger(__name__)
 
@@ -480,18 +480,8 @@ def add_robot_pins(cm: CharacterModel, parts: RobotParts, time_constant_s: float
         slider_mass = _PIN_SLIDER_MASS_FRACTION * float(cm.model.body_mass[body_id])
         for point, p in zip(_PIN_POINTS, parts.sole_points_m[side], strict=True):
             name = f"pin_{foot.side}_{point}"
-            body.add_site(name=name, pos=p.tolist(), size=[0.005, 0, 0])
-            anchor = spec.worldbody.add_body(name=name, mocap=True)
-            slider = anchor.add_body(name=f"{name}_slider", gravcomp=1.0)
-            slider.add_joint(name=f"{name}_slider", type=mujoco.mjtJoint.mjJNT_SLIDE,
-                             axis=[0.0, 0.0, 1.0])
-            slider.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.005, 0.0, 0.0],
-                            mass=slider_mass, contype=0, conaffinity=0)
-            slider.add_site(name=f"{name}_anchor", size=[0.005, 0, 0])
-            spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
-                              name=name, name1=name, name2=f"{name}_anchor", active=False,
-                              solref=[float(time_constant_s), float(damping_ratio)],
-                              solimp=[*impedance, 0.5, 2.0])
+            add_pin(spec, body, name, p, slider_mass, time_constant_s, damping_ratio,
+                    impedance)
             names.append((side, name))
     model = _compile(spec, cm.character.name)
     # The slider carries only the height: the pin's softness is the foot's alone.
