@@ -8,12 +8,15 @@ who rolls on the floor or never straightens an arm the rest pose keeps that fram
 (`mocap.contacts.feet`: the lowest leaves at rest are the feet; a character built from the
 actor; the rest-pose servos of the physics) is misled.
 
-Here every segment whose bone at rest points more than `MAX_DEVIATION_RAD` away from the
-template's bone of the same segment has its frame turned (`_gauge.turn_frames`, the smallest
-rotation) so that its bone lies along the template's: a gauge change, every joint and landmark
-stays where it is on every frame. Standing captures never come near the bound (the largest
-measured: 18-28 deg on CMU 01_01, 44-49 deg for the markerless lumbar and neck of HDM05 mm, at
-most 17 deg on the gait-lab captures), so their skeletons are left as fitted.
+Here every segment with markers of its own whose bone at rest points more than
+`MAX_DEVIATION_RAD` away from the template's bone of the same segment has its frame turned
+(`_gauge.turn_frames`, the smallest rotation) so that its bone lies along the template's: a
+gauge change, every joint and landmark stays where it is on every frame. Standing captures stay
+under the bound (the largest measured on segments with markers: 20 deg on CMU 01_01, 15 on
+85_02, 17 on the gait-lab captures), so their skeletons are left as fitted; markerless segments
+(lumbar, neck: up to 49 deg on HDM05 mm) are left to the fit. c3d.org's Walk1 with its drafted
+set had its left thigh 37 deg off at rest, its knee across the midline (a thigh frame fitted
+onto a marker layout the template does not have): the run stopped in retarget.
 """
 
 from __future__ import annotations
@@ -29,13 +32,15 @@ from mocap.skeleton import Skeleton
 
 __all__ = ["MAX_DEVIATION_RAD", "straighten_rest_pose"]
 
-# A bone this far from the template's at rest is a reference frame's bent limb, not anatomy.
-MAX_DEVIATION_RAD = np.deg2rad(60.0)
+# A bone this far from the template's at rest is a reference frame's bent limb or a frame
+# fitted onto another layout, not anatomy (a thigh's valgus is 5-10 deg).
+MAX_DEVIATION_RAD = np.deg2rad(30.0)
 
 
 def straighten_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton
                          ) -> tuple[Skeleton, Motion, dict[str, Any]]:
-    """Turn the frames of segments whose rest bone is far from the template's onto it.
+    """Turn the frames of segments with markers whose rest bone is far from the template's
+    onto it.
 
     Returns:
         (the skeleton, the motion, {segment: the bone's angle from the template's before
@@ -43,8 +48,9 @@ def straighten_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton
     """
     turns: dict[str, np.ndarray] = {}
     report: dict[str, Any] = {}
+    marked = {lm.segment for lm in skeleton.landmarks}
     for seg in skeleton.segments[1:]:
-        if seg.name not in template.segment_names:
+        if seg.name not in template.segment_names or seg.name not in marked:
             continue
         bone = np.asarray(seg.end_m, dtype=float)
         want = np.asarray(template.segment(seg.name).end_m, dtype=float)

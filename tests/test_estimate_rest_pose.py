@@ -55,9 +55,11 @@ def test_bent_rest_bones_are_turned_onto_the_template() -> None:
 def test_a_standing_rest_pose_is_left_as_it_is() -> None:
     template = mocap.human_template()
     motion = _walk(template)
-    # 40 deg off is still a standing body's (a leaning neck, a valgus thigh): not turned.
+    # 25 deg off is still a standing body's (a valgus thigh): not turned; nor a markerless
+    # segment however far off (the fit alone places the neck).
     skeleton, leaning = turn_frames(template, motion,
-                                    {"neck": axis_rotation_matrix("x", np.radians(40.0))})
+                                    {"l_thigh": axis_rotation_matrix("x", np.radians(25.0)),
+                                     "neck": axis_rotation_matrix("x", np.radians(80.0))})
     same, out, report = straighten_rest_pose(skeleton, leaning, template)
     assert report == {} and same is skeleton and out is leaning
 
@@ -82,3 +84,25 @@ def test_a_rolling_subject_gets_a_standing_rest_pose() -> None:
     assert height["head"] == max(height.values())
     assert side["l_hand"] > 0 > side["r_hand"] and side["l_foot"] > side["r_foot"]
     assert report.rest_pose, "the folded limbs of the reference frame were straightened"
+
+
+WALK1 = Path(__file__).resolve().parents[2] / "shared" / "data" / "c3d_org_samples" / \
+    "sample_00" / "Walk1.c3d"
+
+
+@pytest.mark.skipif(not WALK1.exists(), reason=f"{WALK1} is absent (../shared data)")
+def test_a_drafted_layout_gets_its_feet_on_their_sides() -> None:
+    """c3d.org's Walk1 with its drafted set: the left thigh was fitted 37 deg off at rest, its
+    knee across the midline, and retarget could not find the left foot."""
+    from mocap.contacts import feet
+    from mocap.draft import draft_marker_set
+
+    trial = read_trial(WALK1)
+    out, report = estimate.run(
+        estimate.EstimateInputs(trial, draft_marker_set(trial).marker_set(),
+                                mocap.human_template()), estimate.EstimateConfig())
+    assert "l_thigh" in report.rest_pose
+    rest = out.skeleton.rest_positions_m()
+    assert rest[out.skeleton.index("l_foot")][1] > 0 > rest[out.skeleton.index("r_foot")][1]
+    left, right = feet(out.skeleton)
+    assert left.ankle_segment == "l_foot" and right.ankle_segment == "r_foot"
