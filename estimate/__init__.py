@@ -37,7 +37,7 @@ __getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 # Bumped by hand whenever the stage's results change.
-STAGE_VERSION = 3  # 3: knee frames on the flexion axis (cmu), rest poses straightened
+STAGE_VERSION = 4  # 3: knee frames on the flexion axis (cmu), rest poses straightened; 4: stood
 
 __all__ = [
     "STAGE_VERSION",

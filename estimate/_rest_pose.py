@@ -30,17 +30,23 @@ from mocap.motion import Motion
 from mocap.rigid import min_rotation
 from mocap.skeleton import Skeleton
 
-__all__ = ["MAX_DEVIATION_RAD", "straighten_rest_pose"]
+__all__ = ["MAX_DEVIATION_RAD", "stand_rest_pose", "straighten_rest_pose"]
 
 # A bone this far from the template's at rest is a reference frame's bent limb or a frame
 # fitted onto another layout, not anatomy (a thigh's valgus is 5-10 deg).
 MAX_DEVIATION_RAD = np.deg2rad(30.0)
 
 
-def straighten_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton
+def straighten_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton,
+                         max_deviation_rad: float = MAX_DEVIATION_RAD, marked_only: bool = True
                          ) -> tuple[Skeleton, Motion, dict[str, Any]]:
     """Turn the frames of segments with markers whose rest bone is far from the template's
     onto it.
+
+    Args:
+        max_deviation_rad: segments whose bone is further than this from the template's are
+            turned (0: the whole rest pose onto the template's).
+        marked_only: only segments with markers of their own.
 
     Returns:
         (the skeleton, the motion, {segment: the bone's angle from the template's before
@@ -50,7 +56,7 @@ def straighten_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton
     report: dict[str, Any] = {}
     marked = {lm.segment for lm in skeleton.landmarks}
     for seg in skeleton.segments[1:]:
-        if seg.name not in template.segment_names or seg.name not in marked:
+        if seg.name not in template.segment_names or (marked_only and seg.name not in marked):
             continue
         bone = np.asarray(seg.end_m, dtype=float)
         want = np.asarray(template.segment(seg.name).end_m, dtype=float)
@@ -58,7 +64,7 @@ def straighten_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton
             continue
         cos = float(bone @ want / (np.linalg.norm(bone) * np.linalg.norm(want)))
         angle = float(np.arccos(np.clip(cos, -1.0, 1.0)))
-        if angle > MAX_DEVIATION_RAD:
+        if angle > max_deviation_rad and angle > 1e-9:
             # New axes in the old frame: the template's bone direction maps onto the bone.
             turns[seg.name] = min_rotation(want, bone)
             report[seg.name] = float(np.rad2deg(angle))
@@ -66,3 +72,22 @@ def straighten_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton
         return skeleton, motion, report
     new_skeleton, new_motion = turn_frames(skeleton, motion, turns)
     return new_skeleton, new_motion, report
+
+
+def stand_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton
+                    ) -> tuple[Skeleton, Motion, dict[str, Any]]:
+    """`straighten_rest_pose`, and where its rest pose still does not stand on its feet (the
+    lowest leaf on a side is not on the ground: a leg bent at rest, a hand below a foot, which
+    retarget and simulate cannot read feet from), every segment turned onto the template's
+    bone directions. Standing captures pass the first test unchanged."""
+    from mocap.contacts import feet
+    from mocap.errors import SkeletonError
+
+    skeleton, motion, report = straighten_rest_pose(skeleton, motion, template)
+    try:
+        feet(skeleton)
+    except SkeletonError:
+        skeleton, motion, more = straighten_rest_pose(skeleton, motion, template, 0.0,
+                                                      marked_only=False)
+        report = {**report, **more}
+    return skeleton, motion, report

@@ -768,7 +768,7 @@ def frame_conventions(marker_set: MarkerSet, sf: SkeletonFit, template: Skeleton
     both = Motion(motion.rate_hz, motion.segment_names,
                   np.concatenate([motion.root_position_m, fit_motion.root_position_m]),
                   np.concatenate([motion.joint_rotations, fit_motion.joint_rotations]))
-    skeleton, both, rest = _rest_pose.straighten_rest_pose(skeleton, both, template)
+    skeleton, both, rest = _rest_pose.stand_rest_pose(skeleton, both, template)
     n = motion.n_frames
     motion = Motion(motion.rate_hz, motion.segment_names, both.root_position_m[:n],
                     both.joint_rotations[:n])
