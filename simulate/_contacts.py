@@ -9,6 +9,8 @@ reading as tens of cm/s.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 
 from mocap.contacts import Foot, speeds_m_per_s
@@ -168,14 +170,12 @@ def _sole_box(segment: str, heel_m: np.ndarray, axes: np.ndarray, start_m: float
                 (0.5 * (stop_m - start_m), half_width_m, half_height_m))
 
 
-def sole_heights_m(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str, Sole],
-                   targets_m: np.ndarray, floor_height_m: float) -> np.ndarray:
-    """(T, 2) height above the floor of the lowest corner of each foot's ankle-segment contact
-    box where the targets put the segment (a rigid fit of its landmarks per frame) [m]; NaN
-    where fewer than 3 of them are seen or the foot has no box given."""
-    n = targets_m.shape[0]
-    out = np.full((n, 2), np.nan)
-    signs = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)])
+def _sole_fits(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str, Sole],
+               targets_m: np.ndarray
+               ) -> Iterator[tuple[int, Sole, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per foot with a box and 3+ landmarks on its ankle segment: (side, its box, (T,) the
+    frames where they are all seen, and there the rigid fit of the segment (rotations
+    (n, 3, 3), origins (n, 3)) onto the targets)."""
     for side, foot in enumerate(feet):
         box = boxes.get(foot.ankle_segment)
         idx = [i for i, lm in enumerate(character.landmarks) if lm.segment == foot.ankle_segment]
@@ -187,6 +187,17 @@ def sole_heights_m(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str
             continue
         points = np.array([character.landmarks[i].offset_m for i in idx])
         rot, origin = _rigid_fits(points, tracks[ok])
+        yield side, box, ok, rot, origin
+
+
+def sole_heights_m(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str, Sole],
+                   targets_m: np.ndarray, floor_height_m: float) -> np.ndarray:
+    """(T, 2) height above the floor of the lowest corner of each foot's ankle-segment contact
+    box where the targets put the segment (a rigid fit of its landmarks per frame) [m]; NaN
+    where fewer than 3 of them are seen or the foot has no box given."""
+    out = np.full((targets_m.shape[0], 2), np.nan)
+    signs = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)])
+    for side, box, ok, rot, origin in _sole_fits(character, feet, boxes, targets_m):
         turn = quat_to_matrix(np.array(box.quat))
         corners = np.array(box.pos_m) + (signs * np.array(box.half_size_m)) @ turn.T  # (4, 3)
         z = origin[:, 2:3] + np.einsum("fk,ck->fc", rot[:, 2, :], corners)
@@ -201,19 +212,8 @@ def sole_axes_z(character: Skeleton, feet: tuple[Foot, Foot], boxes: dict[str, S
     rigid fit of its landmarks per frame) [-]: (0, 0, 1) the sole flat on the floor; +-1 in y
     the foot on its side; < 0 in z the sole facing up (on its top); NaN where fewer than 3 of
     its landmarks are seen or the foot has no box given."""
-    n = targets_m.shape[0]
-    out = np.full((n, 2, 3), np.nan)
-    for side, foot in enumerate(feet):
-        box = boxes.get(foot.ankle_segment)
-        idx = [i for i, lm in enumerate(character.landmarks) if lm.segment == foot.ankle_segment]
-        if box is None or len(idx) < 3:
-            continue
-        tracks = targets_m[:, idx]
-        ok = np.all(np.isfinite(tracks), axis=(1, 2))
-        if not ok.any():
-            continue
-        points = np.array([character.landmarks[i].offset_m for i in idx])
-        rot, _ = _rigid_fits(points, tracks[ok])
+    out = np.full((targets_m.shape[0], 2, 3), np.nan)
+    for side, box, ok, rot, _ in _sole_fits(character, feet, boxes, targets_m):
         axes = quat_to_matrix(np.array(box.quat))  # columns: the box's axes, segment frame
         out[ok, side] = rot[:, 2, :] @ axes
     return out

@@ -552,7 +552,13 @@ def add_foot_pins(cm: CharacterModel, time_constant_s: float, damping_ratio: flo
             add_pin(spec, body, name, p, slider_mass, time_constant_s, damping_ratio,
                     impedance)
             names.append((side, name))
-    model = _compile(spec, cm.character)
+    register_pins(cm, _compile(spec, cm.character), names)
+
+
+def register_pins(cm: CharacterModel, model: mujoco.MjModel,
+                  names: list[tuple[int, str]]) -> None:
+    """Make `model` (compiled with the pins `names`: (side, pin name) each, see `add_pin`)
+    `cm`'s model and record where its pins are."""
     # MuJoCo scales a constraint's softness by its bodies' inverse weights at qpos0; a light
     # slider's would make the pin as soft as the slider is light. The slider only carries the
     # height, so the pin's softness is the foot's alone.

@@ -43,7 +43,14 @@ from mocap.robot import RobotModel
 from mocap.skeleton import Skeleton
 from mocap.units import GRAVITY_M_PER_S2, matrix_to_quat
 from simulate._ik import IKSolver
-from simulate._model import FLOOR_GEOM, CharacterModel, ModelParams, add_pin, find_feet
+from simulate._model import (
+    FLOOR_GEOM,
+    CharacterModel,
+    ModelParams,
+    add_pin,
+    find_feet,
+    register_pins,
+)
 
 log = logging.getLogger(__name__)
 
@@ -483,18 +490,4 @@ def add_robot_pins(cm: CharacterModel, parts: RobotParts, time_constant_s: float
             add_pin(spec, body, name, p, slider_mass, time_constant_s, damping_ratio,
                     impedance)
             names.append((side, name))
-    model = _compile(spec, cm.character.name)
-    # The slider carries only the height: the pin's softness is the foot's alone.
-    for _, n in names:
-        model.body_invweight0[model.body(f"{n}_slider").id] = 0.0
-    cm.model = model
-    cm.site_ids = np.array([model.site(lm.marker).id for lm in cm.character.landmarks])
-    cm.pin_side = np.array([side for side, _ in names], dtype=int)
-    cm.pin_site_ids = np.array([model.site(n).id for _, n in names], dtype=int)
-    cm.pin_mocap_ids = np.array([model.body_mocapid[model.body(n).id] for _, n in names],
-                                dtype=int)
-    cm.pin_eq_ids = np.array([model.equality(n).id for _, n in names], dtype=int)
-    cm.pin_slider_qpos = np.array([model.jnt_qposadr[model.joint(f"{n}_slider").id]
-                                   for _, n in names], dtype=int)
-    cm.pin_slider_dof = np.array([model.jnt_dofadr[model.joint(f"{n}_slider").id]
-                                  for _, n in names], dtype=int)
+    register_pins(cm, _compile(spec, cm.character.name), names)
