@@ -5,9 +5,10 @@ landmarks and child joints onto its markers, first independently per segment, th
 joint as placed by its parent; a segment with too few visible points keeps its rotation
 relative to the parent from the last frame where it had them (a warm start in time). Then
 Levenberg-Marquardt on the robust (Huber) marker cost polishes whole chunks of frames at once:
-the residuals and Jacobians of a chunk come from the hand-written numpy model
-(`_model.NumpyPoseJacobian`, the same maths as the CasADi `pose_jac`, checked against it and
-against finite differences), and the per-frame normal equations are solved as one batch.
+the residuals come from the hand-written numpy model (`_model.NumpyPoseJacobian`, the same maths
+as the CasADi `pose_jac`, checked against it and against finite differences), the per-frame
+normal equations straight from the markers' weighted moments (`_normal.NormalEquations`,
+equal to that model's J^T W J without forming J), and they are solved as one batch.
 `solve_trial` visits the frames coarse to fine and warm-starts most of them from the pose
 halfway between two solved neighbours, so most frames take one or two iterations. A tiny prior
 toward the guess keeps degrees of freedom that no marker sees (a hand's twist about the line
@@ -37,6 +38,7 @@ from estimate._model import (
     PoseState,
     Topology,
 )
+from estimate._normal import NormalEquations
 
 # Weight of the prior toward the initial guess [m^2 per rad^2]: one radian away from the guess
 # costs as much as a 3 mm marker residual. Far below what any seen marker says (a marker 10 cm
@@ -47,9 +49,11 @@ POSE_PRIOR_M2_PER_RAD2 = 1e-5
 # markers need (the thorax shifting on the pelvis) costs next to nothing (a thorax marker 0.2 m
 # from its joint weighs 4e-2 m^2 per rad^2).
 SPLIT_PRIOR_M2_PER_RAD2 = 1e-4
-# Frames are solved in chunks of this many (memory stays bounded: a chunk's Jacobians take
-# CHUNK_FRAMES * 3M * n_pose doubles, 7.5 MB on the CMU set).
-CHUNK_FRAMES = 128
+# Frames are solved in chunks of this many (memory stays bounded: a chunk's largest working
+# arrays, one 3x3 block per ancestor pair, take CHUNK_FRAMES * 9 * pairs doubles, 1.4 MB on the
+# CMU set; every frame is solved on its own, so the chunk size changes no result, only the
+# per-call overhead numpy pays).
+CHUNK_FRAMES = 256
 _LM_LAMBDA0 = 1e-4
 _LM_LAMBDA_MAX = 1e8
 _EPS_DIAG = 1e-12
@@ -110,12 +114,19 @@ def robust_weights(r: np.ndarray, weights: np.ndarray, delta_m: float
     Returns:
         cost (T,) = sum_m w_m rho(|r_m|) [m^2], row weights (T, 3M) = w_m min(1, delta/|r_m|).
     """
+    cost, marker_weights = robust_marker_weights(r, weights, delta_m)
+    return cost, np.repeat(marker_weights, 3, axis=1)
+
+
+def robust_marker_weights(r: np.ndarray, weights: np.ndarray, delta_m: float
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """`robust_weights` with one IRLS weight per marker (T, M) instead of per row."""
     n, rows = r.shape
     e = np.linalg.norm(r.reshape(n, rows // 3, 3), axis=2)
     quad = e <= delta_m
     rho = np.where(quad, 0.5 * e**2, delta_m * (e - 0.5 * delta_m))
     irls = np.where(quad, 1.0, delta_m / np.maximum(e, 1e-300))
-    return (weights * rho).sum(axis=1), np.repeat(weights * irls, 3, axis=1)
+    return (weights * rho).sum(axis=1), weights * irls
 
 
 def apply_step(top: Topology, state: PoseState, step: np.ndarray) -> PoseState:
@@ -383,24 +394,25 @@ def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weight
     idx = np.arange(n)
     cur, ref, mk, wt = init.copy(), init.copy(), markers_m, weights
     fol = np.zeros(n, dtype=bool) if follow is None else np.asarray(follow, dtype=bool)
-    r, jac = model(cur, theta, mk)
-    cost, roww = robust_weights(r, wt, delta_m)
+    normal = _normal_equations(top)
+    kin = normal.kinematics(cur, theta, mk)
+    cost, roww = robust_marker_weights(kin.r, wt, delta_m)
     e, prior_cost = pose_prior(top, cur, ref)
     cost = cost + prior_cost
     lam = np.full(n, _LM_LAMBDA0)
     nu = np.full(n, 2.0)
     for _ in range(max_iterations):
-        jwt = np.swapaxes(jac * roww[:, :, None], 1, 2)
-        h = np.matmul(jwt, jac) + h_prior
-        g = np.matmul(jwt, r[:, :, None])[:, :, 0] + e
+        h, g = normal(kin, theta, roww)
+        h += h_prior
+        g += e
         damped = h.copy()
         damped[:, diag_idx, diag_idx] += lam[:, None] * h[:, diag_idx, diag_idx] + _EPS_DIAG
         step = -np.linalg.solve(damped, g[:, :, None])[:, :, 0]
         # Decrease the quadratic model predicts: -(g.d + d.H.d / 2).
         predicted = -np.sum(step * (g + 0.5 * np.matmul(h, step[:, :, None])[:, :, 0]), axis=1)
         trial = apply_step(top, cur, step)
-        r_t = model.residual(trial, theta, mk)
-        cost_t, roww_t = robust_weights(r_t, wt, delta_m)
+        kin_t = normal.kinematics(trial, theta, mk)
+        cost_t, roww_t = robust_marker_weights(kin_t.r, wt, delta_m)
         if fol.any():
             sel_f = np.flatnonzero(fol)
             ref.put(sel_f, trial.take(sel_f))
@@ -424,7 +436,8 @@ def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weight
         done = small | stuck
         sel = np.flatnonzero(ok)
         cur.put(sel, trial.take(sel))
-        r[sel], roww[sel], e[sel] = r_t[sel], roww_t[sel], e_t[sel]
+        kin.put(sel, kin_t.take(sel))
+        roww[sel], e[sel] = roww_t[sel], e_t[sel]
         cost = np.where(ok, cost_t, cost)
         converged[idx[small]] = True
         stalled[idx[stuck]] = True
@@ -436,14 +449,8 @@ def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weight
             if keep.size == 0:
                 return state, iterations, converged, stalled, cost_out
             idx, cur, ref = idx[keep], cur.take(keep), ref.take(keep)
-            mk, wt, r, jac, roww, e = mk[keep], wt[keep], r[keep], jac[keep], roww[keep], e[keep]
+            kin, mk, wt, roww, e = kin.take(keep), mk[keep], wt[keep], roww[keep], e[keep]
             cost, lam, nu, ok, fol = cost[keep], lam[keep], nu[keep], ok[keep], fol[keep]
-        # The Jacobian at the new point of every frame that took its step and goes on.
-        moved = np.flatnonzero(ok)
-        if moved.size == idx.size:
-            jac = model(cur, theta, mk)[1]
-        elif moved.size:
-            jac[moved] = model(cur.take(moved), theta, mk[moved])[1]
     state.put(idx, cur)
     cost_out[idx] = cost
     return state, iterations, converged, stalled, cost_out
@@ -570,6 +577,15 @@ def _midpoint(a: PoseState, b: PoseState) -> PoseState:
 
 
 _NUMPY_MEMO: dict[tuple, NumpyPoseJacobian] = {}
+_NORMAL_MEMO: dict[tuple, NormalEquations] = {}
+
+
+def _normal_equations(top: Topology) -> NormalEquations:
+    """The moment-based normal equations of a topology (a pure cache of index tables)."""
+    key = top.key()
+    if key not in _NORMAL_MEMO:
+        _NORMAL_MEMO[key] = NormalEquations(top)
+    return _NORMAL_MEMO[key]
 
 
 def _numpy_jacobian(top: Topology) -> NumpyPoseJacobian:

@@ -30,6 +30,7 @@ the same functions), so no result depends on whether it was filled before.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -73,6 +74,7 @@ class Topology:
     def n_markers(self) -> int:
         return len(self.marker_names)
 
+    @functools.lru_cache(maxsize=64)  # noqa: B019 (a few topologies per process)
     def block_of(self) -> tuple[int, ...]:
         """Rotation block of each active segment (-1 for hinges); tied ones share the child's."""
         owner = list(range(self.n_segments))
@@ -94,6 +96,7 @@ class Topology:
     def n_blocks(self) -> int:
         return len({b for b in self.block_of() if b >= 0})
 
+    @functools.lru_cache(maxsize=64)  # noqa: B019 (a few topologies per process)
     def hinge_of(self) -> tuple[int, ...]:
         """Hinge index of each active segment (-1 when not a hinge)."""
         out, n = [], 0

@@ -30,6 +30,8 @@ MUJOCO_ATOL_M = 1e-9
 # any real error (a wrong sign or a missing term is of order 1).
 FD_STEP = 1e-6
 FD_ATOL = 1e-7
+# Normal equations by moments against the Jacobian's products: round-off only.
+NORMAL_ATOL = 1e-11
 ROTATION_ATOL = 1e-12  # exp/log round trips: pure round-off
 N_FRAMES = 6
 MAX_JOINT_ANGLE_RAD = 1.2
@@ -322,3 +324,29 @@ def test_pass_one_recovers_a_planted_motion_exactly() -> None:
     truth = mocap.forward_kinematics(case.skeleton, case.motion).positions_m
     idx = [case.skeleton.index(s) for s in top.segment_names]
     np.testing.assert_allclose(joints, truth[:, idx], atol=1e-6)
+
+
+@pytest.mark.parametrize("markerless", [_model.RELAY, _model.TIED])
+def test_normal_equations_equal_the_jacobians_products(rng: np.random.Generator,
+                                                       markerless: str) -> None:
+    """Pass one's normal equations from marker moments are J^T W J and J^T W r of the
+    hand-written Jacobian (ball blocks, a hinge, relay or tied segments sharing a block),
+    with uneven weights and a missing marker."""
+    from estimate._normal import NormalEquations
+
+    skeleton, top, motion = _model_and_motion(rng, markerless)
+    state = _model.motion_to_state(top, skeleton, motion)
+    theta = _model.theta_from_skeleton(top, skeleton)
+    obs = _reference_landmarks(skeleton, top, motion) + rng.normal(scale=0.01,
+                                                                   size=(N_FRAMES, 41, 3))
+    obs[0, 3] = np.nan
+    weights = rng.uniform(0.2, 1.0, size=(N_FRAMES, top.n_markers))
+    weights[0, 3] = 0.0
+    r, jp = _model.NumpyPoseJacobian(top)(state, theta, obs)
+    jwt = np.swapaxes(jp * np.repeat(weights, 3, axis=1)[:, :, None], 1, 2)
+    normal = NormalEquations(top)
+    hess, grad = normal(normal.kinematics(state, theta, obs), theta, weights)
+    # Round-off of sums of ~40 products of order 1 (the Hessian's entries reach ~30).
+    np.testing.assert_allclose(hess, jwt @ jp, atol=NORMAL_ATOL, rtol=0)
+    np.testing.assert_allclose(grad, (jwt @ r[:, :, None])[:, :, 0], atol=NORMAL_ATOL, rtol=0)
+    assert np.abs(hess).max() > 1.0 and np.abs(grad).max() > 1e-3
