@@ -21,6 +21,7 @@ onto a marker layout the template does not have): the run stopped in retarget.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,8 @@ from mocap.rigid import min_rotation
 from mocap.skeleton import Skeleton
 
 __all__ = ["MAX_DEVIATION_RAD", "stand_rest_pose", "straighten_rest_pose"]
+
+log = logging.getLogger(__name__)
 
 # A bone this far from the template's at rest is a reference frame's bent limb or a frame
 # fitted onto another layout, not anatomy (a thigh's valgus is 5-10 deg).
@@ -90,4 +93,12 @@ def stand_rest_pose(skeleton: Skeleton, motion: Motion, template: Skeleton
         skeleton, motion, more = straighten_rest_pose(skeleton, motion, template, 0.0,
                                                       marked_only=False)
         report = {**report, **more}
+        try:
+            feet(skeleton)
+        except SkeletonError as exc:
+            # Straight bones cannot help uneven legs (a hip fitted high, a short shank: markers
+            # fitted onto segments they do not move with); retarget refuses it, naming them.
+            log.warning("the actor's rest pose does not stand even with every bone along the "
+                        "template's: %s; retarget will refuse it (check the marker set with "
+                        "`marionette markers check SET TRIAL`)", exc)
     return skeleton, motion, report

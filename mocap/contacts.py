@@ -89,6 +89,19 @@ def _name_rank(name: str) -> int:
     return next((k for k, word in enumerate(_FOOT_WORDS) if word in low), len(_FOOT_WORDS))
 
 
+def _chain_heights(skeleton: Skeleton, joints: np.ndarray, leaf: int) -> str:
+    """The heights of the joints from the root's child down to `leaf` at rest ("r_thigh
+    0.893, r_shank 0.494, ... m"): where a leg that does not reach the ground is short or
+    hangs from a high hip."""
+    parents = skeleton.parent_indices()
+    chain, j = [], leaf
+    while j > 0:
+        chain.append(j)
+        j = int(parents[j])
+    return ", ".join(f"{skeleton.segments[i].name} {joints[i, 2]:.3f}"
+                     for i in reversed(chain)) + " m"
+
+
 def feet(skeleton: Skeleton) -> tuple[Foot, Foot]:
     """The left and right feet: on each side, the leaf segment reaching lowest at rest.
 
@@ -118,11 +131,18 @@ def feet(skeleton: Skeleton) -> tuple[Foot, Foot]:
                 f"skeleton {skeleton.name!r}: no leaf segment on the {side} side (+Y is left), "
                 "so no foot can be found")
         leaf = min(leaves, key=lambda j: (lows[j], _name_rank(skeleton.segments[j].name)))
+        leaves_of.append((side, leaf))
+    for k, (side, leaf) in enumerate(leaves_of):
         if lows[leaf] - sole_z > _FOOT_REACH_FRACTION * height:
+            other_side, other = leaves_of[1 - k]
             raise SkeletonError(
                 f"skeleton {skeleton.name!r}: the lowest {side} leaf "
-                f"{skeleton.segments[leaf].name!r} does not reach the ground at rest")
-        leaves_of.append((side, leaf))
+                f"{skeleton.segments[leaf].name!r} does not reach the ground at rest: its "
+                f"bottom is {1e3 * (lows[leaf] - sole_z):.0f} mm above the skeleton's sole "
+                f"(at most {1e3 * _FOOT_REACH_FRACTION * height:.0f} mm, "
+                f"{100 * _FOOT_REACH_FRACTION:.0f} % of its height {height:.3f} m); "
+                f"joint heights at rest, {side}: {_chain_heights(skeleton, joints, leaf)}; "
+                f"{other_side}: {_chain_heights(skeleton, joints, other)}")
     # Toes or not is one decision for both feet: a foot whose toe joint an estimate put a
     # little high (CMU 85_02's left, 52 mm against the right's 22) is still a foot with toes.
     with_toes = min(joints[leaf, 2] for _, leaf in leaves_of) - sole_z \

@@ -31,7 +31,7 @@ from mocap.markers import MarkerTrial
 from mocap.motion import Motion, SegmentPoses, forward_kinematics, landmark_positions
 from mocap.skeleton import Skeleton
 from mocap.units import MM_PER_M
-from retarget import _contacts
+from retarget import _contacts, _standing
 from retarget._mapping import CharacterMapping, build_mapping, pose_character
 from retarget.config import ContactAnchor, RetargetConfig
 
@@ -309,12 +309,21 @@ class RetargetReport:
         }
 
 
-def _limbs(actor: Skeleton, config: RetargetConfig
-           ) -> tuple[list[_contacts.Limb], list[_contacts.Limb]]:
-    """The configured feet and (when hand contacts are looked for) hands."""
+def _limbs(actor: Skeleton, config: RetargetConfig, fitted: np.ndarray,
+           trial: MarkerTrial | None) -> tuple[list[_contacts.Limb], list[_contacts.Limb]]:
+    """The configured feet and (when hand contacts are looked for) hands.
+
+    Raises:
+        RetargetError: the feet are derived and the actor's rest pose does not stand on them
+            (`_standing.not_standing_message`: the markers that bend the fit).
+    """
     derived: dict[str, tuple[str, ...]] = {}
     if config.left_foot_markers is None or config.right_foot_markers is None:
-        left, right = find_feet(actor)
+        try:
+            left, right = find_feet(actor)
+        except SkeletonError as exc:
+            raise RetargetError(
+                _standing.not_standing_message(actor, fitted, trial, str(exc))) from None
         derived = {"left_foot_markers": foot_marker_names(actor, left),
                    "right_foot_markers": foot_marker_names(actor, right)}
     if config.detect_hand_contacts and (config.left_hand_markers is None
@@ -403,7 +412,7 @@ def run(inputs: RetargetInputs, config: RetargetConfig) -> tuple[RetargetOutput,
     mapping = build_mapping(actor, character, config.segment_map,
                             pivot_chains=config.unmapped_links == "child")
     # Contacts first: the floor is needed by the world scaling.
-    feet, hands = _limbs(actor, config)
+    feet, hands = _limbs(actor, config, fitted, inputs.trial)
     floor, floor_estimated, masks, bases = _detect_contacts(actor, fitted, actor_poses, rate,
                                                             feet, hands, config)
     posed = pose_character(mapping, motion, actor_poses, fitted, floor)

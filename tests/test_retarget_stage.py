@@ -615,6 +615,45 @@ def test_inputs_are_checked(walk: tuple) -> None:
         retarget_onto(actor, motion, landmarks, "child", left_foot_markers=("LHEEL",))
 
 
+# The planted uneven actor: its right hip this far above the left, as the estimate fitted
+# c3d.org's test1 with its moving right finger drafted onto the right thigh (253 mm).
+RAISED_HIP_M = 0.15
+# Its right thigh marker wobbles this far about its landmark in the trial, as a marker fitted
+# onto a segment it does not move with (sample_02's RFA3 on the thigh: 73 mm median).
+WOBBLE_M = 0.05
+
+
+def test_an_actor_that_does_not_stand_is_refused_naming_the_file_legs_and_markers() -> None:
+    standing = synthetic_actor()
+    thigh = standing.segment("r_thigh")
+    actor = standing.with_segments(
+        dataclasses.replace(s, offset_m=s.offset_m + np.array([0.0, 0.0, RAISED_HIP_M]))
+        if s.name == thigh.name else s for s in standing.segments)
+    n = 60
+    q = np.zeros((n, len(actor.segments), 4))
+    q[..., 0] = 1.0
+    motion = mocap.Motion(RATE_HZ, actor.segment_names, np.tile([0.0, 0.0, 1.0], (n, 1)), q)
+    landmarks = mocap.landmark_positions(actor, motion)
+    observed = landmarks.copy()
+    rng = np.random.default_rng(7)
+    wobble = rng.normal(size=(n, 3))
+    observed[:, actor.landmark_names.index("RTHI")] += \
+        WOBBLE_M * wobble / np.linalg.norm(wobble, axis=1, keepdims=True)
+    trial = mocap.MarkerTrial(actor.landmark_names, observed, RATE_HZ, "planted/uneven.c3d")
+    with pytest.raises(RetargetError) as caught:
+        retarget_onto(actor, motion, landmarks, "child", trial=trial)
+    message = str(caught.value)
+    assert message.startswith("planted/uneven.c3d: the actor's rest pose does not stand")
+    # The legs' joint heights say which hip is high; the marker is named with its segment.
+    hip_z = actor.rest_positions_m()[actor.index("r_thigh"), 2]
+    assert f"right: r_thigh {hip_z:.3f}" in message
+    assert f"RTHI on 'r_thigh' {WOBBLE_M * 1000:.0f} mm" in message
+    assert "RKNE" not in message.split("landmarks by more than")[1]
+    # The same actor, standing, is retargeted with the same trial.
+    retarget_onto(standing, motion, mocap.landmark_positions(standing, motion), "child",
+                  trial=trial)
+
+
 def test_no_contact_markers_means_no_hold(walk: tuple) -> None:
     actor, motion, landmarks, _ = walk
     out, report = retarget_onto(actor, motion, landmarks, "toon", left_foot_markers=(),
