@@ -101,6 +101,7 @@ def one(path: Path, run_end_to_end: bool = False) -> dict:
         res = report.residuals
         row["residual_mm"] = [1e3 * res["median_frame_rms_m"], 1e3 * res["p95_frame_rms_m"]]
         row["outcome"] = "ok"
+        row["implausible"] = report.plausibility["issues"]
     except MarionetteError as exc:
         row["outcome"] = f"refused: {type(exc).__name__}: {exc}"
     except Exception as exc:  # noqa: BLE001 - a crash is what this bench looks for
@@ -110,6 +111,11 @@ def one(path: Path, run_end_to_end: bool = False) -> dict:
         end_to_end(trial, marker_set, est, row)
     row["seconds"] = time.perf_counter() - t0
     return row
+
+
+def _implausible_text(r: dict) -> str:
+    issues = r.get("implausible")
+    return f" (looks like no person's: {'; '.join(issues)})" if issues else ""
 
 
 def _end_to_end_text(r: dict) -> str:
@@ -149,11 +155,12 @@ def main(argv: list[str] | None = None) -> int:
         res_text = f"{res[0]:5.1f} /{res[1]:5.1f}" if res else ""
         print(f"{str(path.relative_to(args.data)):58s} {r.get('frames', ''):>6} "
               f"{r.get('markers', ''):>4} {r.get('drafted', ''):>5} {res_text:>12s}  "
-              f"{r['outcome'][:90]}{_end_to_end_text(r)}", flush=True)
+              f"{r['outcome'][:90]}{_implausible_text(r)}{_end_to_end_text(r)}", flush=True)
     ok = sum(r["outcome"] == "ok" for r in rows)
     crashed = [r for r in rows if r["outcome"].startswith("CRASH")
                or r.get("end_to_end", "").startswith("CRASH")]
-    print(f"\n{ok} of {len(rows)} files drafted and estimated; "
+    print(f"\n{ok} of {len(rows)} files drafted and estimated "
+          f"({sum(bool(r.get('implausible')) for r in rows)} with a skeleton no person has); "
           f"{len(rows) - ok - sum(r['outcome'].startswith('CRASH') for r in rows)} refused "
           f"with a clear error; {len(crashed)} crashed")
     if args.end_to_end:

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from estimate import _plausible
 from estimate._model import state_to_motion
 from estimate.config import EstimateConfig
 from estimate.stage import (
@@ -114,8 +115,8 @@ class CalibrateReport:
             the trials in order).
         residuals: marker residuals of the fitted frames, all trials together (as
             `EstimateReport.residuals`, per frame over the fit frames).
-        bone_lengths_m, joint_centres, fell_back, scale, hinge_axes, knee_frames, rest_pose: as in
-            `EstimateReport` (knee frames from the fit frames' motion).
+        bone_lengths_m, joint_centres, fell_back, scale, hinge_axes, knee_frames, rest_pose,
+            plausibility: as in `EstimateReport` (knee frames from the fit frames' motion).
         preprocessing: per trial (in input order), as `EstimateReport.preprocessing`.
         timings_s: time per step [s].
     """
@@ -133,6 +134,7 @@ class CalibrateReport:
     hinge_axes: dict[str, str] = field(default_factory=dict)
     knee_frames: dict[str, Any] = field(default_factory=dict)
     rest_pose: dict[str, Any] = field(default_factory=dict)
+    plausibility: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict."""
@@ -142,7 +144,7 @@ class CalibrateReport:
             "joint_centres": self.joint_centres, "fell_back": list(self.fell_back),
             "preprocessing": list(self.preprocessing), "timings_s": self.timings_s,
             "scale": self.scale, "hinge_axes": self.hinge_axes, "knee_frames": self.knee_frames,
-            "rest_pose": self.rest_pose,
+            "rest_pose": self.rest_pose, "plausibility": self.plausibility,
         })
 
 
@@ -245,6 +247,7 @@ def calibrate(inputs: CalibrateInputs, config: EstimateConfig
         hinge_axes=dict(sf.guess.hinge_axes),
         knee_frames=knee_frames,
         rest_pose=rest_pose,
+        plausibility=_plausible.plausibility(skeleton),
     )
     return CalibrateOutput(skeleton), report
 

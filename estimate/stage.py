@@ -25,17 +25,17 @@ import logging
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from estimate import (
-    _fit,
     _gaps,
     _given,
     _held_out,
     _ik,
     _joint_centres,
+    _plausible,
     _rest_pose,
     _rules,
     _static,
@@ -62,6 +62,9 @@ from mocap.io.artifact import (
 from mocap.markers import MarkerSet, MarkerTrial
 from mocap.motion import Motion, forward_kinematics, landmark_positions
 from mocap.skeleton import JointType, Landmark, Skeleton
+
+if TYPE_CHECKING:
+    from estimate import _fit
 
 __all__ = ["EstimateInputs", "EstimateOutput", "EstimateReport", "Prepared", "SkeletonFit",
            "Status", "fit_trials", "prepare", "run"]
@@ -205,6 +208,9 @@ class EstimateReport:
         rest_pose: segments whose bone pointed more than 60 deg from the template's at rest
             and whose frames were turned onto it (`_rest_pose`), with that angle [deg];
             empty for a standing capture.
+        plausibility: whether the skeleton could be a person's (`_plausible`): its standing
+            height [m], the left/right bone length differences, and `issues` (sentences; empty
+            when none).
     """
 
     status: str
@@ -221,6 +227,7 @@ class EstimateReport:
     held_out: dict[str, Any] = field(default_factory=dict)
     knee_frames: dict[str, Any] = field(default_factory=dict)
     rest_pose: dict[str, Any] = field(default_factory=dict)
+    plausibility: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (floats, ints, strings, bools, lists, dicts)."""
@@ -239,6 +246,7 @@ class EstimateReport:
             "held_out": self.held_out,
             "knee_frames": self.knee_frames,
             "rest_pose": self.rest_pose,
+            "plausibility": self.plausibility,
         })
 
 
@@ -590,6 +598,8 @@ def fit_on_frames(top: Topology, guess: Any, start: Any, markers: np.ndarray,
                            start.take(frames), huber_delta_m=config.huber_delta_m,
                            max_iterations=min(config.ik_max_iterations, _WARM_ITERATIONS),
                            step_tolerance=config.ik_step_tolerance_rad)
+    from estimate import _fit  # scipy.linalg: only a fit needs it, not --skeleton
+
     fit = _fit.fit_skeleton(top, markers[frames], weights[frames], guess.theta, warm.state,
                             frames, huber_delta_m=config.huber_delta_m,
                             prior_weight=config.prior_weight,
@@ -741,6 +751,8 @@ def fit_trials(template: Skeleton, marker_set: MarkerSet, prepared: Sequence[Pre
 
     # 3. Skeleton fit on frames spanning the range of motion.
     t0 = time.perf_counter()
+    from estimate import _fit
+
     frames = _fit.select_frames(top, start, weights, config.n_fit_frames, config.seed)
     timings["frame_selection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -879,6 +891,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         held_out=held.to_report(sf.model_names, timings["total"]),
         knee_frames=knee_frames,
         rest_pose=rest_pose,
+        plausibility=_plausible.plausibility(skeleton),
     )
     return output, report
 
@@ -929,6 +942,7 @@ def _run_given(inputs: EstimateInputs, config: EstimateConfig
         scale=scale,
         hinge_axes={n: "given" for j, n in enumerate(top.segment_names)
                     if top.kinds[j] == HINGE},
+        plausibility=_plausible.plausibility(skeleton),
     )
     return output, report
 

@@ -138,8 +138,20 @@ def rejected_warning(estimate_report: Mapping[str, Any]) -> str | None:
 
 def estimate_warnings(estimate_report: Mapping[str, Any]) -> list[str]:
     """The command line's warnings about an estimate or calibrate report."""
-    return [w for w in (undetermined_warning(estimate_report), rejected_warning(estimate_report))
-            if w]
+    return [w for w in (undetermined_warning(estimate_report), rejected_warning(estimate_report),
+                        implausible_warning(estimate_report)) if w]
+
+
+def implausible_warning(estimate_report: Mapping[str, Any]) -> str | None:
+    """One warning line when the skeleton could be no person's (`plausibility.issues`)."""
+    plaus = estimate_report.get("plausibility")
+    issues = plaus.get("issues") if isinstance(plaus, Mapping) else None
+    if not issues:
+        return None
+    return (f"the estimated skeleton looks like no person's: {'; '.join(issues)}. Check the "
+            "marker set against the trial (`marionette markers check SET TRIAL`: markers on "
+            "segments they do not move with), the units (--units) and whether the file holds "
+            "more than one subject (draft one with `marionette markers draft --prefix`)")
 
 
 def undetermined_warning(estimate_report: Mapping[str, Any]) -> str | None:

@@ -119,3 +119,14 @@ def test_a_robot_run_headline_gives_its_checks() -> None:
     # A human character's run shows none of them.
     human = headline_lines([("simulate", simulate.headline({"method": "physics"}))])
     assert not any(label.startswith("robot") for _, label, _ in human)
+
+
+def test_an_implausible_skeleton_is_a_warning_naming_the_checks() -> None:
+    from pipeline.summary import estimate_warnings, implausible_warning
+
+    issues = ["the actor stands 3.21 m tall (a person: 0.8-2.5 m)"]
+    warning = implausible_warning({"plausibility": {"issues": issues}})
+    assert warning is not None and issues[0] in warning
+    assert "markers check" in warning and "--units" in warning and "--prefix" in warning
+    assert implausible_warning({"plausibility": {"issues": []}}) is None
+    assert estimate_warnings({"plausibility": {"issues": issues}}) == [warning]

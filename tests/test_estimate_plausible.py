@@ -1,0 +1,66 @@
+"""The estimate's plausibility check: a skeleton no person has is reported (issue 10 item 5,
+"an honest report"), with the numbers that show it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import mocap
+from estimate._plausible import LEFT_RIGHT_MAX_FRACTION, PLAUSIBLE_HEIGHT_M, plausibility
+
+
+def test_the_template_is_a_person() -> None:
+    report = plausibility(mocap.human_template())
+    assert report["issues"] == []
+    assert report["height_m"] == pytest.approx(mocap.human_template().height_m())
+    assert set(report["left_right_difference"]) >= {"thigh", "shank", "upperarm", "forearm"}
+    assert max(report["left_right_difference"].values()) < 1e-9
+
+
+@pytest.mark.parametrize("height_m", [0.6, 3.2])
+def test_a_height_no_person_has_is_an_issue(height_m: float) -> None:
+    low, high = PLAUSIBLE_HEIGHT_M
+    report = plausibility(mocap.human_template(height_m=height_m))
+    assert report["height_m"] == pytest.approx(height_m, rel=0.02)
+    assert len(report["issues"]) == 1
+    assert f"stands {report['height_m']:.2f} m tall (a person: {low:g}-{high:g} m)" in \
+        report["issues"][0]
+    for ok in (low + 0.05, high - 0.05):  # within the range: no issue
+        assert plausibility(mocap.human_template(height_m=ok))["issues"] == []
+
+
+def test_uneven_legs_are_an_issue_with_both_lengths() -> None:
+    template = mocap.human_template()
+
+    def with_shank(factor: float) -> mocap.Skeleton:
+        segments = tuple(replace(s, end_m=s.end_m * factor) if s.name == "r_shank" else s
+                         for s in template.segments)
+        return template.with_segments(segments)
+
+    lengths = template.bone_lengths_m()
+    long = with_shank(1.25)
+    report = plausibility(long)
+    diff = report["left_right_difference"]["shank"]
+    assert diff == pytest.approx(0.25 / 1.125)
+    assert diff > LEFT_RIGHT_MAX_FRACTION
+    assert any(f"left and right shank differ by {100 * diff:.0f} %" in i and
+               f"{1e3 * lengths['l_shank']:.0f} / {1e3 * 1.25 * lengths['r_shank']:.0f} mm" in i
+               for i in report["issues"])
+    # A difference within the limit is no issue.
+    assert plausibility(with_shank(1.05))["issues"] == []
+    assert np.isfinite(report["height_m"])
+
+
+def test_a_hip_out_of_mirror_with_the_other_is_an_issue() -> None:
+    template = mocap.human_template()
+    assert plausibility(template)["left_right_mirror_m"]["thigh"] < 1e-9
+    lifted = template.with_segments(tuple(
+        replace(s, offset_m=s.offset_m + [0.0, 0.0, 0.05]) if s.name == "r_thigh" else s
+        for s in template.segments))
+    report = plausibility(lifted)
+    assert report["left_right_mirror_m"]["thigh"] == pytest.approx(0.05)
+    assert any("left and right thigh joints sit 50 mm from mirror images of each other in "
+               "the pelvis" in i for i in report["issues"])
