@@ -193,6 +193,10 @@ class TemplateGeometry:
         arm_cuts_m: distances from the shoulder joint between upper arm and forearm, forearm
             and hand markers.
         foot_zone_m: below this height a leg's markers are the ankle's and the foot's.
+        acromion_in_thorax_m: (lateral, forward, up) of the clavicle's marker: from the
+            midplane, and ahead of and above the centre of the thorax's markers.
+        back_in_thorax_m: the same for the thorax's most lateral marker (a back marker).
+        pelvis_to_thorax_m: between the centres of the pelvis's and the thorax's markers.
     """
 
     top_m: float
@@ -203,6 +207,9 @@ class TemplateGeometry:
     acromion_m: float
     arm_cuts_m: tuple[float, float]
     foot_zone_m: float
+    acromion_in_thorax_m: tuple[float, float, float]
+    back_in_thorax_m: tuple[float, float, float]
+    pelvis_to_thorax_m: float
 
 
 @lru_cache(maxsize=1)
@@ -242,7 +249,20 @@ def template_geometry() -> TemplateGeometry:
         arm_cuts_m=(0.5 * (float(dist["upperarm"].max()) + float(dist["forearm"].min())),
                     0.5 * (float(dist["forearm"].max()) + float(dist["hand"].min()))),
         foot_zone_m=0.5 * (float(z["shank"].min()) + float(z["shank"].max())),
+        acromion_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["clavicle"],
+                                                             key=lambda v: abs(v[1]))),
+        back_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["thorax"],
+                                                         key=lambda v: abs(v[1]))),
+        pelvis_to_thorax_m=float(np.linalg.norm(np.mean(by_seg["thorax"], axis=0) -
+                                                np.mean(by_seg["pelvis"], axis=0))),
     )
+
+
+def _in_thorax(thorax: list[np.ndarray], v: np.ndarray) -> tuple[float, float, float]:
+    """(lateral, forward, up) [m] of the template point `v`: its distance from the midplane,
+    and its place ahead of and above its thorax markers' centre."""
+    d = v - np.mean(thorax, axis=0)
+    return (abs(float(v[1])), float(d[0]), float(d[2]))
 
 
 # --- labels by geometry -----------------------------------------------------------------------
@@ -311,23 +331,45 @@ SHOULDER_MEDIAL = 0.5
 SHOULDER_TO_ARM_M = 0.05
 
 
+def shoulder_like(at: np.ndarray, scale: float) -> bool:
+    """Whether a marker at `at` (lateral from the midplane, forward and up from the thorax
+    markers' centre [m]) lies nearer the template's acromion than its back marker (RBAC lies
+    12 cm behind and 14 cm below it), the template scaled by `scale`."""
+    t = template_geometry()
+    acromion = scale * np.array(t.acromion_in_thorax_m)
+    back = scale * np.array(t.back_in_thorax_m)
+    return bool(np.linalg.norm(at - acromion) < np.linalg.norm(at - back))
+
+
 def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]],
                k: float) -> None:
-    """Per side, of the trunk's markers beside the midline above the waist, the highest is the
-    shoulder's (the acromion: the clavicle's); one well farther out is the upper arm's, the
-    others the thorax's (a back marker). Arm markers farther out take their bone by their
-    distance from the shoulder joint found under that marker (the template's offset)."""
+    """Per side, of the trunk's markers beside the midline above the waist, the shoulder's
+    (the acromion: the clavicle's) is the one nearest the thorax's centre of those that lie
+    where the template's acromion does rather than its back marker (`shoulder_like`; the
+    highest when none does); one well farther out is the upper arm's, the others the
+    thorax's (a back marker). Arm markers farther out take their bone by their distance from
+    the shoulder joint found under that marker (the template's offset)."""
     t = template_geometry()
     trunk = ("thorax", "l_clavicle", "r_clavicle")
+    on_thorax = [j for j, c in enumerate(cols) if out.get(c, ("", ""))[0] == "thorax"]
+    centre = np.median(med[on_thorax], axis=0) if on_thorax else None
     for side, sign in (("l", 1.0), ("r", -1.0)):
         cand = [j for j, c in enumerate(cols) if out.get(c, ("", ""))[0] in trunk and
                 sign * med[j, 0] >= SHOULDER_MEDIAL * k * t.clavicle_lateral_m]
         if not cand:
             continue
         top = max(cand, key=lambda j: med[j, 2])
+        how = "the highest marker beside the midline at the shoulder"
+        if centre is not None:
+            at = {j: np.array([sign * med[j, 0], med[j, 1] - centre[1], med[j, 2] - centre[2]])
+                  for j in cand}
+            like = [j for j in cand if shoulder_like(at[j], k)]
+            if like:
+                top = min(like, key=lambda j: float(np.linalg.norm(med[j] - centre)))
+                how = ("of the markers where the template's acromion lies, the nearest the "
+                       "thorax's centre")
         lat0 = sign * float(med[top, 0])
-        out[cols[top]] = (f"{side}_clavicle", out[cols[top]][1] + ", the highest marker "
-                          "beside the midline at the shoulder")
+        out[cols[top]] = (f"{side}_clavicle", out[cols[top]][1] + ", " + how)
         joint = np.array([lat0, float(med[top, 1]),
                           float(med[top, 2]) - k * (t.shoulder_m[1] - t.acromion_m)])
         for j in cand:

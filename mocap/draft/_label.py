@@ -30,7 +30,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap.draft._body import BodyFrame, body_frame, is_upright, still_labels, template_geometry
+from mocap.draft._body import (
+    SHOULDER_MEDIAL,
+    BodyFrame,
+    body_frame,
+    is_upright,
+    shoulder_like,
+    still_labels,
+    template_geometry,
+)
 from mocap.draft._tree import ClusterTree
 
 # A limb reaches at least this far [m] from its root joint (a leg about 0.9 m, an arm from
@@ -282,6 +290,8 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         _trunk_fixes(p, spread_m, tree, limbs[2:], thorax_cols, left, choices)
         if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices):
             notes.remove("no head cluster found")
+        _acromia(p, tree, limbs[2:], pel_c, left, frame.scale if frame else 1.0,
+                 choices)
     return choices, notes
 
 
@@ -372,6 +382,69 @@ def _trunk_fixes(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, arms: l
                 f"{arm.side}_clavicle", f"at the shoulder, moving with the thorax (distance "
                 f"spread {best[0] * 1000:.0f} mm to it); {arm.side_evidence}",
                 round(0.6 * arm.side_confidence, 2))
+
+
+def _acromia(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarray,
+             left: np.ndarray, scale: float, choices: dict[int, Choice]) -> None:
+    """One clavicle marker per arm: of a side's candidates (its clavicle markers and the
+    thorax's markers to that side; a still shoulder leaves the arm's nearest marker taken for
+    the clavicle's beside a shoulder marker clustered with the thorax, or the shoulder marker
+    with the thorax and no clavicle), the acromion is the one nearest the thorax's centre of
+    those that lie where the template's acromion does rather than its back marker
+    (`_body.shoulder_like`; an upper-arm marker lies beyond the acromion: template LUPA 0.35 m
+    from the thorax's centre, LSHO 0.22 m; HDM05 puts LUPA at the shoulder's height, 12 cm
+    farther out). The others go to the upper arm (an arm's marker, or one farther out than the
+    acromion: no thorax marker is) or the thorax."""
+    thorax = [c for c, ch in choices.items() if ch.segment == "thorax"]
+    if not thorax:
+        return
+    t = template_geometry()
+    centre = _centroid(p, thorax)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = centre - pel
+        up -= np.sum(up * left, axis=1, keepdims=True) * left
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+    fwd = np.cross(left, up)
+    with np.errstate(all="ignore"):
+        # The midline: most thorax markers lie on it (C7, T10, CLAV, STRN), a shoulder or back
+        # marker clustered with them off it.
+        mid = np.nanmedian(np.sum((p[:, thorax] - centre[:, None]) * left[:, None], axis=2),
+                           axis=1)
+
+    def place(c: int, sign: float) -> np.ndarray:
+        d = p[:, c] - centre
+        with np.errstate(all="ignore"):
+            return np.nanmedian(np.stack([sign * (np.sum(d * left, axis=1) - mid),
+                                          np.sum(d * fwd, axis=1), np.sum(d * up, axis=1)],
+                                         axis=1), axis=0)
+
+    for arm in arms:
+        sign = 1.0 if arm.side == "l" else -1.0
+        in_arm = set(_markers(tree, arm.nodes))
+        cands = [c for c, ch in choices.items() if ch.segment == f"{arm.side}_clavicle" or
+                 (ch.segment == "thorax" and
+                  place(c, sign)[0] >= SHOULDER_MEDIAL * scale * t.clavicle_lateral_m)]
+        if not cands:
+            continue
+        at = {c: place(c, sign) for c in cands}
+        shoulder = [c for c in cands if shoulder_like(at[c], scale)]
+        if not shoulder:
+            continue
+        dist = {c: float(np.linalg.norm(at[c])) for c in cands}
+        best = min(shoulder, key=lambda c: dist[c])
+        for c in cands:
+            old = choices[c]
+            if c == best and not old.segment.endswith("_clavicle"):
+                choices[c] = Choice(f"{arm.side}_clavicle", (
+                    f"at the {arm.side} shoulder, {dist[c] * 1000:.0f} mm from the thorax's "
+                    f"centre, the nearest such marker: the acromion; {arm.side_evidence}"),
+                    round(min(0.7, arm.side_confidence), 2))
+            elif c != best and old.segment.endswith("_clavicle"):
+                out = c in in_arm or at[c][0] > at[best][0]
+                seg = f"{arm.side}_upperarm" if out else "thorax"
+                choices[c] = Choice(seg, (
+                    f"beside the {arm.side} shoulder's marker, "
+                    f"{'farther out: the upper arm' if out else 'on the trunk'}"), 0.6)
 
 
 # --- the still body --------------------------------------------------------------------------
