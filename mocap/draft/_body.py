@@ -197,6 +197,8 @@ class TemplateGeometry:
             midplane, and ahead of and above the centre of the thorax's markers.
         back_in_thorax_m: the same for the thorax's most lateral marker (a back marker).
         pelvis_to_thorax_m: between the centres of the pelvis's and the thorax's markers.
+        pelvis_top_m: its pelvis's highest marker's height.
+        thigh_top_m: its thighs' highest marker's height.
     """
 
     top_m: float
@@ -210,6 +212,8 @@ class TemplateGeometry:
     acromion_in_thorax_m: tuple[float, float, float]
     back_in_thorax_m: tuple[float, float, float]
     pelvis_to_thorax_m: float
+    pelvis_top_m: float
+    thigh_top_m: float
 
 
 @lru_cache(maxsize=1)
@@ -255,6 +259,8 @@ def template_geometry() -> TemplateGeometry:
                                                          key=lambda v: abs(v[1]))),
         pelvis_to_thorax_m=float(np.linalg.norm(np.mean(by_seg["thorax"], axis=0) -
                                                 np.mean(by_seg["pelvis"], axis=0))),
+        pelvis_top_m=float(z["pelvis"].max()),
+        thigh_top_m=float(z["thigh"].max()),
     )
 
 

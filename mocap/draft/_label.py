@@ -286,6 +286,8 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     for limb in limbs:
         _segment_limb(p, spread_m, tree, limb, choices, thorax_cols)
     _trochanters(spread_m, limbs[:2], choices)
+    if frame is not None:
+        notes += _still_hips(p, tree, limbs[:2], frame, choices)
     if thorax:
         _trunk_fixes(p, spread_m, tree, limbs[2:], thorax_cols, left, choices)
         if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices):
@@ -656,6 +658,48 @@ def _trochanters(spread_m: np.ndarray, legs: list[_Limb], choices: dict[int, Cho
                     f"pelvis): a trochanter; {leg.side_evidence}"),
                     round(min(0.75, leg.side_confidence), 2))
                 break
+
+
+# A pelvis marker lies at most this fraction of the template's pelvis-to-thigh gap below the
+# pelvis's highest marker (template: its markers 1.02-1.04 m up, the thigh's highest 0.72 m;
+# a pelvis tilted forward drops its front markers 5-10 cm below its back ones).
+PELVIS_DEPTH = 0.5
+
+
+def _still_hips(p: np.ndarray, tree: ClusterTree, legs: list[_Limb], frame: BodyFrame,
+                choices: dict[int, Choice]) -> list[str]:
+    """Thigh markers clustered with the pelvis (hips that did not move in the trial, legs
+    that hang from their thighs at the knee): in an upright body, pelvis markers below the
+    template's pelvis/thigh cut and well below the pelvis's highest marker are the thigh's,
+    and the legs' markers take their bones from the body's geometry (`_body.still_labels`:
+    height against the template's knee and foot zone), not from their reach from a root
+    joint that is a knee. A note when it did."""
+    t = template_geometry()
+    k = frame.scale
+    pelvis = [c for c, ch in choices.items() if ch.segment == "pelvis"]
+    if len(pelvis) < 2:
+        return []
+    with np.errstate(all="ignore"):
+        h = np.nanmedian(frame.coordinates(p[:, pelvis])[..., 2], axis=0)
+    top = float(np.nanmax(h))
+    low = [c for c, z in zip(pelvis, h, strict=True) if z < k * t.cuts_m[("thigh", "pelvis")]
+           and z < top - PELVIS_DEPTH * k * (t.pelvis_top_m - t.thigh_top_m)]
+    if not low or len(low) == len(pelvis):
+        return []
+    cols = low + [c for leg in legs for c in _markers(tree, leg.nodes)]
+    geo = still_labels(p, cols, frame)
+    by_side = {leg.side: leg for leg in legs}
+    for c, (seg, why) in geo.items():
+        side = seg[:1]
+        if not seg.endswith(LEG_SEGMENTS) or side not in by_side:
+            continue
+        leg = by_side[side]
+        choices[c] = Choice(seg, f"{why} (the hips did not move: thigh markers clustered with "
+                            f"the pelvis); {leg.side_evidence}",
+                            round(min(STILL_CONFIDENCE + 0.1, leg.side_confidence), 2))
+    return [f"{len(low)} marker(s) clustered with the pelvis lie below it (the hips did not "
+            "move): taken as the thighs', the legs' bones drafted from the body's geometry "
+            "(review)"]
 
 
 # --- within a limb -----------------------------------------------------------------------------
