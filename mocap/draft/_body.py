@@ -199,6 +199,7 @@ class TemplateGeometry:
         pelvis_to_thorax_m: between the centres of the pelvis's and the thorax's markers.
         pelvis_top_m: its pelvis's highest marker's height.
         thigh_top_m: its thighs' highest marker's height.
+        head_gap_m: from the thorax's highest marker up to the head's lowest.
     """
 
     top_m: float
@@ -214,6 +215,7 @@ class TemplateGeometry:
     pelvis_to_thorax_m: float
     pelvis_top_m: float
     thigh_top_m: float
+    head_gap_m: float
 
 
 @lru_cache(maxsize=1)
@@ -261,6 +263,7 @@ def template_geometry() -> TemplateGeometry:
                                                 np.mean(by_seg["pelvis"], axis=0))),
         pelvis_top_m=float(z["pelvis"].max()),
         thigh_top_m=float(z["thigh"].max()),
+        head_gap_m=float(z["head"].min() - z["thorax"].max()),
     )
 
 

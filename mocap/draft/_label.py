@@ -283,8 +283,11 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
             notes.append("no arms moved apart from the trunk: its markers drafted from the "
                          "still body's geometry (review)")
     notes += _mirror_roots(p, tree, limbs[:2], left, pel_c, tho_c)
+    heads = _heads_in_arms(p, tree, limbs[2:], pel_c, thorax_cols, left, frame, choices)
+    if heads and "no head cluster found" in notes:
+        notes.remove("no head cluster found")
     for limb in limbs:
-        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols)
+        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols, heads)
     _trochanters(spread_m, limbs[:2], choices)
     if frame is not None:
         notes += _still_hips(p, tree, limbs[:2], frame, choices)
@@ -295,6 +298,52 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         _acromia(p, tree, limbs[2:], pel_c, left, frame.scale if frame else 1.0,
                  choices)
     return choices, notes
+
+
+# A marker is above the thorax's top, as the head's are, when it lies at least this fraction of
+# the template's gap between the thorax's highest marker and the head's lowest above the
+# thorax's highest (template: C7 1.44 m, the head's markers 1.65 m), on HEAD_FRAMES of the
+# frames that see it; a hand held over the head leaves the midline or comes down within 2 s.
+HEAD_GAP = 0.5
+HEAD_FRAMES = 0.95
+
+
+def _heads_in_arms(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarray,
+                   thorax: list[int], left: np.ndarray, frame: BodyFrame | None,
+                   choices: dict[int, Choice]) -> frozenset[int]:
+    """Head markers that the tree hung on an arm (a head still against an arm through a short
+    trial): an arm's markers above the top of the thorax (HEAD_GAP) and beside its midline
+    (within the template's clavicle cut) on nearly every frame are the head's; returned, to
+    be left out of the arm's bones."""
+    if not thorax or not arms:
+        return frozenset()
+    t = template_geometry()
+    k = frame.scale if frame is not None else 1.0
+    centre = _centroid(p, thorax)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = centre - pel
+        up -= np.sum(up * left, axis=1, keepdims=True) * left
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+        top = np.nanmax(np.sum((p[:, thorax] - centre[:, None]) * up[:, None], axis=2), axis=1)
+        mid = np.nanmedian(np.sum((p[:, thorax] - centre[:, None]) * left[:, None], axis=2),
+                           axis=1)
+    gap = HEAD_GAP * k * t.head_gap_m
+    found = []
+    for arm in arms:
+        for c in _markers(tree, arm.nodes):
+            d = p[:, c] - centre
+            with np.errstate(invalid="ignore"):
+                above = np.sum(d * up, axis=1) - top
+                lateral = np.abs(np.sum(d * left, axis=1) - mid)
+                ok = np.isfinite(above) & np.isfinite(lateral)
+                head = (above > gap) & (lateral < k * t.clavicle_lateral_m)
+            if ok.sum() >= 10 and float(np.mean(head[ok])) >= HEAD_FRAMES:
+                found.append(c)
+                choices[c] = Choice("head", (
+                    f"hung on the {arm.side} arm by the tree, but above the thorax's top "
+                    f"(by {_nanmedian(above, 0.0) * 1000:.0f} mm) and beside its midline on "
+                    f"{100 * float(np.mean(head[ok])):.0f} % of frames"), 0.6)
+    return frozenset(found)
 
 
 def _head_above(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarray,
@@ -773,10 +822,11 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
 
 
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
-                  choices: dict[int, Choice], thorax: list[int]) -> None:
+                  choices: dict[int, Choice], thorax: list[int],
+                  exclude: frozenset[int] = frozenset()) -> None:
     from mocap.draft._joints import cluster_frames, sphere_joint
 
-    cols = _markers(tree, limb.nodes)
+    cols = [c for c in _markers(tree, limb.nodes) if c not in exclude]
     root = tree.joint(limb.hub, limb.root).centre_m
     d = np.linalg.norm(p[:, cols] - root[:, None], axis=2)
     with np.errstate(all="ignore"):
