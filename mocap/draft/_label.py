@@ -548,6 +548,9 @@ def _arms_on_still_body(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     thorax = [c for c, ch in choices.items() if ch.segment == "thorax"]
     for limb in (a, b):
         _segment_limb(p, spread_m, tree, limb, choices, thorax)
+    pelvis = [c for c, ch in choices.items() if ch.segment == "pelvis"]
+    if pelvis:
+        _acromia(p, tree, [a, b], _centroid(p, pelvis), frame.left, frame.scale, choices)
     notes.append("one pair of limbs found, ending above the knees: taken as the arms; the "
                  "legs did not move apart from the trunk, so the trunk and the legs are "
                  "drafted from the still body's geometry (review)")
