@@ -293,7 +293,8 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         notes += _still_hips(p, tree, limbs[:2], frame, choices)
     if thorax:
         _trunk_fixes(p, spread_m, tree, limbs[2:], thorax_cols, left, choices)
-        if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices):
+        if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices) and \
+                "no head cluster found" in notes:
             notes.remove("no head cluster found")
         _acromia(p, tree, limbs[2:], pel_c, left, frame.scale if frame else 1.0,
                  choices)
