@@ -87,6 +87,60 @@ def test_short_trial(shared_data: Path) -> None:
     assert _agreement(trial) >= AGREEMENT_MIN
 
 
+HDM_BD = "hdm05/HDM_bd_05-01_01_120.c3d"
+
+
+def _slice_segments(path: Path, start: int) -> tuple[float, dict[str, str]]:
+    """The 2 s slice of `path` from frame `start` drafted with its names hidden: its score
+    against `cmu` and each true name's drafted segment."""
+    trial = read_trial(path)
+    n = int(round(2.0 * trial.rate_hz))
+    anonymous, truth = hidden(trial.frames(start, start + n), np.random.default_rng(0))
+    draft = draft_marker_set(anonymous, use_names=False)
+    drafted = {m.name: m.segment for m in draft.markers}
+    return (score(draft, truth, cmu_segments()),
+            {t: drafted.get(f"M{k:02d}", "") for k, t in enumerate(truth)})
+
+
+def test_short_slice_head_hung_on_an_arm(shared_data: Path) -> None:
+    """CMU 01_01 [240:480]: the head, still against the left arm, hangs on it in the cluster
+    tree; its markers lie above the thorax on every frame and are the head's (the slice
+    scored 83 % when they went to the upper arm)."""
+    agreement, drafted = _slice_segments(shared_data / CMU, 240)
+    assert [drafted[m] for m in ("LFHD", "RFHD", "LBHD", "RBHD")] == ["head"] * 4
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_still_hips(shared_data: Path) -> None:
+    """HDM05 mm [480:720]: the hips do not move, both thigh markers cluster with the pelvis
+    and the legs hang from the knees; the thigh markers go to the thighs and the shin
+    markers stay on the shanks (90 % before)."""
+    agreement, drafted = _slice_segments(shared_data / HDM, 480)
+    for side in "LR":
+        s = side.lower()
+        assert drafted[f"{side}THI"] == f"{s}_thigh"
+        assert drafted[f"{side}KNE"] == f"{s}_thigh"
+        assert drafted[f"{side}SHN"] == f"{s}_shank"
+    assert agreement >= AGREEMENT_MIN
+
+
+@pytest.mark.parametrize(("rel", "start", "sides"),
+                         [(CMU, 2400, "R"), (HDM_BD, 2880, "LR"), (HDM_BD, 3120, "LR")])
+def test_short_slice_one_acromion_per_side(shared_data: Path, rel: str, start: int,
+                                           sides: str) -> None:
+    """A still shoulder: the shoulder marker clusters with the thorax and the arm's nearest
+    marker (the upper arm's) was taken for the clavicle's; each side has one clavicle
+    marker, the acromion (HDM05's LUPA lies as high as its LSHO, farther out). (CMU 01_01
+    [2400:2640]'s left arm is still wrong: its shoulder marker hangs on the arm, whose root
+    joint fits beyond it.)"""
+    agreement, drafted = _slice_segments(shared_data / rel, start)
+    for side in sides:
+        s = side.lower()
+        assert drafted[f"{side}SHO"] == f"{s}_clavicle", side
+        assert drafted[f"{side}UPA"] == f"{s}_upperarm", side
+    assert agreement >= AGREEMENT_MIN
+
+
 def test_ghosts_left_out(shared_data: Path) -> None:
     path = shared_data / HDM
     trial = synthetic_ghosts(with_raw_unlabelled(read_trial(path), path),
