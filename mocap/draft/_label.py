@@ -190,6 +190,37 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     Raises:
         ValueError: no pair of limbs found.
     """
+    choices, notes = _label_by_motion(p, spread_m, tree, sides_from_names)
+    frame = body_frame(p)
+    if frame is None or not choices:
+        return choices, notes
+    geo = _from_geometry(p, list(choices), frame)
+    same = sum(_bone(geo[c].segment) == _bone(ch.segment) for c, ch in choices.items()
+               if c in geo)
+    if same >= BROKEN_TREE_AGREE * len(choices):
+        return choices, notes
+    return geo, [f"the cluster tree's limbs put {len(choices) - same} of {len(choices)} "
+                 "markers on other bones than the upright body's geometry does (a tree the "
+                 "still joints of a short trial broke): every marker drafted from the "
+                 "geometry (review all)"]
+
+
+# The drafted bones from the motion agree with the upright body's geometry on at least this
+# fraction of the markers, or the tree is broken (its limbs are not the body's: a back marker
+# clustered with a thigh, the trunk hung from a leg) and the geometry drafts the body. Measured
+# on the 2 s slices of CMU 01_01 and HDM05 bd and mm: 58-100 % where the motion drafts
+# >= 90 % right (the arms' bones the geometry misses when they move), 24-51 % where it fails.
+BROKEN_TREE_AGREE = 0.5
+
+
+def _bone(segment: str) -> str:
+    return segment[2:] if segment[:2] in ("l_", "r_") else segment
+
+
+def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
+                     sides_from_names: list[str] | None
+                     ) -> tuple[dict[int, Choice], list[str]]:
+    """`label_tree` from the tree's limbs (and the geometry where they are missing)."""
     notes: list[str] = []
     pairs = _limb_pairs(p, tree)
     every = _markers(tree, list(range(len(tree.clusters))))
