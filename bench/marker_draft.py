@@ -15,7 +15,10 @@ issue 14: <= 6 / 12 mm; then over all samples, those the estimate rejects as mis
 included), the largest left/right difference of a bone's length (issue 14:
 <= 3 %) and the segments drafted.
 
-    python bench/marker_draft.py [--quick] [--end-to-end]
+`--wrong`: for every 2 s slice under 95 %, its markers on another segment than `cmu`'s
+(NAME drafted/cmu's) and the draft's notes.
+
+    python bench/marker_draft.py [--quick] [--wrong] [--end-to-end]
 """
 
 from __future__ import annotations
@@ -53,10 +56,21 @@ END_TO_END = ("ezc3d_samples/Qualisys.c3d", "c3d_org_samples/sample_00/Walk1.c3d
 PAIRED = ("clavicle", "upperarm", "forearm", "hand", "thigh", "shank", "foot")
 
 
-def _agreement(trial, seed: int = 0) -> float:
+def _agreement(trial, seed: int = 0, wrong: str = "") -> float:
+    """The share of `trial`'s markers drafted (names hidden) on `cmu`'s segment; with `wrong`
+    (a label for the trial) and under TARGET, its wrong markers are printed."""
     anonymous, truth = hidden(trial, np.random.default_rng(seed))
     draft = draft_marker_set(anonymous, use_names=False)
-    return score(draft, truth, cmu_segments())
+    agreement = score(draft, truth, cmu_segments())
+    if wrong and agreement < TARGET:
+        want = cmu_segments()
+        got = {m.name: m.segment for m in draft.markers}
+        bad = [f"{t} {got.get(f'M{k:02d}', 'left-out')}/{want[t]}" for k, t in enumerate(truth)
+               if t in want and got.get(f"M{k:02d}") != want[t]]
+        print(f"  {wrong} {100 * agreement:.1f}%: {', '.join(bad)}")
+        for note in draft.notes:
+            print(f"      note: {note}")
+    return agreement
 
 
 def end_to_end() -> None:
@@ -99,6 +113,8 @@ def end_to_end() -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="every third slice only")
+    parser.add_argument("--wrong", action="store_true",
+                        help="list the wrong markers of every slice under 95 %%")
     parser.add_argument("--end-to-end", action="store_true",
                         help="the unknown layouts' drafts run to the estimate instead")
     args = parser.parse_args()
@@ -125,7 +141,9 @@ def main() -> int:
         slices = []
         for s in starts:
             try:
-                slices.append(_agreement(trial.frames(s, s + n)))
+                slices.append(_agreement(trial.frames(s, s + n),
+                                         wrong=f"{path.stem} [{s}:{s + n}]" if args.wrong
+                                         else ""))
             except Exception as exc:  # a slice the draft refuses counts as 0
                 print(f"  {rel} [{s}:{s + n}]: {exc}")
                 slices.append(0.0)

@@ -157,6 +157,17 @@ def test_ghosts_left_out(shared_data: Path) -> None:
     assert {"*0", "*1", "*2"} <= {o.name for o in named.left_out}
 
 
+def test_synthetic_ghosts_left_out_cmu(shared_data: Path) -> None:
+    """CMU 01_01 with the four synthetic ghosts: the draft still agrees with `cmu` and leaves
+    them out (a body frame fitted with the ghost still in the room had its midplane and feet
+    bent, and the geometry's check of the tree failed every marker)."""
+    trial = synthetic_ghosts(read_trial(shared_data / CMU), np.random.default_rng(1))
+    anonymous, truth = hidden(trial, np.random.default_rng(0))
+    draft = draft_marker_set(anonymous, use_names=False)
+    assert score(draft, truth, cmu_segments()) >= AGREEMENT_MIN
+    assert ghosts_kept(draft, truth) == []
+
+
 def test_qualisys_trochanters_and_tuberosities(shared_data: Path) -> None:
     """Qualisys.c3d (1.7 s of walking): its left hip fits 13 cm low and the trochanter L_FTC
     clusters with the pelvis; the draft mirrors the right hip and sends each trochanter to

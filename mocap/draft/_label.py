@@ -191,8 +191,13 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         ValueError: no pair of limbs found.
     """
     choices, notes = _label_by_motion(p, spread_m, tree, sides_from_names)
-    frame = body_frame(p)
-    if frame is None or not choices:
+    if LEGS_ONLY_NOTE not in notes or not choices:
+        return choices, notes
+    # One pair of limbs, taken as the legs: the tree may be broken. Its body frame from the
+    # body's own markers (the points left out, ghosts still in the room, would bend its
+    # midplane and feet).
+    frame = body_frame(p[:, sorted(choices)])
+    if frame is None:
         return choices, notes
     geo = _from_geometry(p, list(choices), frame)
     same = sum(_bone(geo[c].segment) == _bone(ch.segment) for c, ch in choices.items()
@@ -205,12 +210,14 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
                  "geometry (review all)"]
 
 
-# The drafted bones from the motion agree with the upright body's geometry on at least this
-# fraction of the markers, or the tree is broken (its limbs are not the body's: a back marker
-# clustered with a thigh, the trunk hung from a leg) and the geometry drafts the body. Measured
-# on the 2 s slices of CMU 01_01 and HDM05 bd and mm: 58-100 % where the motion drafts
-# >= 90 % right (the arms' bones the geometry misses when they move), 24-51 % where it fails.
+# Where the tree gave one pair of limbs (taken as the legs), the drafted bones agree with the
+# upright body's geometry on at least this fraction of the markers, or the tree is broken (its
+# limbs are not the body's: a back marker clustered with a thigh, the trunk hung from a leg)
+# and the geometry drafts the body. Measured on the 2 s slices of CMU 01_01 and HDM05 bd and
+# mm: 58-100 % where the motion drafts >= 90 % right (the arms' bones the geometry misses when
+# they move), 24-51 % where it fails.
 BROKEN_TREE_AGREE = 0.5
+LEGS_ONLY_NOTE = "one pair of limbs found: taken as the legs"
 
 
 def _bone(segment: str) -> str:
@@ -251,7 +258,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         lone = _arms_alone(p, tree, first)
         if lone is not None:
             return _arms_on_still_body(p, spread_m, tree, first, lone, every, notes)
-        notes.append("one pair of limbs found: taken as the legs")
+        notes.append(LEGS_ONLY_NOTE)
     pelvis = _hubs(tree, legs)
     thorax = _hubs(tree, arms) if arms is not None else []
     limbs = [legs[1], legs[2]] + ([arms[1], arms[2]] if arms is not None else [])
