@@ -124,6 +124,17 @@ def test_short_slice_still_hips(shared_data: Path) -> None:
     assert agreement >= AGREEMENT_MIN
 
 
+def test_short_slice_folded_leg(shared_data: Path) -> None:
+    """HDM05 mm [2400:2640]: a crouch folds the legs, the heel lies nearer the hip than the
+    ankle zone's reach; in the foot zone the ankle marker (nearest the shin's) stays on the
+    shank and the heel goes to the foot."""
+    agreement, drafted = _slice_segments(shared_data / HDM, 2400)
+    assert drafted["LHEE"] == "l_foot"
+    assert drafted["LANK"] == "l_shank"
+    assert drafted["RANK"] == "r_shank"
+    assert agreement >= AGREEMENT_MIN
+
+
 @pytest.mark.parametrize(("rel", "start", "sides"),
                          [(CMU, 2400, "R"), (HDM_BD, 2880, "LR"), (HDM_BD, 3120, "LR")])
 def test_short_slice_one_acromion_per_side(shared_data: Path, rel: str, start: int,

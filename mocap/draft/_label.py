@@ -863,6 +863,41 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
                    f"{b * 1000:.0f} mm to the shank")
 
 
+def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray,
+                 band: np.ndarray, why: list[str]) -> None:
+    """A leg folded (a crouch) brings its heel nearer the hip than the ankle zone's reach: of
+    the markers below the knee in the foot zone (the template's, above the leg's lowest
+    marker on each frame), the highest is the ankle's (the shank's end) and those the reach
+    left on the shank below it are the foot's. Only while the hip stands above the template's
+    knee (a leg on the floor, lying, has no foot zone of its own)."""
+    t = template_geometry()
+    with np.errstate(all="ignore"):
+        low = np.nanmin(p[:, cols, 2], axis=1)
+        h = np.nanmedian(p[:, cols, 2] - low[:, None], axis=0)
+        hip = _nanmedian(root[:, 2] - low, 0.0)
+    if hip < t.cuts_m[("shank", "thigh")]:
+        return
+    zone = [i for i in range(len(cols)) if band[i] >= 1 and r[i] >= KNEE_ZONE[1] and
+            np.isfinite(h[i]) and h[i] < t.foot_zone_m]
+    if len(zone) < 2:
+        return
+    above = [cols[i] for i in range(len(cols)) if band[i] == 1 and i not in zone]
+    if above:
+        # The ankle's marker is the zone's nearest to the shin's (the heel lies 5-7 cm
+        # farther, behind and below it; a heel raised off the floor can lie higher).
+        def to_shin(i: int) -> float:
+            d = np.linalg.norm(p[:, above] - p[:, cols[i]][:, None], axis=2)
+            return _nanmedian(np.nanmin(np.where(np.isnan(d), np.inf, d), axis=1))
+        top = min(zone, key=to_shin)
+    else:
+        top = max(zone, key=lambda i: h[i])
+    for i in zone:
+        if i != top and band[i] == 1 and r[i] < ANKLE_ZONE[0]:
+            band[i] = 2
+            why[i] += (f", {h[i] * 1000:.0f} mm up in the foot zone, below its highest marker "
+                       "(the ankle's): the foot of a folded leg")
+
+
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
                   choices: dict[int, Choice], thorax: list[int],
                   exclude: frozenset[int] = frozenset()) -> None:
@@ -902,6 +937,7 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
             conf[i] = float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
             why[i] += (f", at the ankle: distance spread {a * 1000:.0f} mm to the shank, "
                        f"{b * 1000:.0f} mm to the foot")
+        _folded_foot(p, cols, root, r, band, why)
     else:
         zone = [i for i in range(len(cols)) if ELBOW_ZONE[0] <= r[i] < ELBOW_ZONE[1]]
         fore = [cols[i] for i in range(len(cols)) if ELBOW_ZONE[1] <= r[i]]
