@@ -124,6 +124,17 @@ def test_short_slice_still_hips(shared_data: Path) -> None:
     assert agreement >= AGREEMENT_MIN
 
 
+def test_short_slice_thorax_hung_on_an_arm(shared_data: Path) -> None:
+    """HDM05 bd [3360:3600]: legs, pelvis and head move as one, the thorax's cluster hangs
+    between it and the right arm; the arm starts beyond the thorax, whose markers stay the
+    thorax's (83 % before)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 3360)
+    assert [drafted[m] for m in ("C7", "CLAV", "STRN", "T10")] == ["thorax"] * 4
+    assert drafted["RSHO"] == "r_clavicle"
+    assert drafted["RUPA"] == "r_upperarm"
+    assert agreement >= AGREEMENT_MIN
+
+
 def test_short_slice_folded_leg(shared_data: Path) -> None:
     """HDM05 mm [2400:2640]: a crouch folds the legs, the heel lies nearer the hip than the
     ankle zone's reach; in the foot zone the ankle marker (nearest the shin's) stays on the

@@ -570,6 +570,7 @@ def _arms_on_still_body(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     """The arms from the motion, the rest (trunk and still legs, one rigid body) from the
     still body's geometry."""
     a, b = pair[1], pair[2]
+    trimmed = [_trunk_off_arm(p, tree, limb, frame) for limb in (a, b)]
     ra = tree.joint(a.hub, a.root).centre_m
     rb = tree.joint(b.hub, b.root).centre_m
     s = np.sum((ra - rb) * frame.left, axis=1)
@@ -593,7 +594,36 @@ def _arms_on_still_body(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     notes.append("one pair of limbs found, ending above the knees: taken as the arms; the "
                  "legs did not move apart from the trunk, so the trunk and the legs are "
                  "drafted from the still body's geometry (review)")
+    if any(trimmed):
+        notes.append("an arm's branch held the thorax's cluster (a still shoulder): the arm "
+                     "taken from beyond it, the thorax from the geometry")
     return choices, notes
+
+
+# A cluster is the thorax's when at least this many of its markers, and most, lie where the
+# still body's geometry puts the trunk above the waist (thorax, clavicles, head): C7, CLAV,
+# STRN and T10 move as one; two markers can be a hand's pair of wrist markers held to the chest.
+TRUNK_CLUSTER_MARKERS = 3
+
+
+def _trunk_off_arm(p: np.ndarray, tree: ClusterTree, limb: _Limb, frame: BodyFrame) -> bool:
+    """Where an arm's branch holds the thorax's cluster (the tree hung the trunk and an arm
+    on one branch: a shoulder that did not move), the arm starts beyond that cluster, along the
+    chain to its farthest node; True when it did."""
+    chain = _chain(tree, limb, p)
+    trunk = ("thorax", "head", "l_clavicle", "r_clavicle")
+    cut = -1
+    for k, n in enumerate(chain[:-1]):
+        cols = list(tree.clusters[n])
+        geo = still_labels(p, cols, frame)
+        on = sum(geo.get(c, ("", ""))[0] in trunk for c in cols)
+        if on >= TRUNK_CLUSTER_MARKERS and 2 * on > len(cols):
+            cut = k
+    if cut < 0:
+        return False
+    limb.hub, limb.root = chain[cut], chain[cut + 1]
+    limb.nodes = tree.subtree(limb.root, limb.hub)
+    return True
 
 
 # --- sides -------------------------------------------------------------------------------------
