@@ -276,13 +276,15 @@ def _in_thorax(thorax: list[np.ndarray], v: np.ndarray) -> tuple[float, float, f
 
 # --- labels by geometry -----------------------------------------------------------------------
 
-def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame) -> dict[int, tuple[str, str]]:
+def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
+                 arms: frozenset[int] = frozenset()) -> dict[int, tuple[str, str]]:
     """Segments for the markers `cols` by where they lie on the body, and why.
 
     Height above the lowest marker against the template's cuts (head above the neck, thorax,
     pelvis, thigh, shank), side by the sign of the distance from the midplane, the arm's bones
-    (markers beyond the shoulders) by their distance from the template's shoulder joint; in
-    each foot zone the highest marker is the ankle's (the shank's), the others the foot's.
+    (markers beyond the shoulders, and the columns `arms` known to be on an arm wherever they
+    lie below the neck) by their distance from the template's shoulder joint; in each foot
+    zone the highest marker is the ankle's (the shank's), the others the foot's.
     """
     t = template_geometry()
     k = frame.scale
@@ -300,9 +302,12 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame) -> dict[int, 
                  f"{'left' if lat > 0 else 'right'} (template x{k:.2f})")
         if h >= k * t.cuts_m[("thorax", "head")] and abs(lat) < k * t.clavicle_lateral_m:
             out[col] = ("head", where + ", above the neck")
-        elif abs(lat) >= k * t.arm_lateral_m and h >= k * t.cuts_m[("shank", "thigh")] and \
+        elif col in arms or (
+                abs(lat) >= k * t.arm_lateral_m and h >= k * t.cuts_m[("shank", "thigh")] and
                 (h >= k * t.cuts_m[("thigh", "pelvis")] or
-                 abs(lat) >= 2 * k * t.clavicle_lateral_m):
+                 abs(lat) >= 2 * k * t.clavicle_lateral_m)):
+            if col in arms:
+                where += ", moving apart from the trunk above the knees"
             d = float(np.hypot(np.hypot(abs(lat) - k * t.shoulder_m[0], fwd),
                                h - k * t.shoulder_m[1]))
             bone = "upperarm" if d < k * t.arm_cuts_m[0] else \

@@ -239,7 +239,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
                              "with its feet on the floor (its geometry cannot stand in)")
         notes.append("no pair of limbs moved apart from the trunk: every marker drafted from "
                      "the still body's geometry (review all)")
-        return _from_geometry(p, every, still), notes
+        return _from_geometry(p, every, still, _moved_arms(p, tree, still)), notes
     # Legs and arms: the two disjoint pairs that score best together (a branch that holds
     # the trunk, the head and both arms can pair with a leg when the legs move as one: with
     # it no second pair is left, with the two legs the arms are).
@@ -543,9 +543,54 @@ def _acromia(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarra
 STILL_CONFIDENCE = 0.55
 
 
-def _from_geometry(p: np.ndarray, cols: list[int], frame: BodyFrame) -> dict[int, Choice]:
+def _from_geometry(p: np.ndarray, cols: list[int], frame: BodyFrame,
+                   arms: frozenset[int] = frozenset()) -> dict[int, Choice]:
     return {c: Choice(seg, why, STILL_CONFIDENCE)
-            for c, (seg, why) in still_labels(p, cols, frame).items()}
+            for c, (seg, why) in still_labels(p, cols, frame, arms).items()}
+
+
+# A branch that moved apart from the still body holds at least this many markers to be an arm
+# (a forearm's and a hand's: the template's 4); one or two can be a loose marker (a back marker
+# on the scapula).
+MOVED_ARM_MARKERS = 3
+
+
+def _moved_arms(p: np.ndarray, tree: ClusterTree, frame: BodyFrame) -> frozenset[int]:
+    """Markers that moved apart from the still body (its largest cluster) on branches that
+    stay above the knees: an arm's (a leg's branch reaches the foot zone; the head's markers
+    stay above the neck, `still_labels` keeps them the head's), though no pair of limbs was
+    found (an arm hanging by the side or held to the chest looks like the trunk)."""
+    if len(tree.clusters) < 2:
+        return frozenset()
+    t = template_geometry()
+    main = max(range(len(tree.clusters)), key=lambda n: len(tree.clusters[n]))
+    with np.errstate(all="ignore"):
+        h = np.nanmedian(frame.coordinates(p)[..., 2], axis=0)
+    knee = frame.scale * t.cuts_m[("shank", "thigh")]
+    out: set[int] = set()
+    for v in tree.neighbours(main):
+        nodes = tree.subtree(v, main)
+        cols = _markers(tree, nodes)
+        if len(cols) < MOVED_ARM_MARKERS or \
+                not all(np.isfinite(h[c]) and h[c] >= knee for c in cols):
+            continue
+        # The thorax's cluster moving apart from legs and pelvis is no arm (nor what lies
+        # between it and the still body).
+        trunk = [n for n in nodes if _trunk_like(p, tree, n, frame)]
+        for n in nodes:
+            if not any(m in tree.path(v, n)[:-1] or m == n for m in trunk):
+                out.update(tree.clusters[n])
+    return frozenset(out)
+
+
+def _trunk_like(p: np.ndarray, tree: ClusterTree, node: int, frame: BodyFrame) -> bool:
+    """Whether a cluster is the thorax's (or the head's): TRUNK_CLUSTER_MARKERS of its markers,
+    and most, lie where the still body's geometry puts the trunk above the waist."""
+    cols = list(tree.clusters[node])
+    geo = still_labels(p, cols, frame)
+    trunk = ("thorax", "head", "l_clavicle", "r_clavicle")
+    on = sum(geo.get(c, ("", ""))[0] in trunk for c in cols)
+    return on >= TRUNK_CLUSTER_MARKERS and 2 * on > len(cols)
 
 
 def _arms_alone(p: np.ndarray, tree: ClusterTree, pair: tuple[float, _Limb, _Limb]
@@ -611,13 +656,9 @@ def _trunk_off_arm(p: np.ndarray, tree: ClusterTree, limb: _Limb, frame: BodyFra
     on one branch: a shoulder that did not move), the arm starts beyond that cluster, along the
     chain to its farthest node; True when it did."""
     chain = _chain(tree, limb, p)
-    trunk = ("thorax", "head", "l_clavicle", "r_clavicle")
     cut = -1
     for k, n in enumerate(chain[:-1]):
-        cols = list(tree.clusters[n])
-        geo = still_labels(p, cols, frame)
-        on = sum(geo.get(c, ("", ""))[0] in trunk for c in cols)
-        if on >= TRUNK_CLUSTER_MARKERS and 2 * on > len(cols):
+        if _trunk_like(p, tree, n, frame):
             cut = k
     if cut < 0:
         return False
