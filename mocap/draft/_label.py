@@ -30,7 +30,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap.draft._body import BodyFrame, body_frame, is_upright, still_labels, template_geometry
+from mocap.draft._body import (
+    SHOULDER_MEDIAL,
+    BodyFrame,
+    body_frame,
+    is_upright,
+    shoulder_like,
+    still_labels,
+    template_geometry,
+)
 from mocap.draft._tree import ClusterTree
 
 # A limb reaches at least this far [m] from its root joint (a leg about 0.9 m, an arm from
@@ -182,6 +190,44 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     Raises:
         ValueError: no pair of limbs found.
     """
+    choices, notes = _label_by_motion(p, spread_m, tree, sides_from_names)
+    if LEGS_ONLY_NOTE not in notes or not choices:
+        return choices, notes
+    # One pair of limbs, taken as the legs: the tree may be broken. Its body frame from the
+    # body's own markers (the points left out, ghosts still in the room, would bend its
+    # midplane and feet).
+    frame = body_frame(p[:, sorted(choices)])
+    if frame is None:
+        return choices, notes
+    geo = _from_geometry(p, list(choices), frame)
+    same = sum(_bone(geo[c].segment) == _bone(ch.segment) for c, ch in choices.items()
+               if c in geo)
+    if same >= BROKEN_TREE_AGREE * len(choices):
+        return choices, notes
+    return geo, [f"the cluster tree's limbs put {len(choices) - same} of {len(choices)} "
+                 "markers on other bones than the upright body's geometry does (a tree the "
+                 "still joints of a short trial broke): every marker drafted from the "
+                 "geometry (review all)"]
+
+
+# Where the tree gave one pair of limbs (taken as the legs), the drafted bones agree with the
+# upright body's geometry on at least this fraction of the markers, or the tree is broken (its
+# limbs are not the body's: a back marker clustered with a thigh, the trunk hung from a leg)
+# and the geometry drafts the body. Measured on the 2 s slices of CMU 01_01 and HDM05 bd and
+# mm: 58-100 % where the motion drafts >= 90 % right (the arms' bones the geometry misses when
+# they move), 24-51 % where it fails.
+BROKEN_TREE_AGREE = 0.5
+LEGS_ONLY_NOTE = "one pair of limbs found: taken as the legs"
+
+
+def _bone(segment: str) -> str:
+    return segment[2:] if segment[:2] in ("l_", "r_") else segment
+
+
+def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
+                     sides_from_names: list[str] | None
+                     ) -> tuple[dict[int, Choice], list[str]]:
+    """`label_tree` from the tree's limbs (and the geometry where they are missing)."""
     notes: list[str] = []
     pairs = _limb_pairs(p, tree)
     every = _markers(tree, list(range(len(tree.clusters))))
@@ -193,7 +239,7 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
                              "with its feet on the floor (its geometry cannot stand in)")
         notes.append("no pair of limbs moved apart from the trunk: every marker drafted from "
                      "the still body's geometry (review all)")
-        return _from_geometry(p, every, still), notes
+        return _from_geometry(p, every, still, _moved_arms(p, tree, still)), notes
     # Legs and arms: the two disjoint pairs that score best together (a branch that holds
     # the trunk, the head and both arms can pair with a leg when the legs move as one: with
     # it no second pair is left, with the two legs the arms are).
@@ -212,7 +258,7 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         lone = _arms_alone(p, tree, first)
         if lone is not None:
             return _arms_on_still_body(p, spread_m, tree, first, lone, every, notes)
-        notes.append("one pair of limbs found: taken as the legs")
+        notes.append(LEGS_ONLY_NOTE)
     pelvis = _hubs(tree, legs)
     thorax = _hubs(tree, arms) if arms is not None else []
     limbs = [legs[1], legs[2]] + ([arms[1], arms[2]] if arms is not None else [])
@@ -275,14 +321,68 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
             notes.append("no arms moved apart from the trunk: its markers drafted from the "
                          "still body's geometry (review)")
     notes += _mirror_roots(p, tree, limbs[:2], left, pel_c, tho_c)
+    heads = _heads_in_arms(p, tree, limbs[2:], pel_c, thorax_cols, left, frame, choices)
+    if heads and "no head cluster found" in notes:
+        notes.remove("no head cluster found")
     for limb in limbs:
-        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols)
+        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols, heads)
     _trochanters(spread_m, limbs[:2], choices)
+    if frame is not None:
+        notes += _still_hips(p, tree, limbs[:2], frame, choices)
     if thorax:
         _trunk_fixes(p, spread_m, tree, limbs[2:], thorax_cols, left, choices)
-        if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices):
+        if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices) and \
+                "no head cluster found" in notes:
             notes.remove("no head cluster found")
+        _acromia(p, tree, limbs[2:], pel_c, left, frame.scale if frame else 1.0,
+                 choices)
     return choices, notes
+
+
+# A marker is above the thorax's top, as the head's are, when it lies at least this fraction of
+# the template's gap between the thorax's highest marker and the head's lowest above the
+# thorax's highest (template: C7 1.44 m, the head's markers 1.65 m), on HEAD_FRAMES of the
+# frames that see it; a hand held over the head leaves the midline or comes down within 2 s.
+HEAD_GAP = 0.5
+HEAD_FRAMES = 0.95
+
+
+def _heads_in_arms(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarray,
+                   thorax: list[int], left: np.ndarray, frame: BodyFrame | None,
+                   choices: dict[int, Choice]) -> frozenset[int]:
+    """Head markers that the tree hung on an arm (a head still against an arm through a short
+    trial): an arm's markers above the top of the thorax (HEAD_GAP) and beside its midline
+    (within the template's clavicle cut) on nearly every frame are the head's; returned, to
+    be left out of the arm's bones."""
+    if not thorax or not arms:
+        return frozenset()
+    t = template_geometry()
+    k = frame.scale if frame is not None else 1.0
+    centre = _centroid(p, thorax)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = centre - pel
+        up -= np.sum(up * left, axis=1, keepdims=True) * left
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+        top = np.nanmax(np.sum((p[:, thorax] - centre[:, None]) * up[:, None], axis=2), axis=1)
+        mid = np.nanmedian(np.sum((p[:, thorax] - centre[:, None]) * left[:, None], axis=2),
+                           axis=1)
+    gap = HEAD_GAP * k * t.head_gap_m
+    found = []
+    for arm in arms:
+        for c in _markers(tree, arm.nodes):
+            d = p[:, c] - centre
+            with np.errstate(invalid="ignore"):
+                above = np.sum(d * up, axis=1) - top
+                lateral = np.abs(np.sum(d * left, axis=1) - mid)
+                ok = np.isfinite(above) & np.isfinite(lateral)
+                head = (above > gap) & (lateral < k * t.clavicle_lateral_m)
+            if ok.sum() >= 10 and float(np.mean(head[ok])) >= HEAD_FRAMES:
+                found.append(c)
+                choices[c] = Choice("head", (
+                    f"hung on the {arm.side} arm by the tree, but above the thorax's top "
+                    f"(by {_nanmedian(above, 0.0) * 1000:.0f} mm) and beside its midline on "
+                    f"{100 * float(np.mean(head[ok])):.0f} % of frames"), 0.6)
+    return frozenset(found)
 
 
 def _head_above(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarray,
@@ -374,15 +474,123 @@ def _trunk_fixes(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, arms: l
                 round(0.6 * arm.side_confidence, 2))
 
 
+def _acromia(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarray,
+             left: np.ndarray, scale: float, choices: dict[int, Choice]) -> None:
+    """One clavicle marker per arm: of a side's candidates (its clavicle markers and the
+    thorax's markers to that side; a still shoulder leaves the arm's nearest marker taken for
+    the clavicle's beside a shoulder marker clustered with the thorax, or the shoulder marker
+    with the thorax and no clavicle), the acromion is the one nearest the thorax's centre of
+    those that lie where the template's acromion does rather than its back marker
+    (`_body.shoulder_like`; an upper-arm marker lies beyond the acromion: template LUPA 0.35 m
+    from the thorax's centre, LSHO 0.22 m; HDM05 puts LUPA at the shoulder's height, 12 cm
+    farther out). The others go to the upper arm (an arm's marker, or one farther out than the
+    acromion: no thorax marker is) or the thorax."""
+    thorax = [c for c, ch in choices.items() if ch.segment == "thorax"]
+    if not thorax:
+        return
+    t = template_geometry()
+    centre = _centroid(p, thorax)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = centre - pel
+        up -= np.sum(up * left, axis=1, keepdims=True) * left
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+    fwd = np.cross(left, up)
+    with np.errstate(all="ignore"):
+        # The midline: most thorax markers lie on it (C7, T10, CLAV, STRN), a shoulder or back
+        # marker clustered with them off it.
+        mid = np.nanmedian(np.sum((p[:, thorax] - centre[:, None]) * left[:, None], axis=2),
+                           axis=1)
+
+    def place(c: int, sign: float) -> np.ndarray:
+        d = p[:, c] - centre
+        with np.errstate(all="ignore"):
+            return np.nanmedian(np.stack([sign * (np.sum(d * left, axis=1) - mid),
+                                          np.sum(d * fwd, axis=1), np.sum(d * up, axis=1)],
+                                         axis=1), axis=0)
+
+    for arm in arms:
+        sign = 1.0 if arm.side == "l" else -1.0
+        in_arm = set(_markers(tree, arm.nodes))
+        cands = [c for c, ch in choices.items() if ch.segment == f"{arm.side}_clavicle" or
+                 (ch.segment == "thorax" and
+                  place(c, sign)[0] >= SHOULDER_MEDIAL * scale * t.clavicle_lateral_m)]
+        if not cands:
+            continue
+        at = {c: place(c, sign) for c in cands}
+        shoulder = [c for c in cands if shoulder_like(at[c], scale)]
+        if not shoulder:
+            continue
+        dist = {c: float(np.linalg.norm(at[c])) for c in cands}
+        best = min(shoulder, key=lambda c: dist[c])
+        for c in cands:
+            old = choices[c]
+            if c == best and not old.segment.endswith("_clavicle"):
+                choices[c] = Choice(f"{arm.side}_clavicle", (
+                    f"at the {arm.side} shoulder, {dist[c] * 1000:.0f} mm from the thorax's "
+                    f"centre, the nearest such marker: the acromion; {arm.side_evidence}"),
+                    round(min(0.7, arm.side_confidence), 2))
+            elif c != best and old.segment.endswith("_clavicle"):
+                out = c in in_arm or at[c][0] > at[best][0]
+                seg = f"{arm.side}_upperarm" if out else "thorax"
+                choices[c] = Choice(seg, (
+                    f"beside the {arm.side} shoulder's marker, "
+                    f"{'farther out: the upper arm' if out else 'on the trunk'}"), 0.6)
+
+
 # --- the still body --------------------------------------------------------------------------
 
 # Confidence of a segment drafted from the still body's geometry (always for review).
 STILL_CONFIDENCE = 0.55
 
 
-def _from_geometry(p: np.ndarray, cols: list[int], frame: BodyFrame) -> dict[int, Choice]:
+def _from_geometry(p: np.ndarray, cols: list[int], frame: BodyFrame,
+                   arms: frozenset[int] = frozenset()) -> dict[int, Choice]:
     return {c: Choice(seg, why, STILL_CONFIDENCE)
-            for c, (seg, why) in still_labels(p, cols, frame).items()}
+            for c, (seg, why) in still_labels(p, cols, frame, arms).items()}
+
+
+# A branch that moved apart from the still body holds at least this many markers to be an arm
+# (a forearm's and a hand's: the template's 4); one or two can be a loose marker (a back marker
+# on the scapula).
+MOVED_ARM_MARKERS = 3
+
+
+def _moved_arms(p: np.ndarray, tree: ClusterTree, frame: BodyFrame) -> frozenset[int]:
+    """Markers that moved apart from the still body (its largest cluster) on branches that
+    stay above the knees: an arm's (a leg's branch reaches the foot zone; the head's markers
+    stay above the neck, `still_labels` keeps them the head's), though no pair of limbs was
+    found (an arm hanging by the side or held to the chest looks like the trunk)."""
+    if len(tree.clusters) < 2:
+        return frozenset()
+    t = template_geometry()
+    main = max(range(len(tree.clusters)), key=lambda n: len(tree.clusters[n]))
+    with np.errstate(all="ignore"):
+        h = np.nanmedian(frame.coordinates(p)[..., 2], axis=0)
+    knee = frame.scale * t.cuts_m[("shank", "thigh")]
+    out: set[int] = set()
+    for v in tree.neighbours(main):
+        nodes = tree.subtree(v, main)
+        cols = _markers(tree, nodes)
+        if len(cols) < MOVED_ARM_MARKERS or \
+                not all(np.isfinite(h[c]) and h[c] >= knee for c in cols):
+            continue
+        # The thorax's cluster moving apart from legs and pelvis is no arm (nor what lies
+        # between it and the still body).
+        trunk = [n for n in nodes if _trunk_like(p, tree, n, frame)]
+        for n in nodes:
+            if not any(m in tree.path(v, n)[:-1] or m == n for m in trunk):
+                out.update(tree.clusters[n])
+    return frozenset(out)
+
+
+def _trunk_like(p: np.ndarray, tree: ClusterTree, node: int, frame: BodyFrame) -> bool:
+    """Whether a cluster is the thorax's (or the head's): TRUNK_CLUSTER_MARKERS of its markers,
+    and most, lie where the still body's geometry puts the trunk above the waist."""
+    cols = list(tree.clusters[node])
+    geo = still_labels(p, cols, frame)
+    trunk = ("thorax", "head", "l_clavicle", "r_clavicle")
+    on = sum(geo.get(c, ("", ""))[0] in trunk for c in cols)
+    return on >= TRUNK_CLUSTER_MARKERS and 2 * on > len(cols)
 
 
 def _arms_alone(p: np.ndarray, tree: ClusterTree, pair: tuple[float, _Limb, _Limb]
@@ -407,6 +615,7 @@ def _arms_on_still_body(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     """The arms from the motion, the rest (trunk and still legs, one rigid body) from the
     still body's geometry."""
     a, b = pair[1], pair[2]
+    trimmed = [_trunk_off_arm(p, tree, limb, frame) for limb in (a, b)]
     ra = tree.joint(a.hub, a.root).centre_m
     rb = tree.joint(b.hub, b.root).centre_m
     s = np.sum((ra - rb) * frame.left, axis=1)
@@ -424,10 +633,38 @@ def _arms_on_still_body(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     thorax = [c for c, ch in choices.items() if ch.segment == "thorax"]
     for limb in (a, b):
         _segment_limb(p, spread_m, tree, limb, choices, thorax)
+    pelvis = [c for c, ch in choices.items() if ch.segment == "pelvis"]
+    if pelvis:
+        _acromia(p, tree, [a, b], _centroid(p, pelvis), frame.left, frame.scale, choices)
     notes.append("one pair of limbs found, ending above the knees: taken as the arms; the "
                  "legs did not move apart from the trunk, so the trunk and the legs are "
                  "drafted from the still body's geometry (review)")
+    if any(trimmed):
+        notes.append("an arm's branch held the thorax's cluster (a still shoulder): the arm "
+                     "taken from beyond it, the thorax from the geometry")
     return choices, notes
+
+
+# A cluster is the thorax's when at least this many of its markers, and most, lie where the
+# still body's geometry puts the trunk above the waist (thorax, clavicles, head): C7, CLAV,
+# STRN and T10 move as one; two markers can be a hand's pair of wrist markers held to the chest.
+TRUNK_CLUSTER_MARKERS = 3
+
+
+def _trunk_off_arm(p: np.ndarray, tree: ClusterTree, limb: _Limb, frame: BodyFrame) -> bool:
+    """Where an arm's branch holds the thorax's cluster (the tree hung the trunk and an arm
+    on one branch: a shoulder that did not move), the arm starts beyond that cluster, along the
+    chain to its farthest node; True when it did."""
+    chain = _chain(tree, limb, p)
+    cut = -1
+    for k, n in enumerate(chain[:-1]):
+        if _trunk_like(p, tree, n, frame):
+            cut = k
+    if cut < 0:
+        return False
+    limb.hub, limb.root = chain[cut], chain[cut + 1]
+    limb.nodes = tree.subtree(limb.root, limb.hub)
+    return True
 
 
 # --- sides -------------------------------------------------------------------------------------
@@ -585,6 +822,48 @@ def _trochanters(spread_m: np.ndarray, legs: list[_Limb], choices: dict[int, Cho
                 break
 
 
+# A pelvis marker lies at most this fraction of the template's pelvis-to-thigh gap below the
+# pelvis's highest marker (template: its markers 1.02-1.04 m up, the thigh's highest 0.72 m;
+# a pelvis tilted forward drops its front markers 5-10 cm below its back ones).
+PELVIS_DEPTH = 0.5
+
+
+def _still_hips(p: np.ndarray, tree: ClusterTree, legs: list[_Limb], frame: BodyFrame,
+                choices: dict[int, Choice]) -> list[str]:
+    """Thigh markers clustered with the pelvis (hips that did not move in the trial, legs
+    that hang from their thighs at the knee): in an upright body, pelvis markers below the
+    template's pelvis/thigh cut and well below the pelvis's highest marker are the thigh's,
+    and the legs' markers take their bones from the body's geometry (`_body.still_labels`:
+    height against the template's knee and foot zone), not from their reach from a root
+    joint that is a knee. A note when it did."""
+    t = template_geometry()
+    k = frame.scale
+    pelvis = [c for c, ch in choices.items() if ch.segment == "pelvis"]
+    if len(pelvis) < 2:
+        return []
+    with np.errstate(all="ignore"):
+        h = np.nanmedian(frame.coordinates(p[:, pelvis])[..., 2], axis=0)
+    top = float(np.nanmax(h))
+    low = [c for c, z in zip(pelvis, h, strict=True) if z < k * t.cuts_m[("thigh", "pelvis")]
+           and z < top - PELVIS_DEPTH * k * (t.pelvis_top_m - t.thigh_top_m)]
+    if not low or len(low) == len(pelvis):
+        return []
+    cols = low + [c for leg in legs for c in _markers(tree, leg.nodes)]
+    geo = still_labels(p, cols, frame)
+    by_side = {leg.side: leg for leg in legs}
+    for c, (seg, why) in geo.items():
+        side = seg[:1]
+        if not seg.endswith(LEG_SEGMENTS) or side not in by_side:
+            continue
+        leg = by_side[side]
+        choices[c] = Choice(seg, f"{why} (the hips did not move: thigh markers clustered with "
+                            f"the pelvis); {leg.side_evidence}",
+                            round(min(STILL_CONFIDENCE + 0.1, leg.side_confidence), 2))
+    return [f"{len(low)} marker(s) clustered with the pelvis lie below it (the hips did not "
+            "move): taken as the thighs', the legs' bones drafted from the body's geometry "
+            "(review)"]
+
+
 # --- within a limb -----------------------------------------------------------------------------
 
 # Where the bones of a limb meet, as fractions of the reach of its farthest marker from the
@@ -655,11 +934,47 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
                    f"{b * 1000:.0f} mm to the shank")
 
 
+def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray,
+                 band: np.ndarray, why: list[str]) -> None:
+    """A leg folded (a crouch) brings its heel nearer the hip than the ankle zone's reach: of
+    the markers below the knee in the foot zone (the template's, above the leg's lowest
+    marker on each frame), the highest is the ankle's (the shank's end) and those the reach
+    left on the shank below it are the foot's. Only while the hip stands above the template's
+    knee (a leg on the floor, lying, has no foot zone of its own)."""
+    t = template_geometry()
+    with np.errstate(all="ignore"):
+        low = np.nanmin(p[:, cols, 2], axis=1)
+        h = np.nanmedian(p[:, cols, 2] - low[:, None], axis=0)
+        hip = _nanmedian(root[:, 2] - low, 0.0)
+    if hip < t.cuts_m[("shank", "thigh")]:
+        return
+    zone = [i for i in range(len(cols)) if band[i] >= 1 and r[i] >= KNEE_ZONE[1] and
+            np.isfinite(h[i]) and h[i] < t.foot_zone_m]
+    if len(zone) < 2:
+        return
+    above = [cols[i] for i in range(len(cols)) if band[i] == 1 and i not in zone]
+    if above:
+        # The ankle's marker is the zone's nearest to the shin's (the heel lies 5-7 cm
+        # farther, behind and below it; a heel raised off the floor can lie higher).
+        def to_shin(i: int) -> float:
+            d = np.linalg.norm(p[:, above] - p[:, cols[i]][:, None], axis=2)
+            return _nanmedian(np.nanmin(np.where(np.isnan(d), np.inf, d), axis=1))
+        top = min(zone, key=to_shin)
+    else:
+        top = max(zone, key=lambda i: h[i])
+    for i in zone:
+        if i != top and band[i] == 1 and r[i] < ANKLE_ZONE[0]:
+            band[i] = 2
+            why[i] += (f", {h[i] * 1000:.0f} mm up in the foot zone, below its highest marker "
+                       "(the ankle's): the foot of a folded leg")
+
+
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
-                  choices: dict[int, Choice], thorax: list[int]) -> None:
+                  choices: dict[int, Choice], thorax: list[int],
+                  exclude: frozenset[int] = frozenset()) -> None:
     from mocap.draft._joints import cluster_frames, sphere_joint
 
-    cols = _markers(tree, limb.nodes)
+    cols = [c for c in _markers(tree, limb.nodes) if c not in exclude]
     root = tree.joint(limb.hub, limb.root).centre_m
     d = np.linalg.norm(p[:, cols] - root[:, None], axis=2)
     with np.errstate(all="ignore"):
@@ -693,6 +1008,7 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
             conf[i] = float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
             why[i] += (f", at the ankle: distance spread {a * 1000:.0f} mm to the shank, "
                        f"{b * 1000:.0f} mm to the foot")
+        _folded_foot(p, cols, root, r, band, why)
     else:
         zone = [i for i in range(len(cols)) if ELBOW_ZONE[0] <= r[i] < ELBOW_ZONE[1]]
         fore = [cols[i] for i in range(len(cols)) if ELBOW_ZONE[1] <= r[i]]
