@@ -33,15 +33,17 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import casadi as ca
 import numpy as np
 
 from estimate._frames import hinge_angle_rad, so3_exp
 from mocap.motion import Motion
 from mocap.skeleton import Skeleton
 from mocap.units import matrix_to_quat, quat_identity, quat_to_matrix
+
+if TYPE_CHECKING:
+    import casadi as ca
 
 FREE, BALL, HINGE, TIED, RELAY = "free", "ball", "hinge", "tied", "relay"
 MARKERLESS = (TIED, RELAY)
@@ -177,12 +179,16 @@ class PoseState:
 # --- symbolic model -----------------------------------------------------------------------------
 
 def _rodrigues(axis_unit: ca.SX, angle: ca.SX) -> ca.SX:
+    import casadi as ca
+
     k = ca.skew(axis_unit)
     return ca.SX.eye(3) + ca.sin(angle) * k + (1 - ca.cos(angle)) * (k @ k)
 
 
 def _symbolic(top: Topology) -> dict[str, Any]:
     """Symbols and expressions of one frame (residuals at d = 0 and their Jacobians)."""
+    import casadi as ca  # not at import: a run with a given skeleton never builds these
+
     nb, nh, nm = top.n_blocks, top.n_hinges, top.n_markers
     blocks = top.block_of()
     hinges = top.hinge_of()
@@ -265,6 +271,8 @@ _OUTPUT_NAMES = {
 
 def functions(top: Topology) -> Functions:
     """The CasADi functions of a topology (built on first use; see the module docstring)."""
+    import casadi as ca  # not at import: a run with a given skeleton never builds these
+
     key = top.key()
     if key not in _MEMO:
         top.validate()

@@ -207,15 +207,31 @@ def euler_to_matrix(angles_rad: npt.ArrayLike, order: str) -> np.ndarray:
     return m @ axis_rotation_matrix(order[2], angles_rad[..., 2])
 
 
-def matrix_to_euler(m: npt.ArrayLike, order: str) -> np.ndarray:
-    """Inverse of `euler_to_matrix` for orders with three distinct axes ((..., 3) [rad])."""
-    from scipy.spatial.transform import Rotation
+# Below this cos of the middle angle the first and last axes line up (gimbal lock; 1e-9 is
+# 0.2 mdeg from it): the split between the first and the last angle is then a convention.
+_GIMBAL_COS = 1e-9
 
+
+def matrix_to_euler(m: npt.ArrayLike, order: str) -> np.ndarray:
+    """Inverse of `euler_to_matrix` for orders with three distinct axes ((..., 3) [rad]).
+
+    For M = R_i(a) R_j(b) R_k(c) (axes i, j, k; s = +1 when they are an even permutation of
+    x, y, z, else -1): sin b = s M[i,k], tan a = -s M[j,k] / M[k,k], tan c = -s M[i,j] / M[i,i];
+    a, c in (-pi, pi], b in [-pi/2, pi/2]. At gimbal lock (cos b below `_GIMBAL_COS`) only
+    a + c or a - c is defined: c = 0 and a from the matrix's column j (R_i(a) e_j), so the
+    angles still give the same rotation. Written out in numpy (scipy's `Rotation` costs a
+    second of imports in every run that writes a BVH).
+    """
     m = np.asarray(m, dtype=float)
     order = order.lower()
     if len(order) != 3 or len(set(order)) != 3 or any(a not in _AXES for a in order):
         raise ValueError(f"Euler order must be a permutation of 'xyz'; got {order!r}")
-    flat = m.reshape(-1, 3, 3)
-    # scipy's upper-case sequences are intrinsic: M = R_a @ R_b @ R_c for "ABC".
-    angles = Rotation.from_matrix(flat).as_euler(order.upper())
-    return angles.reshape(*m.shape[:-2], 3)
+    i, j, k = ("xyz".index(a) for a in order)
+    s = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+    cos_b = np.hypot(m[..., i, i], m[..., i, j])
+    b = np.arctan2(s * m[..., i, k], cos_b)
+    locked = cos_b < _GIMBAL_COS
+    a = np.where(locked, np.arctan2(s * m[..., k, j], m[..., j, j]),
+                 np.arctan2(-s * m[..., j, k], m[..., k, k]))
+    c = np.where(locked, 0.0, np.arctan2(-s * m[..., i, j], m[..., i, i]))
+    return np.stack([a, b, c], axis=-1)

@@ -23,12 +23,12 @@ import fcntl
 import functools
 import hashlib
 import importlib
+import importlib.metadata
 import importlib.util
 import json
 import logging
 import os
 import shutil
-import sys
 import tempfile
 import time
 from collections.abc import Iterator, Mapping
@@ -107,9 +107,28 @@ def cache_key(stage: str, version: int, config: Mapping[str, Any],
 
 
 LIBRARY_VERSIONS_NAME = "library_versions.json"
+# 2: versions from the installed distributions' metadata (1 held imported `__version__`s,
+# which differ for OpenCV: "5.1.0" against its wheel's "5.1.0.95").
+_MEMO_SCHEMA = 2
+
+
+# The distributions that install each library's module, most likely first: their recorded
+# version is read from the installed metadata (a few ms) instead of importing the module
+# (casadi and OpenCV cost over a second of imports that a run with a given skeleton and no
+# preview does not otherwise pay).
+DISTRIBUTIONS = {"numpy": ("numpy",), "scipy": ("scipy",), "casadi": ("casadi",),
+                 "mujoco": ("mujoco",), "ezc3d": ("ezc3d",),
+                 "cv2": ("opencv-contrib-python-headless", "opencv-python-headless",
+                         "opencv-contrib-python", "opencv-python")}
 
 
 def _import_version(module: str) -> str:
+    """The installed distribution's version of `module` (`importlib.metadata`), else the
+    imported module's `__version__`. One source per library whether or not it is imported
+    yet, so a cache key never depends on the import order."""
+    for dist in DISTRIBUTIONS.get(module, ()):
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+            return importlib.metadata.version(dist)
     try:
         mod = importlib.import_module(module)
     except ImportError:
@@ -135,28 +154,24 @@ def _module_stamp(module: str) -> list[Any] | None:
 
 @functools.cache
 def _library_versions(memo_dir: Path | None) -> tuple[tuple[str, str], ...]:
-    """The versions, importing a library only when it is not imported yet and the memo in
-    `memo_dir` (the cache root) has no version for the file it would be imported from."""
+    """The versions (`_import_version`), read once per installed file: the memo in
+    `memo_dir` (the cache root) keeps each by the file it would be imported from."""
     memo_path = memo_dir / LIBRARY_VERSIONS_NAME if memo_dir is not None else None
     memo: dict[str, Any] = {}
     if memo_path is not None and memo_path.is_file():
         with contextlib.suppress(FileFormatError, OSError):
             doc = load_json(memo_path)
-            if isinstance(doc, dict) and doc.get("schema") == 1 and \
+            if isinstance(doc, dict) and doc.get("schema") == _MEMO_SCHEMA and \
                     isinstance(doc.get("libraries"), dict):
                 memo = dict(doc["libraries"])
     found, dirty = [], False
     for label, module in LIBRARIES.items():
-        loaded = sys.modules.get(module)
         if memo_path is None:
-            found.append((label, str(getattr(loaded, "__version__", "unknown"))
-                          if loaded is not None else _import_version(module)))
+            found.append((label, _import_version(module)))
             continue
         stamp = _module_stamp(module)
         rec = memo.get(module)
-        if loaded is not None:
-            version = str(getattr(loaded, "__version__", "unknown"))
-        elif isinstance(rec, dict) and rec.get("stamp") == stamp and \
+        if isinstance(rec, dict) and rec.get("stamp") == stamp and \
                 isinstance(rec.get("version"), str):
             version = rec["version"]
         else:
@@ -167,18 +182,18 @@ def _library_versions(memo_dir: Path | None) -> tuple[tuple[str, str], ...]:
             dirty = True
     if dirty and memo_path is not None and memo_dir is not None and memo_dir.is_dir():
         try:  # a memo only: losing it costs import time, not correctness
-            save_json(memo_path, {"schema": 1, "libraries": memo})
+            save_json(memo_path, {"schema": _MEMO_SCHEMA, "libraries": memo})
         except OSError as exc:
             log.warning("cannot write library-version memo %s: %s", memo_path, exc)
     return tuple(found)
 
 
 def library_versions(memo_dir: str | Path | None = None) -> dict[str, str]:
-    """Versions of numpy, scipy, casadi, mujoco, opencv (cv2) and ezc3d (`__version__`).
-
-    A library not imported yet is imported for it, unless `memo_dir` (the cache root) holds
-    its version in `library_versions.json`, memoised by the size, mtime and inode of the file
-    it would be imported from: a cached run or `marionette status` then imports none of them.
+    """Versions of numpy, scipy, casadi, mujoco, opencv (cv2) and ezc3d: their installed
+    distributions' (`importlib.metadata`; OpenCV's wheel version, "5.1.0.95"), or an imported
+    module's `__version__` where no known distribution is installed. Nothing is imported for
+    an installed one; `memo_dir` (the cache root) keeps the versions in `library_versions.json`
+    by the size, mtime and inode of the file each would be imported from.
     """
     return dict(_library_versions(Path(memo_dir).absolute() if memo_dir is not None else None))
 

@@ -291,7 +291,7 @@ def test_engine_uses_the_memo_file_in_the_cache(tmp_path: Path) -> None:
 def test_library_versions_memo_gives_the_imported_versions(tmp_path: Path) -> None:
     assert library_versions(tmp_path) == library_versions()
     memo = json.loads((tmp_path / cache_mod.LIBRARY_VERSIONS_NAME).read_text())
-    assert memo["schema"] == 1
+    assert memo["schema"] == cache_mod._MEMO_SCHEMA
     assert memo["libraries"]["cv2"]["version"] == library_versions()["opencv"]
     cache_mod._library_versions.cache_clear()
     assert library_versions(tmp_path) == library_versions()
@@ -302,3 +302,24 @@ def test_library_versions_memo_gives_the_imported_versions(tmp_path: Path) -> No
     (tmp_path / cache_mod.LIBRARY_VERSIONS_NAME).write_text(json.dumps(memo))
     cache_mod._library_versions.cache_clear()
     assert "stale" not in library_versions(tmp_path).values()
+
+
+def test_library_versions_import_none_of_the_libraries(tmp_path: Path) -> None:
+    """A cold cache reads the versions from the installed metadata: casadi, OpenCV, mujoco
+    and ezc3d stay unimported (a run that does not need them does not pay their imports),
+    and the versions are those an imported module's process would record too."""
+    import subprocess
+    import sys
+
+    code = ("import json, sys\nfrom pipeline.cache import library_versions\n"
+            f"v = library_versions({str(tmp_path)!r})\n"
+            "print(json.dumps([v, [m for m in ('casadi', 'cv2', 'mujoco', 'ezc3d') "
+            "if m in sys.modules]]))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True, cwd=Path(__file__).resolve().parents[1])
+    versions, imported = json.loads(done.stdout.strip().splitlines()[-1])
+    assert imported == []
+    import cv2  # noqa: F401 - imported now: the versions must not depend on it
+
+    cache_mod._library_versions.cache_clear()
+    assert library_versions() == versions

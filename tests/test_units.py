@@ -223,3 +223,20 @@ def test_bad_euler_orders_are_refused(order: str) -> None:
     if len(order) != 3 or "w" in order:
         with pytest.raises(ValueError, match="order"):
             units.euler_to_matrix([0.0, 0.0, 0.0], order)
+
+
+@pytest.mark.parametrize("order", ORDERS)
+def test_matrix_to_euler_at_gimbal_lock_gives_the_same_rotation(order: str) -> None:
+    """A middle angle of exactly +-90 deg: the first and last axes line up; the angles still
+    rebuild the matrix (the last one is 0 by convention), and agree with scipy's elsewhere."""
+    angles = np.array([[0.3, np.pi / 2, 0.4], [-1.2, -np.pi / 2, 0.7], [2.0, np.pi / 2, -3.0]])
+    m = units.euler_to_matrix(angles, order)
+    back = units.matrix_to_euler(m, order)
+    np.testing.assert_allclose(units.euler_to_matrix(back, order), m, rtol=0,
+                               atol=ROUND_OFF_ATOL)
+    np.testing.assert_allclose(back[:, 1], angles[:, 1], rtol=0, atol=ROUND_OFF_ATOL)
+    assert np.all(back[:, 2] == 0.0)
+    free = units.quat_to_matrix(units.axis_angle_to_quat([[0.3, -0.5, 1.1]]))
+    np.testing.assert_allclose(units.matrix_to_euler(free, order),
+                               Rotation.from_matrix(free).as_euler(order.upper()), rtol=0,
+                               atol=ROUND_OFF_ATOL)
