@@ -41,10 +41,6 @@ _DECIMALS = 8  # printed precision of time and values: 0.5e-8 s and 0.5e-8 deg
 _BAD_NAME = re.compile(r"[\t\r\n]")
 
 
-def _cell(value: float) -> str:
-    return "nan" if math.isnan(value) else f"{value:.{_DECIMALS}f}"
-
-
 def write_mot(path: str | Path, angles: JointAngles, rate_hz: float, *,
               name: str | None = None) -> None:
     """Write joint angles as an OpenSim .mot table (time from 0 at `rate_hz`).
@@ -73,9 +69,11 @@ def write_mot(path: str | Path, angles: JointAngles, rate_hz: float, *,
     n_rows, n_cols = angles.degrees.shape
     lines = [title, "version=1", f"nRows={n_rows}", f"nColumns={n_cols + 1}", "inDegrees=yes",
              "endheader", "\t".join(("time", *angles.names))]
-    for t in range(n_rows):
-        cells = [_cell(t / rate_hz)] + [_cell(float(v)) for v in angles.degrees[t]]
-        lines.append("\t".join(cells))
+    # One `%` per row: the same text as formatting each cell (`%.8f` writes nan as "nan").
+    row = "\t".join([f"%.{_DECIMALS}f"] * (n_cols + 1))
+    table = np.column_stack([np.arange(n_rows) / rate_hz,
+                             np.asarray(angles.degrees, dtype=float).reshape(n_rows, n_cols)])
+    lines.extend(row % tuple(values) for values in table.tolist())
     text = "\n".join(lines) + "\n"
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
