@@ -136,18 +136,24 @@ def _kabsch_rotation(h: np.ndarray) -> np.ndarray:
     determine the rotation (tested against it, reflections and half turns included).
     """
     n = _horn_matrix(h)
-    c2 = -2.0 * np.sum(h * h, axis=(-2, -1))
-    c1 = -8.0 * _det3(h)
-    c0 = np.linalg.det(n)
+    c2 = (-2.0 * np.sum(h * h, axis=(-2, -1))).reshape(-1)
+    c1 = (-8.0 * _det3(h)).reshape(-1)
+    c0 = np.linalg.det(n).reshape(-1)
     lam = np.sqrt(np.maximum(-1.5 * c2, 0.0))
+    active = np.arange(lam.size)
     for _ in range(_NEWTON_ITERATIONS):
-        lam2 = lam * lam
-        p = (lam2 + c2) * lam2 + c1 * lam + c0
-        dp = 4.0 * lam2 * lam + 2.0 * c2 * lam + c1
-        step = np.where(dp > 0.0, p / np.where(dp > 0.0, dp, 1.0), 0.0)
-        lam = lam - step
-        if np.all(np.abs(step) <= _NEWTON_REL_STEP * np.abs(lam)):
+        if active.size == 0:
             break
+        x, a2, a1, a0 = lam[active], c2[active], c1[active], c0[active]
+        x2 = x * x
+        p = (x2 + a2) * x2 + a1 * x + a0
+        dp = 4.0 * x2 * x + 2.0 * a2 * x + a1
+        step = np.where(dp > 0.0, p / np.where(dp > 0.0, dp, 1.0), 0.0)
+        lam[active] = x - step
+        # From above the steps only shrink: a step below round-off, or one that round-off
+        # turned backwards, ends that matrix's iteration (the others go on).
+        active = active[step > _NEWTON_REL_STEP * np.abs(x)]
+    lam = lam.reshape(h.shape[:-2])
     adj = _adjugate4(n - lam[..., None, None] * np.eye(4))
     norms2 = np.sum(adj * adj, axis=-2)  # squared norm of each column
     pick = np.argmax(norms2, axis=-1)
