@@ -159,13 +159,13 @@ def pose_prior(top: Topology, state: PoseState, ref: PoseState
     """
     nb = top.n_blocks
     e = np.zeros((state.n_frames, top.n_pose))
-    rel = np.einsum("tbji,tbjk->tbik", ref.rotations, state.rotations)
+    rel = np.swapaxes(ref.rotations, -1, -2) @ state.rotations
     e[:, 3: 3 + 3 * nb] = _log(rel).reshape(-1, 3 * nb)
     e[:, 3 + 3 * nb:] = state.angles_rad - ref.angles_rad
     grad = POSE_PRIOR_M2_PER_RAD2 * e
     cost = 0.5 * POSE_PRIOR_M2_PER_RAD2 * np.sum(e**2, axis=1)
     for bj, bk in _relay_pairs(top):
-        es = _log(np.einsum("tji,tjk->tik", state.rotations[:, bj], state.rotations[:, bk]))
+        es = _log(np.swapaxes(state.rotations[:, bj], -1, -2) @ state.rotations[:, bk])
         grad[:, 3 + 3 * bj: 6 + 3 * bj] -= SPLIT_PRIOR_M2_PER_RAD2 * es
         grad[:, 3 + 3 * bk: 6 + 3 * bk] += SPLIT_PRIOR_M2_PER_RAD2 * es
         cost += 0.5 * SPLIT_PRIOR_M2_PER_RAD2 * np.sum(es**2, axis=1)
@@ -570,7 +570,7 @@ def _robust_cost(theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
 def _midpoint(a: PoseState, b: PoseState) -> PoseState:
     """The pose halfway between two (rotations along the shorter arc, positions and angles
     averaged): the guess of the frame halfway between two solved ones."""
-    rel = np.einsum("tbji,tbjk->tbik", a.rotations, b.rotations)
+    rel = np.swapaxes(a.rotations, -1, -2) @ b.rotations
     return PoseState(0.5 * (a.root_m + b.root_m),
                      a.rotations @ so3_exp(0.5 * so3_log(rel)),
                      0.5 * (a.angles_rad + b.angles_rad))
