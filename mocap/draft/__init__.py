@@ -260,12 +260,13 @@ def _choose(trial: MarkerTrial, stats: PairStats, kept: list[int], use_names: bo
            ) -> tuple[dict[int, Choice], list[str]]:
     from mocap.draft._clusters import rigid_clusters
     from mocap.draft._label import label_tree
-    from mocap.draft._names import name_sides
+    from mocap.draft._names import name_mirrored, name_sides
     from mocap.draft._tree import cluster_tree
 
     clusters = rigid_clusters(stats.spread_m, kept)
     sides = name_sides(trial.names) if use_names else None
-    tree = cluster_tree(stats.positions_m, stats.spread_m, clusters, sides)
+    mirrored = name_mirrored(trial.names) if use_names else None
+    tree = cluster_tree(stats.positions_m, stats.spread_m, clusters, sides, mirrored)
     try:
         choices, notes = label_tree(stats.positions_m, stats.spread_m, tree, sides)
     except ValueError as exc:

@@ -39,3 +39,33 @@ def name_sides(names: Sequence[str]) -> list[str]:
     """The side of every name of a trial (after trimming the prefix they all share)."""
     prefix = common_prefix(names)
     return [name_side(n[len(prefix):]) for n in names]
+
+
+_SWAP = {"Left": "Right", "LEFT": "RIGHT", "left": "right", "L": "R", "l": "r"}
+_SWAP.update({v: k for k, v in list(_SWAP.items())})
+
+
+def mirror_name(name: str) -> str | None:
+    """The name with its side token swapped (LTH1 -> RTH1, Knee_L -> Knee_R, LeftHip ->
+    RightHip); None for a name without a side."""
+    m = _LEADING_EXACT.match(name)
+    if m:
+        token = next(g for g in m.groups() if g)
+        return _SWAP[token] + name[len(token):]
+    m = _TRAILING.search(name)
+    if m:
+        return name[: m.start(1)] + _SWAP[m.group(1)]
+    return None
+
+
+def name_mirrored(names: Sequence[str]) -> list[bool]:
+    """Per name: whether its mirror (the other side's name, `mirror_name`) is in the trial
+    too, after trimming the prefix they all share (LTH1 and RTH1: both True; RPV1 without an
+    LPV1: False)."""
+    prefix = common_prefix(names)
+    have = {n[len(prefix):] for n in names}
+    out = []
+    for n in names:
+        m = mirror_name(n[len(prefix):])
+        out.append(m is not None and m in have)
+    return out

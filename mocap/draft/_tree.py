@@ -58,7 +58,10 @@ class ClusterTree:
 # Cost [m] added to an edge that joins a cluster named all on the left to one named all on the
 # right (L_TH2 to R_FLE): the body's two sides meet only through the trunk, so such an edge
 # joins two alike limbs directly (legs held together move as one); the tree takes it only
-# when nothing else joins them (far above any joint's cost, 5-30 mm).
+# when nothing else joins them (far above any joint's cost, 5-30 mm). Only clusters that are
+# limbs by their names pay it: each holds a marker whose mirror name is in the trial (LTH1 and
+# RTH1). A cluster named on one side with no mirror is a trunk part that carries one side's
+# markers (c3d.org sample_02's pelvis RPV1-3 with no LPV): it may join either side.
 ACROSS_SIDES_COST_M = 1.0
 
 
@@ -69,7 +72,8 @@ def cluster_side(cols: list[int] | tuple[int, ...], sides: list[str]) -> str:
 
 
 def cluster_tree(positions_m: np.ndarray, spread_m: np.ndarray,
-                 clusters: list[list[int]], sides: list[str] | None = None) -> ClusterTree:
+                 clusters: list[list[int]], sides: list[str] | None = None,
+                 mirrored: list[bool] | None = None) -> ClusterTree:
     """The minimum spanning tree of the clusters under their joint costs (`_joints`).
 
     Args:
@@ -82,6 +86,10 @@ def cluster_tree(positions_m: np.ndarray, spread_m: np.ndarray,
     from scipy.sparse.csgraph import minimum_spanning_tree
 
     frames = {i: cluster_frames(positions_m, c) for i, c in enumerate(clusters)}
+
+    def limb_named(c: list[int]) -> bool:
+        return mirrored is None or any(mirrored[i] for i in c)
+
     k = len(clusters)
     joints: dict[tuple[int, int], Joint] = {}
     cost = np.zeros((k, k))
@@ -91,7 +99,8 @@ def cluster_tree(positions_m: np.ndarray, spread_m: np.ndarray,
             joints[(i, j)] = joint
             cost[i, j] = cost[j, i] = joint.cost_m + 1e-9
             if sides is not None and {cluster_side(clusters[i], sides),
-                                      cluster_side(clusters[j], sides)} == {"l", "r"}:
+                                      cluster_side(clusters[j], sides)} == {"l", "r"} \
+                    and limb_named(clusters[i]) and limb_named(clusters[j]):
                 cost[i, j] = cost[j, i] = cost[i, j] + ACROSS_SIDES_COST_M
     edges: dict[tuple[int, int], Joint] = {}
     if k > 1:
