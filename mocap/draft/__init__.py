@@ -70,6 +70,15 @@ PLANTED_MOVES_M = 0.02
 # (HDM05's `*0`-`*2` repeat LFWT, CLAV, LFHD; hybrid systems record each marker once per
 # system).
 COPY_M = 0.001
+# A point whose nearest other marker lies farther than this [m] (median distance) is near no
+# body part: on a body every marker has a neighbour within 5-15 cm (foot to foot, knee to
+# thigh, a lone head marker to the clavicles 20-25 cm ...)
+OUTSIDE_NEAR_M = 0.20
+# ... and when it also lies this much [m] (median height) below the lowest marker that has a
+# neighbour, it is under the floor: a computed point (Plug-in Gait's LTIA, a tibia axis point
+# 186 mm below the floor in c3d.org sample_04), not a marker on the skin. A sole marker lies
+# at most 1-2 cm below the other foot markers.
+BELOW_BODY_M = 0.05
 # A marker only the static trial has takes the segment of its nearest drafted marker when it
 # is at most this far [m] from it (in the static trial's median pose).
 STATIC_NEAREST_M = 0.15
@@ -130,6 +139,8 @@ def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name
                            f"spreads {best * 1000:.0f} mm > {GHOST_SPREAD_M * 1000:.0f} mm): "
                            "a ghost or a dropped marker")
     kept = [i for i in range(trial.n_markers) if i not in left_out]
+    _outside_body(trial, stats, kept, left_out)
+    kept = [i for i in range(trial.n_markers) if i not in left_out]
     if len(kept) < MIN_MARKERS:
         raise MarkerSetError(
             f"{where}: {len(kept)} markers usable of {trial.n_markers}; drafting a marker set "
@@ -152,6 +163,7 @@ def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name
                                          "on every frame)", c.confidence))
     if use_names:
         markers = _mirror_consistent(markers)
+    markers = _rigid_segments(trial, stats, markers)
     if not use_names:
         notes.append("names not used: sides from the body's own axes only")
     else:
@@ -227,6 +239,74 @@ def _mirror_consistent(markers: list[DraftedMarker]) -> list[DraftedMarker]:
             other.name, new, f"as its mirror {keep.name} ({keep.segment}); the motion alone "
             f"said {other.segment}: {other.evidence}", min(0.65, other.confidence))
     return out
+
+
+# Confidence of a marker the rigidity check moved to another segment, or found rigid with no
+# drafted segment: below REVIEW_BELOW (review it).
+LOOSE_CONFIDENCE = 0.5
+
+
+def _rigid_segments(trial: MarkerTrial, stats: PairStats, markers: list[DraftedMarker]
+                    ) -> list[DraftedMarker]:
+    """Every drafted segment rigid: a marker whose distances to its segment's other markers
+    spread far more than theirs do among themselves (`_clusters.loose_members`: an arm marker
+    drafted onto a thigh, a toe marker onto the shank) moves to the segment it is rigid with
+    (`_clusters.rigid_with`), or, rigid with none, stays for review."""
+    from mocap.draft._clusters import loose_members, rigid_with
+
+    col = {n: i for i, n in enumerate(trial.names)}
+    by_segment: dict[str, list[int]] = {}
+    for m in markers:
+        by_segment.setdefault(m.segment, []).append(col[m.name])
+    loose = {i: (seg, to, own) for seg, cols in by_segment.items()
+             for i, to, own in loose_members(stats.spread_m, cols)}
+    if not loose:
+        return markers
+    segs = list(by_segment)
+    rigid = [[c for c in by_segment[s] if c not in loose] for s in segs]
+    out = []
+    for m in markers:
+        i = col[m.name]
+        if i not in loose:
+            out.append(m)
+            continue
+        seg, to, own = loose[i]
+        why = (f"moves {to * 1000:.0f} mm against the other {seg} markers (they: "
+               f"{own * 1000:.0f} mm)")
+        home = rigid_with(stats.spread_m, i, rigid)
+        if home is not None and segs[home] != seg:
+            near = stats.spread_m[i, rigid[home]]
+            out.append(DraftedMarker(
+                m.name, segs[home], f"rigid with the {segs[home]} markers ({1000 * float(np.median(near)):.0f} mm); "
+                f"the motion said {seg} but it {why}", min(LOOSE_CONFIDENCE, m.confidence)))
+        else:
+            out.append(DraftedMarker(m.name, m.segment, f"{m.evidence}; but it {why} and is "
+                                     "rigid with no drafted segment",
+                                     min(LOOSE_CONFIDENCE, m.confidence)))
+    return out
+
+
+def _outside_body(trial: MarkerTrial, stats: PairStats, kept: list[int],
+                  left_out: dict[int, str]) -> None:
+    """Points far outside the body (below the floor, near no marker) are left out: computed
+    points a lab exports beside its markers (a segment axis's end), not markers to fit."""
+    if len(kept) < 2:
+        return
+    near = stats.median_m[np.ix_(kept, kept)].copy()
+    np.fill_diagonal(near, np.inf)
+    nearest = near.min(axis=1)
+    with np.errstate(all="ignore"):
+        height = np.nanmedian(stats.positions_m[:, kept, 2], axis=0)
+    body = (nearest <= OUTSIDE_NEAR_M) & np.isfinite(height)
+    if not body.any():
+        return
+    lowest = float(np.min(height[body]))
+    for k, i in enumerate(kept):
+        if not body[k] and np.isfinite(height[k]) and height[k] < lowest - BELOW_BODY_M:
+            left_out[i] = (f"outside the body: {1000 * (lowest - height[k]):.0f} mm below the "
+                           f"lowest body marker and {1000 * nearest[k]:.0f} mm from the nearest "
+                           f"marker (> {OUTSIDE_NEAR_M * 1000:.0f} mm): a computed point, not "
+                           "a marker on the skin")
 
 
 def _still_in_room(trial: MarkerTrial, left_out: dict[int, str]) -> None:

@@ -6,7 +6,8 @@ from the spread of each pair's distance over the trial, clustered spectrally. Th
 clusters is not known here (it depends on the lab's layout), so the clustering is the
 recursive two-way normalised cut (Shi and Malik 2000) on that affinity: a group is split along
 its Fiedler vector while the split's two sides move against each other clearly more than each
-moves within itself.
+moves within itself. A member left far less rigid with its cluster than the cluster is within
+itself then moves to the cluster it is rigid with, or stands alone (`make_rigid`).
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ def rigid_clusters(spread_m: np.ndarray, members: list[int] | None = None) -> li
             done.append(group)
         else:
             todo.extend(parts)
-    return sorted(done, key=lambda g: g[0])
+    # Wherever the cuts put a marker, it stays only in a cluster it is rigid with.
+    return make_rigid(spread_m, done)
 
 
 def rigid_floor_m(spread_m: np.ndarray, members: list[int]) -> float:
@@ -110,3 +112,79 @@ def _split(spread_m: np.ndarray, group: list[int], floor: float) -> list[list[in
     if across >= MIN_CROSS_M and across >= SPLIT_RATIO * within:
         return [a, b]
     return None
+
+
+# A member is not rigid with its group when its distances to the group's other markers
+# spread more than this many times the spread within the rest of the group (medians) ...
+LOOSE_RATIO = 3.0
+# ... and by more than this [m]: skin over a bone and a breathing thorax keep a marker's
+# distances to its bone's markers within 5-30 mm over a trial (an upper-arm wand against the
+# elbow in a 2 s slice of HDM05: 35 mm); a marker across a joint that moves spreads 40 mm and
+# more (c3d.org sample_04: LTOE 61 mm against LTIB, 2 mm against LFOO; sample_02: RFA3 141 mm
+# against RTH2).
+LOOSE_MIN_M = 0.040
+
+
+def loose_members(spread_m: np.ndarray, group: list[int]) -> list[tuple[int, float, float]]:
+    """The members of `group` not rigid with the rest, worst first, as (column, its median
+    spread to the rest [m], the rest's own median spread [m]).
+
+    The worst member is taken out while it spreads more than LOOSE_RATIO times, and more than
+    LOOSE_MIN_M, against the rest than the rest does within itself; groups of fewer than three
+    cannot tell which member is the odd one.
+    """
+    rest = list(group)
+    out = []
+    while len(rest) >= 3:
+        to_rest = []
+        for i in rest:
+            others = [j for j in rest if j != i]
+            s = spread_m[i, others]
+            s = s[np.isfinite(s)]
+            to_rest.append(float(np.median(s)) if s.size else np.inf)
+        k = int(np.argmax(to_rest))
+        i = rest[k]
+        others = [j for j in rest if j != i]
+        own = _median_within(spread_m, others, NOISE_M)
+        if not (to_rest[k] > LOOSE_MIN_M and to_rest[k] > LOOSE_RATIO * own):
+            break
+        out.append((i, to_rest[k], own))
+        rest = others
+    return out
+
+
+def rigid_with(spread_m: np.ndarray, i: int, groups: list[list[int]]) -> int | None:
+    """The index of the group `i` is most rigid with (median spread to its members) among
+    those it is rigid with by `loose_members`' rule; None when it is rigid with none."""
+    best, best_s = None, np.inf
+    for g, group in enumerate(groups):
+        members = [j for j in group if j != i]
+        if not members:
+            continue
+        s = spread_m[i, members]
+        s = s[np.isfinite(s)]
+        if not s.size:
+            continue
+        to = float(np.median(s))
+        own = _median_within(spread_m, members, NOISE_M) if len(members) >= 2 else NOISE_M
+        if (to <= LOOSE_MIN_M or to <= LOOSE_RATIO * own) and to < best_s:
+            best, best_s = g, to
+    return best
+
+
+def make_rigid(spread_m: np.ndarray, clusters: list[list[int]]) -> list[list[int]]:
+    """The clusters with every loose member (`loose_members`) moved to the cluster it is rigid
+    with (`rigid_with`), or made a cluster of its own for the tree to place."""
+    groups = [list(c) for c in clusters]
+    loose: list[int] = []
+    for g in groups:
+        for i, _, _ in loose_members(spread_m, g):
+            g.remove(i)
+            loose.append(i)
+    for i in loose:
+        home = rigid_with(spread_m, i, groups)
+        if home is None:
+            groups.append([i])
+        else:
+            groups[home].append(i)
+    return sorted((sorted(g) for g in groups if g), key=lambda g: g[0])
