@@ -1,7 +1,9 @@
 """Every C3D in ../shared/data through `markers draft` and the estimate, as a new user would.
 
 For each file: read it (`mocap.io.trial.read_trial`), draft a marker set from it
-(`mocap.draft.draft_marker_set`, names allowed), and run the estimate stage with that draft
+(`mocap.draft.draft_marker_set`, names allowed; a file holding several subjects, marker-name
+prefixes `Human1:` `Human2:`, is drafted once per subject with `prefix=`, as
+`marionette markers draft --prefix` does, one row each), and run the estimate stage with that draft
 unedited. Prints per file the frames, markers, markers drafted, the residual (median / p95 of
 the per-frame RMS, rejected samples left out) and the outcome: "ok", a clear refusal (a
 `MarionetteError`: the file, marker or setting it names), or CRASH (any other exception: a bug).
@@ -41,7 +43,7 @@ import estimate  # noqa: E402
 import mocap  # noqa: E402
 import retarget  # noqa: E402
 import simulate  # noqa: E402
-from mocap.draft import draft_marker_set  # noqa: E402
+from mocap.draft import draft_marker_set, subject_prefixes  # noqa: E402
 from mocap.errors import MarionetteError  # noqa: E402
 from mocap.io.character import load_character  # noqa: E402
 from mocap.io.trial import read_trial  # noqa: E402
@@ -86,13 +88,24 @@ def end_to_end(trial: mocap.MarkerTrial, marker_set: mocap.MarkerSet,
         row["trace"] = traceback.format_exc()
 
 
-def one(path: Path, run_end_to_end: bool = False) -> dict:
+def subjects(path: Path) -> list[str | None]:
+    """The subject prefixes to draft `path` with: [None] for a file of one subject."""
+    try:
+        found = subject_prefixes(read_trial(path).names)
+    except Exception:  # noqa: BLE001 - `one` reports the file's failure
+        return [None]
+    return list(found) if len(found) > 1 else [None]
+
+
+def one(path: Path, run_end_to_end: bool = False, prefix: str | None = None) -> dict:
     row: dict = {"file": str(path)}
+    if prefix:
+        row["prefix"] = prefix
     t0 = time.perf_counter()
     try:
         trial = read_trial(path)
         row.update(frames=trial.n_frames, markers=trial.n_markers)
-        marker_set = draft_marker_set(trial).marker_set()
+        marker_set = draft_marker_set(trial, prefix=prefix).marker_set()
         row["drafted"] = len(marker_set.markers)
         config = estimate.EstimateConfig(
             min_fit_frames=min(MIN_FIT_FRAMES, max(1, trial.n_frames // 2)))
@@ -142,12 +155,13 @@ def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore")
     rows = []
     print(f"{'file':58s} {'frames':>6s} {'mk':>4s} {'draft':>5s} {'residual mm':>12s}  outcome")
-    for path in files:
-        r = one(path, args.end_to_end)
+    for path, prefix in [(f, p) for f in files for p in subjects(f)]:
+        r = one(path, args.end_to_end, prefix)
         rows.append(r)
         res = r.get("residual_mm")
         res_text = f"{res[0]:5.1f} /{res[1]:5.1f}" if res else ""
-        print(f"{str(path.relative_to(args.data)):58s} {r.get('frames', ''):>6} "
+        name = str(path.relative_to(args.data)) + (f" [{prefix}]" if prefix else "")
+        print(f"{name:58s} {r.get('frames', ''):>6} "
               f"{r.get('markers', ''):>4} {r.get('drafted', ''):>5} {res_text:>12s}  "
               f"{r['outcome'][:90]}{_end_to_end_text(r)}", flush=True)
     ok = sum(r["outcome"] == "ok" for r in rows)

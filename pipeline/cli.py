@@ -14,7 +14,7 @@
     marionette show STAGE --out DIR [--cache DIR]
     marionette inspect FILE [--units mm|m] [--up x|y|z]
     marionette markers check SET TRIAL [--units mm|m] [--up x|y|z] [--static FILE]
-    marionette markers draft TRIAL [--static FILE] [--out FILE.toml] [--no-names]
+    marionette markers draft TRIAL [--static FILE] [--out FILE.toml] [--no-names] [--prefix TEXT]
                              [--units mm|m] [--up x|y|z]
     marionette clean [--cache DIR] [--stage STAGE]
 
@@ -194,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="write the drafted marker set here (default: print it)")
     draft.add_argument("--no-names", action="store_true",
                        help="sides from the body's own axes only (names not consulted)")
+    draft.add_argument("--prefix", metavar="TEXT",
+                       help="draft only the markers whose names start with TEXT (one subject "
+                            "of a trial that holds several, e.g. Human1:)")
     draft.add_argument("--units", choices=("mm", "m"))
     draft.add_argument("--up", choices=("x", "y", "z"))
     clean = sub.add_parser("clean", help="delete cached results")
@@ -363,7 +366,7 @@ def _cmd_markers_draft(args: argparse.Namespace) -> int:
     trial = _read_trial_file(Path(args.trial), args.units, args.up)
     static = _read_trial_file(Path(args.static), args.units, args.up) if args.static else None
     draft = draft_marker_set(trial, static, use_names=not args.no_names,
-                             name=f"{Path(args.trial).stem}_draft")
+                             name=f"{Path(args.trial).stem}_draft", prefix=args.prefix)
     text = format_draft(draft)
     if not args.out:
         print(text, end="")

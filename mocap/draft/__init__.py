@@ -16,11 +16,12 @@ Pure functions (no file I/O): `draft_marker_set(trial, static) -> MarkerDraft`.
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mocap.draft._names import common_prefix
+from mocap.draft._names import common_prefix, subject_prefixes
 from mocap.draft._toml import format_draft
 from mocap.draft._types import REVIEW_BELOW, DraftedMarker, LeftOut, MarkerDraft
 from mocap.errors import MarkerSetError
@@ -40,6 +41,7 @@ __all__ = [
     "common_prefix",
     "draft_marker_set",
     "format_draft",
+    "subject_prefixes",
 ]
 
 # Frames a trial needs: the spread of a distance needs poses to spread over (10 frames is
@@ -89,7 +91,8 @@ def _where(trial: MarkerTrial) -> str:
 
 
 def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
-                     use_names: bool = True, name: str = "draft") -> MarkerDraft:
+                     use_names: bool = True, name: str = "draft", prefix: str | None = None
+                     ) -> MarkerDraft:
     """Propose which template segment each marker of `trial` is on.
 
     Args:
@@ -99,14 +102,57 @@ def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
         use_names: let the names' left/right conventions vote on sides (the body's own axes
             decide alone when False).
         name: the drafted set's name.
+        prefix: draft only the markers whose names start with this (one subject of a file
+            that holds several, `Human1:`); the draft lists only those, under their full names.
 
     Raises:
-        MarkerSetError: too few frames or markers, or no pair of limbs found in the motion.
+        MarkerSetError: too few frames or markers, no pair of limbs found in the motion,
+            several subjects in the trial and no `prefix`, or no marker with the `prefix`.
     """
+    if prefix:
+        trial, static, note = _one_subject(trial, static, prefix)
+    else:
+        _refuse_several_subjects(trial)
     with warnings.catch_warnings():
         # Markers unseen on a frame make NaN means and medians there: expected, not news.
         warnings.simplefilter("ignore", RuntimeWarning)
-        return _draft(trial, static, use_names, name)
+        draft = _draft(trial, static, use_names, name)
+    if prefix:
+        draft = replace(draft, notes=(note, *draft.notes))
+    return draft
+
+
+def _one_subject(trial: MarkerTrial, static: MarkerTrial | None, prefix: str
+                 ) -> tuple[MarkerTrial, MarkerTrial | None, str]:
+    """The trial (and the static trial) cut to the markers named with `prefix`."""
+    names = [n for n in trial.names if n.startswith(prefix)]
+    if not names:
+        found = subject_prefixes(trial.names)
+        raise MarkerSetError(
+            f"{_where(trial)}: no marker name starts with --prefix {prefix!r}; "
+            + (f"the subjects' prefixes are {', '.join(map(repr, found))}" if found else
+               f"its names start {', '.join(map(repr, sorted({n[:6] for n in trial.names})[:8]))}"))
+    others = trial.n_markers - len(names)
+    cut = trial.select(names)
+    if static is not None:
+        static = static.select([n for n in static.names if n.startswith(prefix)])
+    rest = [p for p in subject_prefixes(trial.names) if p != prefix]
+    note = (f"only the {len(names)} markers named {prefix}*: {others} other markers of the "
+            "trial not drafted" + (f" (subjects {', '.join(rest)})" if rest else ""))
+    return cut, static, note
+
+
+def _refuse_several_subjects(trial: MarkerTrial) -> None:
+    found = subject_prefixes(trial.names)
+    if len(found) < 2:
+        return
+    counts = {p: sum(n.startswith(p) for n in trial.names) for p in found}
+    raise MarkerSetError(
+        f"{_where(trial)}: {len(found)} subjects in one trial (marker-name prefixes "
+        + ", ".join(f"{p!r} ({counts[p]} markers)" for p in found)
+        + "); a marker set drafts one body: choose one with --prefix "
+        f"(`marionette markers draft TRIAL --prefix {found[0]}`, or prefix= in "
+        "draft_marker_set) and draft each subject on its own")
 
 
 def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name: str
@@ -275,9 +321,9 @@ def _rigid_segments(trial: MarkerTrial, stats: PairStats, markers: list[DraftedM
                f"{own * 1000:.0f} mm)")
         home = rigid_with(stats.spread_m, i, rigid)
         if home is not None and segs[home] != seg:
-            near = stats.spread_m[i, rigid[home]]
+            near_mm = 1000 * float(np.median(stats.spread_m[i, rigid[home]]))
             out.append(DraftedMarker(
-                m.name, segs[home], f"rigid with the {segs[home]} markers ({1000 * float(np.median(near)):.0f} mm); "
+                m.name, segs[home], f"rigid with the {segs[home]} markers ({near_mm:.0f} mm); "
                 f"the motion said {seg} but it {why}", min(LOOSE_CONFIDENCE, m.confidence)))
         else:
             out.append(DraftedMarker(m.name, m.segment, f"{m.evidence}; but it {why} and is "

@@ -125,9 +125,26 @@ LOOSE_RATIO = 3.0
 LOOSE_MIN_M = 0.040
 
 
+def _to_rest_m(spread_m: np.ndarray, i: int, group: list[int]) -> float:
+    """Median spread [m] of `i` to the other members of `group` (inf: seen with none)."""
+    s = spread_m[i, [j for j in group if j != i]]
+    s = s[np.isfinite(s)]
+    return float(np.median(s)) if s.size else np.inf
+
+
+def _typical_m(spread_m: np.ndarray, group: list[int]) -> float:
+    """A group's own spread [m]: the median over its members of each one's median spread to
+    the others (a minority of loose members moves each member's median little)."""
+    if len(group) < 2:
+        return NOISE_M
+    per = np.array([_to_rest_m(spread_m, i, group) for i in group])
+    per = per[np.isfinite(per)]
+    return max(NOISE_M, float(np.median(per))) if per.size else NOISE_M
+
+
 def loose_members(spread_m: np.ndarray, group: list[int]) -> list[tuple[int, float, float]]:
     """The members of `group` not rigid with the rest, worst first, as (column, its median
-    spread to the rest [m], the rest's own median spread [m]).
+    spread to the rest [m], the rest's own spread [m], `_typical_m`).
 
     The worst member is taken out while it spreads more than LOOSE_RATIO times, and more than
     LOOSE_MIN_M, against the rest than the rest does within itself; groups of fewer than three
@@ -136,16 +153,11 @@ def loose_members(spread_m: np.ndarray, group: list[int]) -> list[tuple[int, flo
     rest = list(group)
     out = []
     while len(rest) >= 3:
-        to_rest = []
-        for i in rest:
-            others = [j for j in rest if j != i]
-            s = spread_m[i, others]
-            s = s[np.isfinite(s)]
-            to_rest.append(float(np.median(s)) if s.size else np.inf)
+        to_rest = [_to_rest_m(spread_m, i, rest) for i in rest]
         k = int(np.argmax(to_rest))
         i = rest[k]
         others = [j for j in rest if j != i]
-        own = _median_within(spread_m, others, NOISE_M)
+        own = _typical_m(spread_m, others)
         if not (to_rest[k] > LOOSE_MIN_M and to_rest[k] > LOOSE_RATIO * own):
             break
         out.append((i, to_rest[k], own))
@@ -161,13 +173,9 @@ def rigid_with(spread_m: np.ndarray, i: int, groups: list[list[int]]) -> int | N
         members = [j for j in group if j != i]
         if not members:
             continue
-        s = spread_m[i, members]
-        s = s[np.isfinite(s)]
-        if not s.size:
-            continue
-        to = float(np.median(s))
-        own = _median_within(spread_m, members, NOISE_M) if len(members) >= 2 else NOISE_M
-        if (to <= LOOSE_MIN_M or to <= LOOSE_RATIO * own) and to < best_s:
+        to = _to_rest_m(spread_m, i, members + [i])
+        own = _typical_m(spread_m, members)
+        if np.isfinite(to) and (to <= LOOSE_MIN_M or to <= LOOSE_RATIO * own) and to < best_s:
             best, best_s = g, to
     return best
 

@@ -69,3 +69,19 @@ def name_mirrored(names: Sequence[str]) -> list[bool]:
         m = mirror_name(n[len(prefix):])
         out.append(m is not None and m in have)
     return out
+
+
+# A subject prefix names a body when this many markers carry it: the sparsest full-body
+# layouts hold 12-16 (three leg bones twice, pelvis, trunk); a prop or a wand holds 3-6.
+SUBJECT_MIN_MARKERS = 12
+
+
+def subject_prefixes(names: Sequence[str]) -> list[str]:
+    """The subject prefixes (`Human1:`, the text up to and including the last ':') that each
+    name a body's worth of markers (>= SUBJECT_MIN_MARKERS), in the order they first appear."""
+    count: dict[str, int] = {}
+    for n in names:
+        prefix, colon, _ = n.rpartition(":")
+        if colon and prefix:
+            count[prefix + colon] = count.get(prefix + colon, 0) + 1
+    return [p for p, k in count.items() if k >= SUBJECT_MIN_MARKERS]
