@@ -61,6 +61,9 @@ def test_cluster_with_a_loose_member_moves_to_the_cluster_it_is_rigid_with() -> 
     assert loose[1][1] == pytest.approx(0.060) and loose[1][2] == pytest.approx(0.003)
     assert rigid_with(s, 3, [[0, 1, 2], [4, 5, 6]]) == 0
     assert rigid_with(s, 7, [[0, 1, 2], [4, 5, 6]]) is None
+    # Moved only where clearly (3x) more rigid than where it was: 3 mm vs 60 mm yes, vs 8 no.
+    assert rigid_with(s, 3, [[0, 1, 2], [4, 5, 6]], loose_m=0.060) == 0
+    assert rigid_with(s, 3, [[0, 1, 2], [4, 5, 6]], loose_m=0.008) is None
     assert make_rigid(s, wrong) == [[0, 1, 2, 3], [4, 5, 6], [7]]
 
 
@@ -122,7 +125,7 @@ def test_computed_point_below_the_floor_is_left_out() -> None:
     draft = draft_marker_set(trial)
     assert "LTIA" not in {m.name for m in draft.markers}
     reason = {o.name: o.reason for o in draft.left_out}["LTIA"]
-    assert reason.startswith("outside the body") and "below the lowest body marker" in reason
+    assert reason.startswith("outside the body") and "mm below the floor" in reason
     drafted = {m.name: m.segment for m in draft.markers}
     assert _agreement(drafted, planted) >= 39 / 41
     assert "# Left out: LTIA: outside the body" in format_draft(draft)
@@ -199,3 +202,16 @@ def _without_timing(report: dict) -> str:
             return [strip(v) for v in x]
         return x
     return json.dumps(strip(report["simulate"]), sort_keys=True)
+
+
+def test_two_subjects_without_prefixes_are_refused() -> None:
+    """Two planted bodies 4 m apart whose names carry no subject prefix (LFHD, S2LFHD)."""
+    trial, _ = _two_subjects()
+    names = tuple(n.replace("Human1:", "").replace("Human2:", "S2") for n in trial.names)
+    trial = MarkerTrial(names, trial.positions_m, trial.rate_hz, "two bodies")
+    assert subject_prefixes(trial.names) == []
+    with pytest.raises(MarkerSetError, match=r"2 groups of markers more than 0.6 m apart"
+                                             r".*41 markers \(LFHD.*41 markers \(S2LFHD"):
+        draft_marker_set(trial)
+    one = trial.select(names[:41])
+    assert len(draft_marker_set(one).markers) == 41

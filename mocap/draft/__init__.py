@@ -76,11 +76,22 @@ COPY_M = 0.001
 # body part: on a body every marker has a neighbour within 5-15 cm (foot to foot, knee to
 # thigh, a lone head marker to the clavicles 20-25 cm ...)
 OUTSIDE_NEAR_M = 0.20
-# ... and when it also lies this much [m] (median height) below the lowest marker that has a
-# neighbour, it is under the floor: a computed point (Plug-in Gait's LTIA, a tibia axis point
-# 186 mm below the floor in c3d.org sample_04), not a marker on the skin. A sole marker lies
-# at most 1-2 cm below the other foot markers.
-BELOW_BODY_M = 0.05
+# ... and when it also lies this much [m] (median height) below the floor, it is under it: a
+# computed point (Plug-in Gait's LTIA, a tibia axis point 186 mm below the floor in c3d.org
+# sample_04), not a marker on the skin. A sole marker lies at most 1-2 cm below the floor.
+BELOW_FLOOR_M = 0.05
+# The floor [m]: the lab's z = 0, or the lowest marker that has a neighbour where that lies
+# lower (a lab whose origin is above its floor). Not the lowest marker alone: a sparse set's
+# feet lie 20-25 cm from every other marker (c3d.org sample_24: 8 markers, feet 242 mm from
+# the nearest, the lowest with a neighbour the knees 0.57 m up).
+LAB_FLOOR_M = 0.0
+# Markers whose median distance is at most this [m] are on one body (a body's markers lie
+# 5-40 cm from their nearest neighbour: a lone head marker 20-25 cm from the clavicles, a foot
+# 30-40 cm from the knee in a sparse set) ...
+SAME_BODY_M = 0.6
+# ... and groups of this many markers or more that no such link joins are separate bodies
+# (as `_names.SUBJECT_MIN_MARKERS`: a body's worth of markers).
+BODY_MIN_MARKERS = 12
 # A marker only the static trial has takes the segment of its nearest drafted marker when it
 # is at most this far [m] from it (in the static trial's median pose).
 STATIC_NEAREST_M = 0.15
@@ -192,6 +203,7 @@ def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name
             f"{where}: {len(kept)} markers usable of {trial.n_markers}; drafting a marker set "
             f"needs >= {MIN_MARKERS} markers seen on >= {100 * MIN_SEEN:.0f} % of the frames "
             "and moving with the body")
+    _refuse_separate_bodies(trial, stats, kept)
     twins = _copies(stats, kept)
     choices, notes = _choose(trial, stats, [i for i in kept if i not in twins], use_names)
     for i in kept:
@@ -221,6 +233,26 @@ def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name
     return MarkerDraft(name, trial.source, tuple(markers),
                        tuple(LeftOut(trial.names[i], r) for i, r in sorted(left_out.items())),
                        tuple(notes), trial.n_frames)
+
+
+def _refuse_separate_bodies(trial: MarkerTrial, stats: PairStats, kept: list[int]) -> None:
+    """Two groups of a body's worth of markers far apart on every frame (SAME_BODY_M) are two
+    subjects: an error naming a few markers of each."""
+    from scipy.sparse.csgraph import connected_components
+
+    near = stats.median_m[np.ix_(kept, kept)] <= SAME_BODY_M
+    n, label = connected_components(near, directed=False)
+    groups = [[kept[k] for k in np.flatnonzero(label == g)] for g in range(n)]
+    bodies = [g for g in groups if len(g) >= BODY_MIN_MARKERS]
+    if len(bodies) < 2:
+        return
+    named = "; ".join(f"{len(g)} markers ({', '.join(trial.names[i] for i in g[:4])}, ...)"
+                      for g in bodies)
+    raise MarkerSetError(
+        f"{_where(trial)}: {len(bodies)} groups of markers more than {SAME_BODY_M} m apart "
+        f"throughout: {named}; that is several subjects and a marker set drafts one body: "
+        "draft each from a trial of its own, or, when their names carry a subject prefix, "
+        "choose one with --prefix")
 
 
 def _copies(stats: PairStats, kept: list[int]) -> dict[int, int]:
@@ -296,8 +328,9 @@ def _rigid_segments(trial: MarkerTrial, stats: PairStats, markers: list[DraftedM
                     ) -> list[DraftedMarker]:
     """Every drafted segment rigid: a marker whose distances to its segment's other markers
     spread far more than theirs do among themselves (`_clusters.loose_members`: an arm marker
-    drafted onto a thigh, a toe marker onto the shank) moves to the segment it is rigid with
-    (`_clusters.rigid_with`), or, rigid with none, stays for review."""
+    drafted onto a thigh, a toe marker onto the shank) moves to the segment it is clearly
+    (LOOSE_RATIO times) more rigid with (`_clusters.rigid_with`), or, with none, stays for
+    review."""
     from mocap.draft._clusters import loose_members, rigid_with
 
     col = {n: i for i, n in enumerate(trial.names)}
@@ -319,7 +352,7 @@ def _rigid_segments(trial: MarkerTrial, stats: PairStats, markers: list[DraftedM
         seg, to, own = loose[i]
         why = (f"moves {to * 1000:.0f} mm against the other {seg} markers (they: "
                f"{own * 1000:.0f} mm)")
-        home = rigid_with(stats.spread_m, i, rigid)
+        home = rigid_with(stats.spread_m, i, rigid, to)
         if home is not None and segs[home] != seg:
             near_mm = 1000 * float(np.median(stats.spread_m[i, rigid[home]]))
             out.append(DraftedMarker(
@@ -346,13 +379,13 @@ def _outside_body(trial: MarkerTrial, stats: PairStats, kept: list[int],
     body = (nearest <= OUTSIDE_NEAR_M) & np.isfinite(height)
     if not body.any():
         return
-    lowest = float(np.min(height[body]))
+    floor = min(LAB_FLOOR_M, float(np.min(height[body])))
     for k, i in enumerate(kept):
-        if not body[k] and np.isfinite(height[k]) and height[k] < lowest - BELOW_BODY_M:
-            left_out[i] = (f"outside the body: {1000 * (lowest - height[k]):.0f} mm below the "
-                           f"lowest body marker and {1000 * nearest[k]:.0f} mm from the nearest "
-                           f"marker (> {OUTSIDE_NEAR_M * 1000:.0f} mm): a computed point, not "
-                           "a marker on the skin")
+        if not body[k] and np.isfinite(height[k]) and height[k] < floor - BELOW_FLOOR_M:
+            left_out[i] = (f"outside the body: {1000 * (floor - height[k]):.0f} mm below the "
+                           f"floor and {1000 * nearest[k]:.0f} mm from the nearest marker (> "
+                           f"{OUTSIDE_NEAR_M * 1000:.0f} mm): a computed point, not a marker on "
+                           "the skin")
 
 
 def _still_in_room(trial: MarkerTrial, left_out: dict[int, str]) -> None:

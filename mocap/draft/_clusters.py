@@ -165,9 +165,11 @@ def loose_members(spread_m: np.ndarray, group: list[int]) -> list[tuple[int, flo
     return out
 
 
-def rigid_with(spread_m: np.ndarray, i: int, groups: list[list[int]]) -> int | None:
+def rigid_with(spread_m: np.ndarray, i: int, groups: list[list[int]], loose_m: float = np.inf
+               ) -> int | None:
     """The index of the group `i` is most rigid with (median spread to its members) among
-    those it is rigid with by `loose_members`' rule; None when it is rigid with none."""
+    those it is rigid with by `loose_members`' rule and at least LOOSE_RATIO times more rigid
+    than with the group it left (`loose_m`, its spread there); None when there is none."""
     best, best_s = None, np.inf
     for g, group in enumerate(groups):
         members = [j for j in group if j != i]
@@ -175,22 +177,23 @@ def rigid_with(spread_m: np.ndarray, i: int, groups: list[list[int]]) -> int | N
             continue
         to = _to_rest_m(spread_m, i, members + [i])
         own = _typical_m(spread_m, members)
-        if np.isfinite(to) and (to <= LOOSE_MIN_M or to <= LOOSE_RATIO * own) and to < best_s:
+        if np.isfinite(to) and (to <= LOOSE_MIN_M or to <= LOOSE_RATIO * own) and \
+                LOOSE_RATIO * to <= loose_m and to < best_s:
             best, best_s = g, to
     return best
 
 
 def make_rigid(spread_m: np.ndarray, clusters: list[list[int]]) -> list[list[int]]:
-    """The clusters with every loose member (`loose_members`) moved to the cluster it is rigid
-    with (`rigid_with`), or made a cluster of its own for the tree to place."""
+    """The clusters with every loose member (`loose_members`) moved to the cluster it is
+    clearly rigid with (`rigid_with`), or made a cluster of its own for the tree to place."""
     groups = [list(c) for c in clusters]
-    loose: list[int] = []
+    loose: list[tuple[int, float]] = []
     for g in groups:
-        for i, _, _ in loose_members(spread_m, g):
+        for i, to, _ in loose_members(spread_m, g):
             g.remove(i)
-            loose.append(i)
-    for i in loose:
-        home = rigid_with(spread_m, i, groups)
+            loose.append((i, to))
+    for i, to in loose:
+        home = rigid_with(spread_m, i, groups, to)
         if home is None:
             groups.append([i])
         else:
