@@ -6,8 +6,12 @@ into a tree by the joints between them (`_joints`, `_tree`), the tree's parts na
 template's segments (`_label`: legs and arms as the two pairs of alike limbs, pelvis and
 thorax where they hang, the head beyond the thorax; left and right from the body's own axes
 and, when allowed, from the names; bones along each limb by where their markers lie and what
-they stay rigid with). Points seen too rarely, still in the room, or rigid with nothing are
-left out with a note. `format_draft` writes the result as a marker-set TOML with a comment
+they stay rigid with). Points seen too rarely, still in the room, rigid with nothing, or
+outside the body (below the floor, near no marker) are left out with a note; clusters and
+drafted segments are kept rigid (a marker far less rigid with its segment than the segment is
+within itself moves to the one it is rigid with, `_clusters.loose_members`). A trial of
+several subjects (name prefixes `Human1:` `Human2:`, or bodies far apart) is refused unless
+`prefix` picks one. `format_draft` writes the result as a marker-set TOML with a comment
 per marker (segment, evidence, confidence; REVIEW below `REVIEW_BELOW`).
 
 Pure functions (no file I/O): `draft_marker_set(trial, static) -> MarkerDraft`.
@@ -142,7 +146,7 @@ def _one_subject(trial: MarkerTrial, static: MarkerTrial | None, prefix: str
         raise MarkerSetError(
             f"{_where(trial)}: no marker name starts with --prefix {prefix!r}; "
             + (f"the subjects' prefixes are {', '.join(map(repr, found))}" if found else
-               f"its names start {', '.join(map(repr, sorted({n[:6] for n in trial.names})[:8]))}"))
+               f"its names carry no subject prefix ({', '.join(trial.names[:4])}, ...)"))
     others = trial.n_markers - len(names)
     cut = trial.select(names)
     if static is not None:
