@@ -6,8 +6,12 @@ into a tree by the joints between them (`_joints`, `_tree`), the tree's parts na
 template's segments (`_label`: legs and arms as the two pairs of alike limbs, pelvis and
 thorax where they hang, the head beyond the thorax; left and right from the body's own axes
 and, when allowed, from the names; bones along each limb by where their markers lie and what
-they stay rigid with). Points seen too rarely, still in the room, or rigid with nothing are
-left out with a note. `format_draft` writes the result as a marker-set TOML with a comment
+they stay rigid with). Points seen too rarely, still in the room, rigid with nothing, or
+outside the body (below the floor, near no marker) are left out with a note; clusters and
+drafted segments are kept rigid (a marker far less rigid with its segment than the segment is
+within itself moves to the one it is rigid with, `_clusters.loose_members`). A trial of
+several subjects (name prefixes `Human1:` `Human2:`, or bodies far apart) is refused unless
+`prefix` picks one. `format_draft` writes the result as a marker-set TOML with a comment
 per marker (segment, evidence, confidence; REVIEW below `REVIEW_BELOW`).
 
 Pure functions (no file I/O): `draft_marker_set(trial, static) -> MarkerDraft`.
@@ -16,11 +20,12 @@ Pure functions (no file I/O): `draft_marker_set(trial, static) -> MarkerDraft`.
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mocap.draft._names import common_prefix
+from mocap.draft._names import common_prefix, subject_prefixes
 from mocap.draft._toml import format_draft
 from mocap.draft._types import REVIEW_BELOW, DraftedMarker, LeftOut, MarkerDraft
 from mocap.errors import MarkerSetError
@@ -40,6 +45,7 @@ __all__ = [
     "common_prefix",
     "draft_marker_set",
     "format_draft",
+    "subject_prefixes",
 ]
 
 # Frames a trial needs: the spread of a distance needs poses to spread over (10 frames is
@@ -70,6 +76,26 @@ PLANTED_MOVES_M = 0.02
 # (HDM05's `*0`-`*2` repeat LFWT, CLAV, LFHD; hybrid systems record each marker once per
 # system).
 COPY_M = 0.001
+# A point whose nearest other marker lies farther than this [m] (median distance) is near no
+# body part: on a body every marker has a neighbour within 5-15 cm (foot to foot, knee to
+# thigh, a lone head marker to the clavicles 20-25 cm ...)
+OUTSIDE_NEAR_M = 0.20
+# ... and when it also lies this much [m] (median height) below the floor, it is under it: a
+# computed point (Plug-in Gait's LTIA, a tibia axis point 186 mm below the floor in c3d.org
+# sample_04), not a marker on the skin. A sole marker lies at most 1-2 cm below the floor.
+BELOW_FLOOR_M = 0.05
+# The floor [m]: the lab's z = 0, or the lowest marker that has a neighbour where that lies
+# lower (a lab whose origin is above its floor). Not the lowest marker alone: a sparse set's
+# feet lie 20-25 cm from every other marker (c3d.org sample_24: 8 markers, feet 242 mm from
+# the nearest, the lowest with a neighbour the knees 0.57 m up).
+LAB_FLOOR_M = 0.0
+# Markers whose median distance is at most this [m] are on one body (a body's markers lie
+# 5-40 cm from their nearest neighbour: a lone head marker 20-25 cm from the clavicles, a foot
+# 30-40 cm from the knee in a sparse set) ...
+SAME_BODY_M = 0.6
+# ... and groups of this many markers or more that no such link joins are separate bodies
+# (as `_names.SUBJECT_MIN_MARKERS`: a body's worth of markers).
+BODY_MIN_MARKERS = 12
 # A marker only the static trial has takes the segment of its nearest drafted marker when it
 # is at most this far [m] from it (in the static trial's median pose).
 STATIC_NEAREST_M = 0.15
@@ -80,7 +106,8 @@ def _where(trial: MarkerTrial) -> str:
 
 
 def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
-                     use_names: bool = True, name: str = "draft") -> MarkerDraft:
+                     use_names: bool = True, name: str = "draft", prefix: str | None = None
+                     ) -> MarkerDraft:
     """Propose which template segment each marker of `trial` is on.
 
     Args:
@@ -90,14 +117,57 @@ def draft_marker_set(trial: MarkerTrial, static: MarkerTrial | None = None, *,
         use_names: let the names' left/right conventions vote on sides (the body's own axes
             decide alone when False).
         name: the drafted set's name.
+        prefix: draft only the markers whose names start with this (one subject of a file
+            that holds several, `Human1:`); the draft lists only those, under their full names.
 
     Raises:
-        MarkerSetError: too few frames or markers, or no pair of limbs found in the motion.
+        MarkerSetError: too few frames or markers, no pair of limbs found in the motion,
+            several subjects in the trial and no `prefix`, or no marker with the `prefix`.
     """
+    if prefix:
+        trial, static, note = _one_subject(trial, static, prefix)
+    else:
+        _refuse_several_subjects(trial)
     with warnings.catch_warnings():
         # Markers unseen on a frame make NaN means and medians there: expected, not news.
         warnings.simplefilter("ignore", RuntimeWarning)
-        return _draft(trial, static, use_names, name)
+        draft = _draft(trial, static, use_names, name)
+    if prefix:
+        draft = replace(draft, notes=(note, *draft.notes))
+    return draft
+
+
+def _one_subject(trial: MarkerTrial, static: MarkerTrial | None, prefix: str
+                 ) -> tuple[MarkerTrial, MarkerTrial | None, str]:
+    """The trial (and the static trial) cut to the markers named with `prefix`."""
+    names = [n for n in trial.names if n.startswith(prefix)]
+    if not names:
+        found = subject_prefixes(trial.names)
+        raise MarkerSetError(
+            f"{_where(trial)}: no marker name starts with --prefix {prefix!r}; "
+            + (f"the subjects' prefixes are {', '.join(map(repr, found))}" if found else
+               f"its names carry no subject prefix ({', '.join(trial.names[:4])}, ...)"))
+    others = trial.n_markers - len(names)
+    cut = trial.select(names)
+    if static is not None:
+        static = static.select([n for n in static.names if n.startswith(prefix)])
+    rest = [p for p in subject_prefixes(trial.names) if p != prefix]
+    note = (f"only the {len(names)} markers named {prefix}*: {others} other markers of the "
+            "trial not drafted" + (f" (subjects {', '.join(rest)})" if rest else ""))
+    return cut, static, note
+
+
+def _refuse_several_subjects(trial: MarkerTrial) -> None:
+    found = subject_prefixes(trial.names)
+    if len(found) < 2:
+        return
+    counts = {p: sum(n.startswith(p) for n in trial.names) for p in found}
+    raise MarkerSetError(
+        f"{_where(trial)}: {len(found)} subjects in one trial (marker-name prefixes "
+        + ", ".join(f"{p!r} ({counts[p]} markers)" for p in found)
+        + "); a marker set drafts one body: choose one with --prefix "
+        f"(`marionette markers draft TRIAL --prefix {found[0]}`, or prefix= in "
+        "draft_marker_set) and draft each subject on its own")
 
 
 def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name: str
@@ -130,11 +200,14 @@ def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name
                            f"spreads {best * 1000:.0f} mm > {GHOST_SPREAD_M * 1000:.0f} mm): "
                            "a ghost or a dropped marker")
     kept = [i for i in range(trial.n_markers) if i not in left_out]
+    _outside_body(trial, stats, kept, left_out)
+    kept = [i for i in range(trial.n_markers) if i not in left_out]
     if len(kept) < MIN_MARKERS:
         raise MarkerSetError(
             f"{where}: {len(kept)} markers usable of {trial.n_markers}; drafting a marker set "
             f"needs >= {MIN_MARKERS} markers seen on >= {100 * MIN_SEEN:.0f} % of the frames "
             "and moving with the body")
+    _refuse_separate_bodies(trial, stats, kept)
     twins = _copies(stats, kept)
     choices, notes = _choose(trial, stats, [i for i in kept if i not in twins], use_names)
     for i in kept:
@@ -152,6 +225,7 @@ def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name
                                          "on every frame)", c.confidence))
     if use_names:
         markers = _mirror_consistent(markers)
+    markers = _rigid_segments(trial, stats, markers)
     if not use_names:
         notes.append("names not used: sides from the body's own axes only")
     else:
@@ -163,6 +237,26 @@ def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name
     return MarkerDraft(name, trial.source, tuple(markers),
                        tuple(LeftOut(trial.names[i], r) for i, r in sorted(left_out.items())),
                        tuple(notes), trial.n_frames)
+
+
+def _refuse_separate_bodies(trial: MarkerTrial, stats: PairStats, kept: list[int]) -> None:
+    """Two groups of a body's worth of markers far apart on every frame (SAME_BODY_M) are two
+    subjects: an error naming a few markers of each."""
+    from scipy.sparse.csgraph import connected_components
+
+    near = stats.median_m[np.ix_(kept, kept)] <= SAME_BODY_M
+    n, label = connected_components(near, directed=False)
+    groups = [[kept[k] for k in np.flatnonzero(label == g)] for g in range(n)]
+    bodies = [g for g in groups if len(g) >= BODY_MIN_MARKERS]
+    if len(bodies) < 2:
+        return
+    named = "; ".join(f"{len(g)} markers ({', '.join(trial.names[i] for i in g[:4])}, ...)"
+                      for g in bodies)
+    raise MarkerSetError(
+        f"{_where(trial)}: {len(bodies)} groups of markers more than {SAME_BODY_M} m apart "
+        f"throughout: {named}; that is several subjects and a marker set drafts one body: "
+        "draft each from a trial of its own, or, when their names carry a subject prefix, "
+        "choose one with --prefix")
 
 
 def _copies(stats: PairStats, kept: list[int]) -> dict[int, int]:
@@ -229,6 +323,75 @@ def _mirror_consistent(markers: list[DraftedMarker]) -> list[DraftedMarker]:
     return out
 
 
+# Confidence of a marker the rigidity check moved to another segment, or found rigid with no
+# drafted segment: below REVIEW_BELOW (review it).
+LOOSE_CONFIDENCE = 0.5
+
+
+def _rigid_segments(trial: MarkerTrial, stats: PairStats, markers: list[DraftedMarker]
+                    ) -> list[DraftedMarker]:
+    """Every drafted segment rigid: a marker whose distances to its segment's other markers
+    spread far more than theirs do among themselves (`_clusters.loose_members`: an arm marker
+    drafted onto a thigh, a toe marker onto the shank) moves to the segment it is clearly
+    (LOOSE_RATIO times) more rigid with (`_clusters.rigid_with`), or, with none, stays for
+    review."""
+    from mocap.draft._clusters import loose_members, rigid_with
+
+    col = {n: i for i, n in enumerate(trial.names)}
+    by_segment: dict[str, list[int]] = {}
+    for m in markers:
+        by_segment.setdefault(m.segment, []).append(col[m.name])
+    loose = {i: (seg, to, own) for seg, cols in by_segment.items()
+             for i, to, own in loose_members(stats.spread_m, cols)}
+    if not loose:
+        return markers
+    segs = list(by_segment)
+    rigid = [[c for c in by_segment[s] if c not in loose] for s in segs]
+    out = []
+    for m in markers:
+        i = col[m.name]
+        if i not in loose:
+            out.append(m)
+            continue
+        seg, to, own = loose[i]
+        why = (f"moves {to * 1000:.0f} mm against the other {seg} markers (they: "
+               f"{own * 1000:.0f} mm)")
+        home = rigid_with(stats.spread_m, i, rigid, to)
+        if home is not None and segs[home] != seg:
+            near_mm = 1000 * float(np.median(stats.spread_m[i, rigid[home]]))
+            out.append(DraftedMarker(
+                m.name, segs[home], f"rigid with the {segs[home]} markers ({near_mm:.0f} mm); "
+                f"the motion said {seg} but it {why}", min(LOOSE_CONFIDENCE, m.confidence)))
+        else:
+            out.append(DraftedMarker(m.name, m.segment, f"{m.evidence}; but it {why} and is "
+                                     "rigid with no drafted segment",
+                                     min(LOOSE_CONFIDENCE, m.confidence)))
+    return out
+
+
+def _outside_body(trial: MarkerTrial, stats: PairStats, kept: list[int],
+                  left_out: dict[int, str]) -> None:
+    """Points far outside the body (below the floor, near no marker) are left out: computed
+    points a lab exports beside its markers (a segment axis's end), not markers to fit."""
+    if len(kept) < 2:
+        return
+    near = stats.median_m[np.ix_(kept, kept)].copy()
+    np.fill_diagonal(near, np.inf)
+    nearest = near.min(axis=1)
+    with np.errstate(all="ignore"):
+        height = np.nanmedian(stats.positions_m[:, kept, 2], axis=0)
+    body = (nearest <= OUTSIDE_NEAR_M) & np.isfinite(height)
+    if not body.any():
+        return
+    floor = min(LAB_FLOOR_M, float(np.min(height[body])))
+    for k, i in enumerate(kept):
+        if not body[k] and np.isfinite(height[k]) and height[k] < floor - BELOW_FLOOR_M:
+            left_out[i] = (f"outside the body: {1000 * (floor - height[k]):.0f} mm below the "
+                           f"floor and {1000 * nearest[k]:.0f} mm from the nearest marker (> "
+                           f"{OUTSIDE_NEAR_M * 1000:.0f} mm): a computed point, not a marker on "
+                           "the skin")
+
+
 def _still_in_room(trial: MarkerTrial, left_out: dict[int, str]) -> None:
     from mocap.draft._distances import sample_frames
 
@@ -260,12 +423,13 @@ def _choose(trial: MarkerTrial, stats: PairStats, kept: list[int], use_names: bo
            ) -> tuple[dict[int, Choice], list[str]]:
     from mocap.draft._clusters import rigid_clusters
     from mocap.draft._label import label_tree
-    from mocap.draft._names import name_sides
+    from mocap.draft._names import name_mirrored, name_sides
     from mocap.draft._tree import cluster_tree
 
     clusters = rigid_clusters(stats.spread_m, kept)
     sides = name_sides(trial.names) if use_names else None
-    tree = cluster_tree(stats.positions_m, stats.spread_m, clusters, sides)
+    mirrored = name_mirrored(trial.names) if use_names else None
+    tree = cluster_tree(stats.positions_m, stats.spread_m, clusters, sides, mirrored)
     try:
         choices, notes = label_tree(stats.positions_m, stats.spread_m, tree, sides)
     except ValueError as exc:
