@@ -11,11 +11,9 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from mocap.skeleton import Skeleton
 
-__all__ = ["LEFT_RIGHT_MAX_FRACTION", "MIRROR_MAX_M", "PLAUSIBLE_HEIGHT_M", "plausibility"]
+__all__ = ["LEFT_RIGHT_MAX_FRACTION", "LEVEL_MAX_M", "PLAUSIBLE_HEIGHT_M", "plausibility"]
 
 # A person's standing height [m]: a toddler who walks (about 0.8 m) to beyond the tallest
 # adults on record (2.72 m is the tallest ever measured; 2.5 m leaves only that).
@@ -24,22 +22,20 @@ PLAUSIBLE_HEIGHT_M = (0.8, 2.5)
 # leg-length difference over 2 cm (about 2.5 % of a leg) is already a clinical finding, and the
 # fit's symmetry prior keeps a real body's pairs within a few per cent (CMU 01_01: 0.1 %).
 LEFT_RIGHT_MAX_FRACTION = 0.10
-# The farthest a left joint sits from its right twin mirrored across the body's midplane, for
-# twins hung on one parent (hips in the pelvis, clavicles on the thorax) [m]: regressions
-# place hip centres as mirror images, and a real body's fit keeps them within a centimetre
-# (CMU 01_01: hips 1.4 mm, clavicles 5.7 mm); 30 mm over a 17 cm hip width is a pelvis tilted
-# 10 deg further on one side than the other.
-MIRROR_MAX_M = 0.03
-
-
-_MIRROR_Y = np.array([1.0, -1.0, 1.0])
+# The most a left joint sits above or below its right twin at rest, for twins hung on one
+# parent (hips in the pelvis, clavicles on the thorax) [m]: regressions place hip centres at
+# one height, and a real body's fit keeps them within a centimetre (CMU 01_01: hips 1.4 mm,
+# clavicles 0.2 mm); 30 mm over a 17 cm hip width is a pelvis tilted 10 deg. Heights only: a
+# drafted set's pelvis frame may be turned about the vertical (c3d.org Eb015: hips 146 mm
+# apart front to back, 17 mm in height), which is no body's asymmetry.
+LEVEL_MAX_M = 0.03
 
 
 def plausibility(skeleton: Skeleton) -> dict[str, Any]:
     """The report's `plausibility`: height [m], per left/right pair (keyed by the side-free
     name, "thigh") the difference of their bone lengths over their mean and, for twins on one
-    parent, the distance between their joints with the right one mirrored (y -> -y) [m], and
-    one sentence per thing no person's body has (`issues`, empty when none)."""
+    parent, how far the left joint sits above the right at rest [m], and one sentence per
+    thing no person's body has (`issues`, empty when none)."""
     height = skeleton.height_m()
     lengths = skeleton.bone_lengths_m()
     pairs: dict[str, float] = {}
@@ -59,19 +55,19 @@ def plausibility(skeleton: Skeleton) -> dict[str, Any]:
         if diff > LEFT_RIGHT_MAX_FRACTION:
             issues.append(f"its left and right {name[2:]} differ by {100 * diff:.0f} % "
                           f"({1e3 * left:.0f} / {1e3 * right:.0f} mm)")
-    mirrored: dict[str, float] = {}
+    level: dict[str, float] = {}
     parents = {s.name: s.parent for s in skeleton.segments}
     offsets = {s.name: s.offset_m for s in skeleton.segments}
     for name in lengths:
         twin = f"r_{name[2:]}"
         if not name.startswith("l_") or twin not in parents or parents[name] != parents[twin]:
             continue
-        apart = float(np.linalg.norm(offsets[name] - offsets[twin] * _MIRROR_Y))
-        mirrored[name[2:]] = apart
-        if apart > MIRROR_MAX_M:
-            issues.append(f"its left and right {name[2:]} joints sit {1e3 * apart:.0f} mm from "
-                          f"mirror images of each other in the {parents[name]}")
+        above = float(offsets[name][2] - offsets[twin][2])
+        level[name[2:]] = above
+        if abs(above) > LEVEL_MAX_M:
+            issues.append(f"its left {name[2:]} joint sits {1e3 * abs(above):.0f} mm "
+                          f"{'above' if above > 0 else 'below'} the right one at rest")
     return {"height_m": height, "height_range_m": list(PLAUSIBLE_HEIGHT_M),
             "left_right_difference": pairs,
             "left_right_max_fraction": LEFT_RIGHT_MAX_FRACTION,
-            "left_right_mirror_m": mirrored, "mirror_max_m": MIRROR_MAX_M, "issues": issues}
+            "left_above_right_m": level, "level_max_m": LEVEL_MAX_M, "issues": issues}

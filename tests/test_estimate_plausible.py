@@ -54,13 +54,18 @@ def test_uneven_legs_are_an_issue_with_both_lengths() -> None:
     assert np.isfinite(report["height_m"])
 
 
-def test_a_hip_out_of_mirror_with_the_other_is_an_issue() -> None:
+def test_a_hip_above_the_other_is_an_issue_but_a_turned_pelvis_is_not() -> None:
     template = mocap.human_template()
-    assert plausibility(template)["left_right_mirror_m"]["thigh"] < 1e-9
-    lifted = template.with_segments(tuple(
-        replace(s, offset_m=s.offset_m + [0.0, 0.0, 0.05]) if s.name == "r_thigh" else s
-        for s in template.segments))
-    report = plausibility(lifted)
-    assert report["left_right_mirror_m"]["thigh"] == pytest.approx(0.05)
-    assert any("left and right thigh joints sit 50 mm from mirror images of each other in "
-               "the pelvis" in i for i in report["issues"])
+    assert plausibility(template)["left_above_right_m"]["thigh"] == pytest.approx(0.0)
+
+    def moved(shift: list[float]) -> mocap.Skeleton:
+        return template.with_segments(tuple(
+            replace(s, offset_m=s.offset_m + shift) if s.name == "r_thigh" else s
+            for s in template.segments))
+
+    report = plausibility(moved([0.0, 0.0, 0.05]))
+    assert report["left_above_right_m"]["thigh"] == pytest.approx(-0.05)
+    assert any("left thigh joint sits 50 mm below the right one at rest" in i
+               for i in report["issues"])
+    # The same hip moved forward (a drafted pelvis frame turned about the vertical): no issue.
+    assert plausibility(moved([0.08, 0.0, 0.0]))["issues"] == []
