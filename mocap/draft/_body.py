@@ -30,6 +30,13 @@ FEET_AGREE = 0.75
 # most MIRROR_FRAMES frames (a plane per frame; the frames between take the nearest one's).
 MIRROR_DIRECTIONS = 60
 MIRROR_FRAMES = 40
+# Between two fitted frames the mirror plane turns by less than this [rad]. A frame's best
+# plane can jump about 90 deg to the body's frontal plane (arms hanging, a crouch: the body
+# nearly as symmetric front to back as left to right; measured on HDM05 mm and CMU 01_01's
+# 2 s slices, 1-8 of 40 frames), which a turn of 45 deg between frames cannot be told from;
+# at MIRROR_FRAMES over a 2 s slice that is 2.5 turns a second, a pirouette's rate (the
+# turns in the slices: 0.5 turn in 1.7 s).
+MIRROR_STEP_RAD = np.pi / 4
 
 
 @dataclass(frozen=True)
@@ -85,23 +92,59 @@ def feet_forward(p: np.ndarray, candidate: np.ndarray) -> np.ndarray:
 
 def mirror_plane(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The vertical plane that best maps (K, 3) points onto each other: its unit horizontal
-    normal and a point on it (the median distance of a mirrored point to its nearest point,
-    over MIRROR_DIRECTIONS directions; the plane's offset from the mirrored pairs' midpoints).
-    """
+    normal and a point on it (`mirror_scores`' best direction)."""
+    scores, centres = mirror_scores(points_m)
+    a = int(np.argmin(scores))
+    return _normals()[a], centres[a]
+
+
+def _normals() -> np.ndarray:
     th = np.linspace(0.0, np.pi, MIRROR_DIRECTIONS, endpoint=False)
-    normals = np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], axis=1)
+    return np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], axis=1)
+
+
+def mirror_scores(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How well each of MIRROR_DIRECTIONS vertical planes maps (K, 3) points onto each other:
+    (A,) the median distance [m] of a mirrored point to its nearest point, and (A, 3) a point
+    on each plane (its offset from the mirrored pairs' midpoints). The planes pass through the
+    points' median, then through the best plane's midpoints, and are scored again there."""
+    normals = _normals()
     centre = np.median(points_m, axis=0)
-    best = normals[0]
+    centres = np.tile(centre, (len(normals), 1))
+    scores = np.zeros(len(normals))
     for _ in range(2):
         s = (points_m - centre) @ normals.T  # (K, A)
         mirrored = points_m[None] - 2.0 * s.T[:, :, None] * normals[:, None, :]
         d = np.linalg.norm(mirrored[:, :, None] - points_m[None, None], axis=3)
-        a = int(np.argmin(np.median(d.min(axis=2), axis=1)))
-        best = normals[a]
-        twin = d[a].argmin(axis=1)
-        mid = 0.5 * (points_m @ best + points_m[twin] @ best)
-        centre = centre + (float(np.median(mid)) - float(centre @ best)) * best
-    return best, centre
+        scores = np.median(d.min(axis=2), axis=1)
+        twin = d.argmin(axis=2)  # (A, K)
+        along = points_m @ normals.T  # (K, A)
+        mid = 0.5 * (along.T + np.take_along_axis(along.T, twin, axis=1))  # (A, K)
+        offset = np.median(mid, axis=1) - centre @ normals.T  # (A,)
+        centres = centre + offset[:, None] * normals
+        centre = centres[int(np.argmin(scores))]
+    return scores, centres
+
+
+def mirror_track(scores: np.ndarray) -> np.ndarray:
+    """The plane per fitted frame from (N, A) `mirror_scores`: the sequence of directions of
+    least total score whose steps stay under MIRROR_STEP_RAD (a Viterbi pass), as (N,) angles
+    [rad] unwrapped, so that the normals (cos, sin) keep one sign along the slice."""
+    n, a = scores.shape
+    step = np.arange(a)[:, None] - np.arange(a)[None]
+    step = np.abs((step + a // 2) % a - a // 2)  # circular: a plane's normal has no sign
+    allowed = step * (np.pi / a) < MIRROR_STEP_RAD
+    cost = scores[0].copy()
+    back = np.zeros((n, a), dtype=int)
+    for k in range(1, n):
+        total = np.where(allowed, cost[None, :], np.inf)  # (to, from)
+        back[k] = np.argmin(total, axis=1)
+        cost = total[np.arange(a), back[k]] + scores[k]
+    path = np.zeros(n, dtype=int)
+    path[-1] = int(np.argmin(cost))
+    for k in range(n - 1, 0, -1):
+        path[k - 1] = back[k, path[k]]
+    return np.unwrap(path * (np.pi / a), period=np.pi)
 
 
 def body_frame(p: np.ndarray, axis: np.ndarray | None = None) -> BodyFrame | None:
@@ -110,8 +153,9 @@ def body_frame(p: np.ndarray, axis: np.ndarray | None = None) -> BodyFrame | Non
 
     Args:
         p: sampled positions [m].
-        axis: (F, 3) a left-right direction (either sign) known from a pair of limbs (their
-            root joints); default: each frame's mirror plane.
+        axis: (F, 3) a left-right direction known from a pair of limbs (their root joints:
+            either sign, the same on every frame); default: the mirror planes of up to
+            MIRROR_FRAMES frames, tracked from frame to frame (`mirror_track`).
     """
     if not is_upright(p):
         return None
@@ -120,10 +164,17 @@ def body_frame(p: np.ndarray, axis: np.ndarray | None = None) -> BodyFrame | Non
     if axis is None:
         axis = np.full((n_f, 3), np.nan)
         picks = np.unique(np.linspace(0, n_f - 1, min(n_f, MIRROR_FRAMES)).round().astype(int))
+        fitted = []
         for f in picks:
             seen = np.isfinite(p[f]).all(axis=1)
             if seen.sum() >= 6:
-                axis[f], origin[f] = mirror_plane(p[f, seen])
+                fitted.append((f, *mirror_scores(p[f, seen])))
+        if fitted:
+            theta = mirror_track(np.stack([sc for _, sc, _ in fitted]))
+            a = np.round(theta / (np.pi / MIRROR_DIRECTIONS)).astype(int) % MIRROR_DIRECTIONS
+            for (f, _, centres), th, k in zip(fitted, theta, a, strict=True):
+                axis[f] = [np.cos(th), np.sin(th), 0.0]
+                origin[f] = centres[k]
         axis, origin = _nearest_fill(axis), _nearest_fill(origin)
     axis = axis.copy()
     axis[:, 2] = 0.0
@@ -135,12 +186,13 @@ def body_frame(p: np.ndarray, axis: np.ndarray | None = None) -> BodyFrame | Non
     if not counted.any():
         return None
     agree = float(np.mean(vote[counted] > 0))
-    # Frames without a foot on the floor take the majority's sign.
-    sign = np.where(counted, vote, 1.0 if agree >= 0.5 else -1.0)
+    # The axis keeps one sign along the trial (a limb pair's roots; the mirror planes'
+    # track): forward is the sign most frames' feet give it.
+    sign = 1.0 if agree >= 0.5 else -1.0
     agree = max(agree, 1.0 - agree)
     if agree < FEET_AGREE:
         return None
-    forward = cand * sign[:, None]
+    forward = cand * sign
     left = np.cross([0.0, 0.0, 1.0], forward)
     with np.errstate(all="ignore"):
         floor = np.nanmin(p[..., 2], axis=1)
