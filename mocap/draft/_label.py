@@ -59,7 +59,8 @@ HEAD_ABOVE_SHOULDERS_M = 0.12
 # Candidate pairs weighed against each other (best first): enough for every pairing of a
 # body's branches, few enough to stay quick.
 MAX_PAIRS = 40
-# Far ends this much lower [m] (median height) make a pair the legs.
+# Far ends this much lower [m] (median height, the higher of the pair's two) make a pair the
+# legs.
 LEGS_LOWER_M = 0.15
 # About a joint, a marker goes to the bone above when it is at most this many times less rigid
 # with that bone's sure markers than with the bone below's (median spreads): a joint marker is
@@ -248,8 +249,9 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     first, second = (pairs[0], None) if not combos else max(combos, key=lambda c: c[0])[1:]
     legs, arms = first, second
     if second is not None:
-        h1 = min(first[1].end_height_m, first[2].end_height_m)
-        h2 = min(second[1].end_height_m, second[2].end_height_m)
+        # Both feet stand low; one hand can reach as low (a crouch, a hand to the floor).
+        h1 = max(first[1].end_height_m, first[2].end_height_m)
+        h2 = max(second[1].end_height_m, second[2].end_height_m)
         if h2 < h1 - LEGS_LOWER_M or (abs(h2 - h1) <= LEGS_LOWER_M and
                                       min(second[1].reach_m, second[2].reach_m) >
                                       min(first[1].reach_m, first[2].reach_m)):
