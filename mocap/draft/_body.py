@@ -22,6 +22,10 @@ UPRIGHT_SPAN_M = 1.2
 # The foot zone: markers at most this high [m] above the frame's lowest marker (a foot's toe,
 # heel and ankle markers lie 0-12 cm up; a shank marker 30 cm).
 FOOT_ZONE_M = 0.15
+# A foot votes on forward with at least this many markers in the foot zone: its highest (the
+# ankle's) and two more to lie ahead of it (the template's toe, heel and ankle; HDM05 adds
+# the fifth metatarsal).
+FOOT_MARKERS = 3
 # Forward is trusted when the feet agree on at least this fraction of the frames (of those
 # with a foot on the floor): measured 86-100 % in the 2 s slices of CMU 01_01, HDM05 bd and
 # mm where the subject stands or walks, 20-75 % where it crouches or lies.
@@ -75,19 +79,30 @@ def is_upright(p: np.ndarray) -> bool:
 
 def feet_forward(p: np.ndarray, candidate: np.ndarray) -> np.ndarray:
     """Per frame +1 when `candidate` (F, 3) points forward by the feet, -1 when backward, 0
-    when the frame has too few markers in the foot zone: the sign of how much farther along
-    it the foot zone's lower markers lie (minus their height-position covariance)."""
+    when no foot has FOOT_MARKERS markers in the foot zone: each foot's highest marker there
+    (the ankle; the heel when the heel is raised) lies behind its others (the toe and the
+    forefoot; the heel behind the ankle by less than the toe is ahead of it), and the feet
+    (the zone's markers split at their widest gap across `candidate`) vote."""
     z = p[..., 2]
     with np.errstate(all="ignore"):
         h = z - np.nanmin(z, axis=1, keepdims=True)
         low = h < FOOT_ZONE_M
         along = np.einsum("fmi,fi->fm", p, candidate)
-        hz = np.where(low, h, np.nan)
-        fa = np.where(low, along, np.nan)
-        cov = np.nanmean((hz - np.nanmean(hz, axis=1, keepdims=True)) *
-                         (fa - np.nanmean(fa, axis=1, keepdims=True)), axis=1)
-    enough = low.sum(axis=1) >= 3
-    return np.where(enough & np.isfinite(cov), -np.sign(np.nan_to_num(cov)), 0.0)
+        across = np.einsum("fmi,fi->fm", p, np.cross([0.0, 0.0, 1.0], candidate))
+    out = np.zeros(p.shape[0])
+    for f in np.flatnonzero(low.sum(axis=1) >= FOOT_MARKERS):
+        zone = np.flatnonzero(low[f])
+        order = zone[np.argsort(across[f, zone])]
+        cut = int(np.argmax(np.diff(across[f, order]))) + 1 if len(order) > 1 else 0
+        vote = 0.0
+        for foot in (order[:cut], order[cut:]):
+            if len(foot) < FOOT_MARKERS:
+                continue
+            top = foot[np.argmax(h[f, foot])]
+            rest = foot[foot != top]
+            vote += np.sign(np.mean(along[f, rest]) - along[f, top])
+        out[f] = np.sign(vote)
+    return out
 
 
 def mirror_plane(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
