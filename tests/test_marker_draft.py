@@ -308,6 +308,77 @@ def test_feet_point_forward() -> None:
     assert feet_forward(p, -x).tolist() == [-1.0, 0.0]
 
 
+def test_feet_point_forward_on_a_heel_pivot() -> None:
+    """Planted: a foot turning on its heel raises its toe above the heel (the ankle marker
+    still highest): the toe and forefoot lie ahead of the ankle, forward stays forward (the
+    zone's height-position covariance voted backward here)."""
+    from mocap.draft._body import feet_forward
+
+    pivot = np.array([[0.15, 0.1, 0.09], [0.12, 0.13, 0.08], [-0.05, 0.1, 0.02],
+                      [0.0, 0.11, 0.12], [0.15, -0.1, 0.02], [0.0, -0.1, 0.5],
+                      [0.0, 0.0, 1.5]])
+    x = np.array([[1.0, 0.0, 0.0]])
+    assert feet_forward(pivot[None], x).tolist() == [1.0]
+    assert feet_forward(pivot[None], -x).tolist() == [-1.0]
+
+
+def test_mirror_track_follows_a_turn_through_frontal_flips() -> None:
+    """Planted scores: the best plane turns 120 deg over 40 frames, and on 5 frames the
+    frontal plane (90 deg off) scores a little better; the track keeps to the turn, unwrapped
+    (one sign of the normal along it, though the turn crosses the 0/180 deg wrap)."""
+    from mocap.draft._body import MIRROR_DIRECTIONS, mirror_track
+
+    a = MIRROR_DIRECTIONS
+    true = (150 + np.linspace(0, 120, 40)) % 180  # deg
+    th = np.arange(a) * 180 / a
+    gap = np.abs((th[None] - true[:, None] + 90) % 180 - 90)
+    scores = 0.01 + 0.001 * gap
+    flips = [3, 11, 20, 27, 35]
+    frontal = np.abs(np.abs((th[None] - true[flips, None] + 90) % 180 - 90) - 90)
+    scores[flips] = np.minimum(scores[flips], 0.009 + 0.001 * frontal)
+    assert np.all(np.abs((th[scores.argmin(axis=1)][flips] - true[flips] + 90) % 180 - 90) > 80)
+    got = np.degrees(mirror_track(scores))
+    assert np.abs(np.diff(got)).max() < 10
+    err = np.abs((got - (150 + np.linspace(0, 120, 40)) + 90) % 180 - 90)
+    assert err.max() <= 180 / a
+
+
+@pytest.mark.parametrize("start", [3120, 3360])
+def test_short_slice_turning_body_frame(shared_data: Path, start: int) -> None:
+    """HDM05 mm [3120:3360] (standing up) and [3360:3600] (a half turn on the spot, the feet
+    pivoting): each frame's best mirror plane flips to the frontal one on some frames and its
+    normal's sign is arbitrary; the tracked planes give the body's left (the pelvis's left
+    markers to that side) on every frame, forward agreed by the feet (the body frame was
+    refused before: 19.5 % and 0 %; now 78 % and 83 %, the hanging arms still wrong)."""
+    from mocap.draft._body import FEET_AGREE, body_frame
+
+    trial = read_trial(shared_data / HDM).frames(start, start + 240)
+    p = trial.positions_m
+    frame = body_frame(p)
+    assert frame is not None and frame.feet_agree >= FEET_AGREE
+    left = sum(p[:, trial.index(f"L{m}")] - p[:, trial.index(f"R{m}")] for m in ("FWT", "BWT"))
+    assert np.all(np.sum(left * frame.left, axis=1) > 0)
+    assert _agreement(trial) >= TURNING_MIN
+
+
+# The HDM05 mm turning slices' drafts after the body frame (19.5 % and 0 % before): the hanging
+# arms' forearm and hand markers are still drafted wrong (see README).
+TURNING_MIN = 0.75
+
+
+def test_short_slice_crouch_legs_lower(shared_data: Path) -> None:
+    """HDM05 mm [2640:2880]: a crouch; a hand reaches as low as the feet and the arms reach
+    farther than the folded legs: the legs are the pair whose higher end is lower (the arms
+    were taken as the legs: 0 %)."""
+    agreement, drafted = _slice_segments(shared_data / HDM, 2640)
+    for side in "LR":
+        s = side.lower()
+        assert drafted[f"{side}TOE"] == f"{s}_foot"
+        assert drafted[f"{side}THI"] == f"{s}_thigh"
+        assert drafted[f"{side}FIN"] == f"{s}_hand"
+    assert agreement >= TURNING_MIN
+
+
 def test_edges_across_named_sides_cost_more() -> None:
     """Planted: a left-named and a right-named one-marker cluster move as one (legs held
     together in a roll: distance spread 1 mm), each 10 mm against a trunk marker. Without
