@@ -2,11 +2,13 @@
 
 An upright body (z up, feet on the floor) shows its parts by where they lie, whatever it does:
 its left-right axis from its mirror symmetry (the vertical plane that maps the markers onto
-each other best), forward from the feet (their lowest markers, the toes, lie ahead of the
-ankle and the heel: along the forward axis the foot's markers lie the farther ahead the lower
-they are), and, against the template's proportions (`mocap.skeleton.human_template` scaled to
-the body's height), each marker's part by its height, its distance to the side of the
-midplane and its distance from the limb's root joint (`still_labels`).
+each other best, tracked from frame to frame so that a turning body keeps one left and a frame
+whose best plane is the frontal one does not flip it), forward from the feet (each foot's
+highest marker near the floor, the ankle, lies behind its toe and forefoot markers, whether
+the foot stands flat or pivots on its heel), and, against the template's proportions
+(`mocap.skeleton.human_template` scaled to the body's height), each marker's part by its
+height, its distance to the side of the midplane and its distance from the limb's root joint
+(`still_labels`).
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ FOOT_ZONE_M = 0.15
 # the fifth metatarsal).
 FOOT_MARKERS = 3
 # Forward is trusted when the feet agree on at least this fraction of the frames (of those
-# with a foot on the floor): measured 86-100 % in the 2 s slices of CMU 01_01, HDM05 bd and
-# mm where the subject stands or walks, 20-75 % where it crouches or lies.
+# with a foot on the floor). Measured along the pelvis's own left axis: 88-100 % in the
+# upright 2 s slices of CMU 01_01 and 85_02, HDM05 bd and mm (88 %: a half turn on the spot,
+# the feet pivoting); with the height-position covariance vote used before, 86-100 % where the
+# subject stands or walks, 20-75 % where it crouches or lies.
 FEET_AGREE = 0.75
 # Mirror planes tried: this many directions over half a turn (3 degrees apart), fitted on at
 # most MIRROR_FRAMES frames (a plane per frame; the frames between take the nearest one's).

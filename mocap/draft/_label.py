@@ -2,8 +2,9 @@
 
 - Limbs come in pairs: two branches at one node of the tree that hold alike numbers of
   markers and reach alike far (>= MIN_LIMB_REACH_M). The two best disjoint pairs are the legs
-  and the arms; the legs are the pair whose far ends are lower (or, when the body lies, the
-  pair that reaches farther: hip to toe is longer than shoulder to finger). The legs' node is
+  and the arms; the legs are the pair whose far ends are lower (the higher of the two: both
+  feet stand low, one hand can reach the floor; or, when the body lies, the pair that reaches
+  farther: hip to toe is longer than shoulder to finger). The legs' node is
   the pelvis, the arms' node the thorax; what hangs off the thorax away from the pelvis and
   the arms is the head; the rest of the trunk is pelvis or thorax by which is nearer.
 - Left and right: the body's own axes on every frame (up: pelvis to thorax, or feet to
