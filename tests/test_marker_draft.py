@@ -379,6 +379,16 @@ def test_short_slice_crouch_legs_lower(shared_data: Path) -> None:
     assert agreement >= TURNING_MIN
 
 
+def test_short_slice_still_knee(shared_data: Path) -> None:
+    """HDM05 bd [1200:1440]: the left knee does not bend; its marker keeps its distances to
+    the thigh (3 mm) and the shank (2 mm) alike, within noise: it goes to the thigh, whose end
+    it marks (it went to the shank: 92.7 %)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 1200)
+    assert drafted["LKNE"] == "l_thigh"
+    assert drafted["RKNE"] == "r_thigh"
+    assert agreement >= AGREEMENT_MIN
+
+
 def test_edges_across_named_sides_cost_more() -> None:
     """Planted: a left-named and a right-named one-marker cluster move as one (legs held
     together in a roll: distance spread 1 mm), each 10 mm against a trunk marker. Without

@@ -67,6 +67,11 @@ LEGS_LOWER_M = 0.15
 # with that bone's sure markers than with the bone below's (median spreads): a joint marker is
 # about as rigid with both.
 JOINT_MARKER_RATIO = 1.1
+# A knee that did not bend in the trial keeps a marker's distances to both bones within this
+# [m] (skin and noise: HDM05 bd [1200:1440]'s LKNE 3 mm to the thigh, 2 mm to the shank; a
+# bending knee moves a shank marker's distances by centimetres): rigidity cannot tell, and a
+# marker about the knee goes to the thigh, whose end the knee marker marks (as ties do).
+KNEE_STILL_M = 0.005
 # A shoulder (acromion) marker lies this far [m] or more to the side of the thorax's midline
 # (template: 0.19 m; a back marker such as RBAC 0.09 m).
 SHOULDER_LATERAL_M = 0.13
@@ -930,11 +935,13 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
         b = _across(spread_m, [cols[i]], shank)
         if not (np.isfinite(a) and np.isfinite(b)):
             continue
-        band[i] = 0 if a <= JOINT_MARKER_RATIO * b else 1
+        still = max(a, b) < KNEE_STILL_M
+        band[i] = 0 if still or a <= JOINT_MARKER_RATIO * b else 1
         ratio = max(a, b) / max(min(a, b), 1e-6)
-        conf[i] = float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
+        conf[i] = 0.6 if still else float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
         why[i] += (f", at the knee: distance spread {a * 1000:.0f} mm to the thigh, "
-                   f"{b * 1000:.0f} mm to the shank")
+                   f"{b * 1000:.0f} mm to the shank" +
+                   (" (a still knee: taken as the thigh's end)" if still else ""))
 
 
 def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray,
