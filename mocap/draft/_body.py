@@ -263,6 +263,10 @@ class TemplateGeometry:
         acromion_m: height of the clavicle's (shoulder) marker.
         arm_cuts_m: distances from the shoulder joint between upper arm and forearm, forearm
             and hand markers.
+        elbow_zone_m: distances from the shoulder joint about the elbow: from between the
+            upper arm's markers (LUPA, LELB) to between the forearm's (LFRM, LWRA).
+        hand_from_elbow_m: from the elbow's marker (the upper arm's farthest from the
+            shoulder), between the forearm's farthest marker and the hand's nearest.
         foot_zone_m: below this height a leg's markers are the ankle's and the foot's.
         acromion_in_thorax_m: (lateral, forward, up) of the clavicle's marker: from the
             midplane, and ahead of and above the centre of the thorax's markers.
@@ -280,6 +284,8 @@ class TemplateGeometry:
     shoulder_m: tuple[float, float]
     acromion_m: float
     arm_cuts_m: tuple[float, float]
+    elbow_zone_m: tuple[float, float]
+    hand_from_elbow_m: float
     foot_zone_m: float
     acromion_in_thorax_m: tuple[float, float, float]
     back_in_thorax_m: tuple[float, float, float]
@@ -325,6 +331,9 @@ def template_geometry() -> TemplateGeometry:
         acromion_m=float(z["clavicle"].max()),
         arm_cuts_m=(0.5 * (float(dist["upperarm"].max()) + float(dist["forearm"].min())),
                     0.5 * (float(dist["forearm"].max()) + float(dist["hand"].min()))),
+        elbow_zone_m=(0.5 * (float(dist["upperarm"].min()) + float(dist["upperarm"].max())),
+                      0.5 * (float(dist["forearm"].min()) + float(dist["forearm"].max()))),
+        hand_from_elbow_m=_hand_from_elbow(by_seg, dist["upperarm"]),
         foot_zone_m=0.5 * (float(z["shank"].min()) + float(z["shank"].max())),
         acromion_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["clavicle"],
                                                              key=lambda v: abs(v[1]))),
@@ -336,6 +345,18 @@ def template_geometry() -> TemplateGeometry:
         thigh_top_m=float(z["thigh"].max()),
         head_gap_m=float(z["head"].min() - z["thorax"].max()),
     )
+
+
+def _hand_from_elbow(by_seg: dict[str, list[np.ndarray]], upper_from_shoulder: np.ndarray
+                     ) -> float:
+    """From the template's elbow marker (its upper arm's farthest from the shoulder), halfway
+    between its forearm's farthest marker and its hand's nearest [m] (one side: the left)."""
+    left = {s: [v for v in by_seg[s] if v[1] > 0] for s in ("upperarm", "forearm", "hand")}
+    elbow = by_seg["upperarm"][int(np.argmax(upper_from_shoulder))]
+    elbow = elbow * [1.0, np.sign(elbow[1]), 1.0]
+    fore = max(float(np.linalg.norm(v - elbow)) for v in left["forearm"])
+    hand = min(float(np.linalg.norm(v - elbow)) for v in left["hand"])
+    return 0.5 * (fore + hand)
 
 
 def _in_thorax(thorax: list[np.ndarray], v: np.ndarray) -> tuple[float, float, float]:
@@ -456,7 +477,7 @@ def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]]
         lat0 = sign * float(med[top, 0])
         out[cols[top]] = (f"{side}_clavicle", out[cols[top]][1] + ", " + how)
         joint = np.array([lat0, float(med[top, 1]),
-                          float(med[top, 2]) - k * (t.shoulder_m[1] - t.acromion_m)])
+                          float(med[top, 2]) - k * (t.acromion_m - t.shoulder_m[1])])
         for j in cand:
             if j == top:
                 continue
@@ -465,12 +486,26 @@ def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]]
                                 "farther out")
             else:
                 out[cols[j]] = ("thorax", out[cols[j]][1] + ", below the shoulder's marker")
+        dist = {}
         for j, c in enumerate(cols):
             seg = out.get(c, ("", ""))[0]
             if seg in (f"{side}_upperarm", f"{side}_forearm", f"{side}_hand") and j not in cand:
                 pos = np.array([sign * med[j, 0], med[j, 1], med[j, 2]])
-                d = float(np.linalg.norm(pos - joint))
-                bone = "upperarm" if d < k * t.arm_cuts_m[0] else \
-                    "forearm" if d < k * t.arm_cuts_m[1] else "hand"
-                out[c] = (f"{side}_{bone}", out[c][1].split(", beyond")[0] +
-                          f", beyond the shoulder, {d * 1000:.0f} mm from its joint")
+                dist[j] = float(np.linalg.norm(pos - joint))
+        elbow = [j for j, d in dist.items() if k * t.elbow_zone_m[0] <= d < k * t.elbow_zone_m[1]]
+        # The elbow's marker and a forearm marker by it lie at alike distances (HDM05's FRM 4 cm
+        # past its ELB, the template's 12 cm): the nearer is the elbow's, and the markers beyond
+        # it take their bone by their distance from it (a bent elbow brings the hand nearer the
+        # shoulder, not nearer the elbow).
+        anchor = min(elbow, key=lambda i: dist[i]) if len(elbow) > 1 else None
+        for j, d in dist.items():
+            bone = "upperarm" if d < k * t.arm_cuts_m[0] else \
+                "forearm" if d < k * t.arm_cuts_m[1] else "hand"
+            where = f", beyond the shoulder, {d * 1000:.0f} mm from its joint"
+            if anchor is not None and j == anchor:
+                bone, where = "upperarm", where + ", the nearest of the markers about the elbow"
+            elif anchor is not None and d > dist[anchor]:
+                e = float(np.linalg.norm(med[j] - med[anchor]))
+                bone = "forearm" if e < k * t.hand_from_elbow_m else "hand"
+                where += f", {e * 1000:.0f} mm beyond the elbow's marker"
+            out[cols[j]] = (f"{side}_{bone}", out[cols[j]][1].split(", beyond")[0] + where)
