@@ -397,7 +397,12 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
         elif col in arms or (
                 abs(lat) >= k * t.arm_lateral_m and h >= k * t.cuts_m[("shank", "thigh")] and
                 (h >= k * t.cuts_m[("thigh", "pelvis")] or
-                 abs(lat) >= 2 * k * t.clavicle_lateral_m)):
+                 abs(lat) >= 2 * k * t.clavicle_lateral_m)) or (
+                k * t.cuts_m[("thigh", "pelvis")] <= h < k * t.cuts_m[("pelvis", "thorax")] and
+                abs(lat) >= k * t.shoulder_m[0]):
+            # (The last: beside the hips, as far out as the shoulder joint, an arm hangs;
+            # the pelvis's markers lie nearer the midplane: template 0.12 m, HDM05's at most
+            # 0.16 m, its hanging wrists 0.24-0.26 m.)
             if col in arms:
                 where += ", moving apart from the trunk above the knees"
             d = float(np.hypot(np.hypot(abs(lat) - k * t.shoulder_m[0], fwd),
