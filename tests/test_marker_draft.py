@@ -343,13 +343,18 @@ def test_mirror_track_follows_a_turn_through_frontal_flips() -> None:
     assert err.max() <= 180 / a
 
 
-@pytest.mark.parametrize("start", [3120, 3360])
-def test_short_slice_turning_body_frame(shared_data: Path, start: int) -> None:
+# HDM05 mm [3120:3360]'s draft (19.5 % before the tracked mirror planes): its right thigh and
+# heel markers are still drafted wrong, its right knee marker left out (see README).
+STANDING_UP_MIN = 0.9
+
+
+@pytest.mark.parametrize(("start", "least"), [(3120, STANDING_UP_MIN), (3360, AGREEMENT_MIN)])
+def test_short_slice_turning_body_frame(shared_data: Path, start: int, least: float) -> None:
     """HDM05 mm [3120:3360] (standing up) and [3360:3600] (a half turn on the spot, the feet
-    pivoting): each frame's best mirror plane flips to the frontal one on some frames and its
-    normal's sign is arbitrary; the tracked planes give the body's left (the pelvis's left
-    markers to that side) on every frame, forward agreed by the feet (the body frame was
-    refused before: 19.5 % and 0 %; now 78 % and 83 %, the hanging arms still wrong)."""
+    pivoting, the arms hanging): each frame's best mirror plane flips to the frontal one on
+    some frames and its normal's sign is arbitrary; the tracked planes give the body's left
+    (the pelvis's left markers to that side) on every frame, forward agreed by the feet (the
+    body frame was refused before: 19.5 % and 0 %)."""
     from mocap.draft._body import FEET_AGREE, body_frame
 
     trial = read_trial(shared_data / HDM).frames(start, start + 240)
@@ -358,25 +363,41 @@ def test_short_slice_turning_body_frame(shared_data: Path, start: int) -> None:
     assert frame is not None and frame.feet_agree >= FEET_AGREE
     left = sum(p[:, trial.index(f"L{m}")] - p[:, trial.index(f"R{m}")] for m in ("FWT", "BWT"))
     assert np.all(np.sum(left * frame.left, axis=1) > 0)
-    assert _agreement(trial) >= TURNING_MIN
+    assert _agreement(trial) >= least
 
 
-# The HDM05 mm turning slices' drafts after the body frame (19.5 % and 0 % before): the hanging
-# arms' forearm and hand markers are still drafted wrong (see README).
-TURNING_MIN = 0.75
+@pytest.mark.parametrize("start", [480, 2160])
+def test_short_slice_still_arms_by_the_elbow(shared_data: Path, start: int) -> None:
+    """CMU 01_01 [480:720] and [2160:2400]: the arms drafted from the still body's geometry.
+    Their shoulder joint lies under the acromion marker; of the two markers about the elbow
+    the nearer is the elbow's (upper arm), the hand's by its distance from it; wrists hanging
+    beside the hips are the arm's, not the pelvis's (90.2 % and 75.6 % before)."""
+    agreement, drafted = _slice_segments(shared_data / CMU, start)
+    for side in "LR":
+        s = side.lower()
+        assert drafted[f"{side}ELB"] == f"{s}_upperarm"
+        assert drafted[f"{side}WRA"] == f"{s}_forearm"
+        assert drafted[f"{side}WRB"] == f"{s}_forearm"
+    assert drafted["LFIN"] == "l_hand"
+    assert agreement >= AGREEMENT_MIN
 
 
 def test_short_slice_crouch_legs_lower(shared_data: Path) -> None:
     """HDM05 mm [2640:2880]: a crouch; a hand reaches as low as the feet and the arms reach
     farther than the folded legs: the legs are the pair whose higher end is lower (the arms
-    were taken as the legs: 0 %)."""
+    were taken as the legs: 0 %; the folded legs' knee and heel markers still go to the
+    shanks)."""
     agreement, drafted = _slice_segments(shared_data / HDM, 2640)
     for side in "LR":
         s = side.lower()
         assert drafted[f"{side}TOE"] == f"{s}_foot"
         assert drafted[f"{side}THI"] == f"{s}_thigh"
         assert drafted[f"{side}FIN"] == f"{s}_hand"
-    assert agreement >= TURNING_MIN
+    assert agreement >= CROUCH_MIN
+
+
+# HDM05 mm [2640:2880]'s draft with the legs found (0 % before; see the test's docstring).
+CROUCH_MIN = 0.8
 
 
 def test_short_slice_still_knee(shared_data: Path) -> None:
