@@ -275,6 +275,7 @@ class TemplateGeometry:
         pelvis_top_m: its pelvis's highest marker's height.
         thigh_top_m: its thighs' highest marker's height.
         head_gap_m: from the thorax's highest marker up to the head's lowest.
+        mid_thigh_m: halfway between its hip and knee joints' heights.
     """
 
     top_m: float
@@ -293,6 +294,7 @@ class TemplateGeometry:
     pelvis_top_m: float
     thigh_top_m: float
     head_gap_m: float
+    mid_thigh_m: float
 
 
 @lru_cache(maxsize=1)
@@ -344,6 +346,8 @@ def template_geometry() -> TemplateGeometry:
         pelvis_top_m=float(z["pelvis"].max()),
         thigh_top_m=float(z["thigh"].max()),
         head_gap_m=float(z["head"].min() - z["thorax"].max()),
+        mid_thigh_m=0.5 * float(joints[sk.index("l_thigh")][2] + joints[sk.index("l_shank")][2])
+        - floor,
     )
 
 

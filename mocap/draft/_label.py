@@ -850,6 +850,14 @@ def _still_hips(p: np.ndarray, tree: ClusterTree, legs: list[_Limb], frame: Body
     if len(pelvis) < 2:
         return []
     with np.errstate(all="ignore"):
+        roots = [_nanmedian(frame.coordinates(tree.joint(leg.hub, leg.root).centre_m[:, None])
+                            [:, 0, 2], 0.0) for leg in legs]
+    if float(np.mean(roots)) >= k * t.mid_thigh_m:
+        # The legs hang from their hips (above the thigh's middle: Walk1's and Qualisys's
+        # 0.76-0.81 m), not from the knees (HDM05 mm [480:720], CMU 01_01 [1920:2160]:
+        # 0.44-0.53 m): no thigh marker lies in the pelvis's cluster.
+        return []
+    with np.errstate(all="ignore"):
         h = np.nanmedian(frame.coordinates(p[:, pelvis])[..., 2], axis=0)
     top = float(np.nanmax(h))
     low = [c for c, z in zip(pelvis, h, strict=True) if z < k * t.cuts_m[("thigh", "pelvis")]
