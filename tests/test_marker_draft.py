@@ -410,6 +410,17 @@ def test_short_slice_still_knee(shared_data: Path) -> None:
     assert agreement >= AGREEMENT_MIN
 
 
+def test_walking_hips_stay_on_the_pelvis(shared_data: Path) -> None:
+    """c3d.org Walk1 (a walk): its feet give the upright body a forward, and its hip markers
+    (VRHI, VLHI, VMID_2) lie below the template's pelvis/thigh cut; the legs hang from their
+    hips (root joints 0.80 m up, above the mid-thigh), so these stay the pelvis's (they went
+    to the thighs, and the estimate's residual grew from 3.3 to 4.0 mm)."""
+    draft = draft_marker_set(read_trial(shared_data / "c3d_org_samples/sample_00/Walk1.c3d"))
+    drafted = {m.name: m.segment for m in draft.markers}
+    assert [drafted[m] for m in ("VRHI", "VLHI", "VMID_2")] == ["pelvis"] * 3
+    assert not any("hips did not move" in note for note in draft.notes)
+
+
 def test_edges_across_named_sides_cost_more() -> None:
     """Planted: a left-named and a right-named one-marker cluster move as one (legs held
     together in a roll: distance spread 1 mm), each 10 mm against a trunk marker. Without
