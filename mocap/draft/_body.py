@@ -2,11 +2,13 @@
 
 An upright body (z up, feet on the floor) shows its parts by where they lie, whatever it does:
 its left-right axis from its mirror symmetry (the vertical plane that maps the markers onto
-each other best), forward from the feet (their lowest markers, the toes, lie ahead of the
-ankle and the heel: along the forward axis the foot's markers lie the farther ahead the lower
-they are), and, against the template's proportions (`mocap.skeleton.human_template` scaled to
-the body's height), each marker's part by its height, its distance to the side of the
-midplane and its distance from the limb's root joint (`still_labels`).
+each other best, tracked from frame to frame so that a turning body keeps one left and a frame
+whose best plane is the frontal one does not flip it), forward from the feet (each foot's
+highest marker near the floor, the ankle, lies behind its toe and forefoot markers, whether
+the foot stands flat or pivots on its heel), and, against the template's proportions
+(`mocap.skeleton.human_template` scaled to the body's height), each marker's part by its
+height, its distance to the side of the midplane and its distance from the limb's root joint
+(`still_labels`).
 """
 
 from __future__ import annotations
@@ -22,14 +24,27 @@ UPRIGHT_SPAN_M = 1.2
 # The foot zone: markers at most this high [m] above the frame's lowest marker (a foot's toe,
 # heel and ankle markers lie 0-12 cm up; a shank marker 30 cm).
 FOOT_ZONE_M = 0.15
+# A foot votes on forward with at least this many markers in the foot zone: its highest (the
+# ankle's) and two more to lie ahead of it (the template's toe, heel and ankle; HDM05 adds
+# the fifth metatarsal).
+FOOT_MARKERS = 3
 # Forward is trusted when the feet agree on at least this fraction of the frames (of those
-# with a foot on the floor): measured 86-100 % in the 2 s slices of CMU 01_01, HDM05 bd and
-# mm where the subject stands or walks, 20-75 % where it crouches or lies.
+# with a foot on the floor). Measured along the pelvis's own left axis: 88-100 % in the
+# upright 2 s slices of CMU 01_01 and 85_02, HDM05 bd and mm (88 %: a half turn on the spot,
+# the feet pivoting); with the height-position covariance vote used before, 86-100 % where the
+# subject stands or walks, 20-75 % where it crouches or lies.
 FEET_AGREE = 0.75
 # Mirror planes tried: this many directions over half a turn (3 degrees apart), fitted on at
 # most MIRROR_FRAMES frames (a plane per frame; the frames between take the nearest one's).
 MIRROR_DIRECTIONS = 60
 MIRROR_FRAMES = 40
+# Between two fitted frames the mirror plane turns by less than this [rad]. A frame's best
+# plane can jump about 90 deg to the body's frontal plane (arms hanging, a crouch: the body
+# nearly as symmetric front to back as left to right; measured on HDM05 mm and CMU 01_01's
+# 2 s slices, 1-8 of 40 frames), which a turn of 45 deg between frames cannot be told from;
+# at MIRROR_FRAMES over a 2 s slice that is 2.5 turns a second, a pirouette's rate (the
+# turns in the slices: 0.5 turn in 1.7 s).
+MIRROR_STEP_RAD = np.pi / 4
 
 
 @dataclass(frozen=True)
@@ -68,40 +83,87 @@ def is_upright(p: np.ndarray) -> bool:
 
 def feet_forward(p: np.ndarray, candidate: np.ndarray) -> np.ndarray:
     """Per frame +1 when `candidate` (F, 3) points forward by the feet, -1 when backward, 0
-    when the frame has too few markers in the foot zone: the sign of how much farther along
-    it the foot zone's lower markers lie (minus their height-position covariance)."""
+    when no foot has FOOT_MARKERS markers in the foot zone: each foot's highest marker there
+    (the ankle; the heel when the heel is raised) lies behind its others (the toe and the
+    forefoot; the heel behind the ankle by less than the toe is ahead of it), and the feet
+    (the zone's markers split at their widest gap across `candidate`) vote."""
     z = p[..., 2]
     with np.errstate(all="ignore"):
         h = z - np.nanmin(z, axis=1, keepdims=True)
         low = h < FOOT_ZONE_M
         along = np.einsum("fmi,fi->fm", p, candidate)
-        hz = np.where(low, h, np.nan)
-        fa = np.where(low, along, np.nan)
-        cov = np.nanmean((hz - np.nanmean(hz, axis=1, keepdims=True)) *
-                         (fa - np.nanmean(fa, axis=1, keepdims=True)), axis=1)
-    enough = low.sum(axis=1) >= 3
-    return np.where(enough & np.isfinite(cov), -np.sign(np.nan_to_num(cov)), 0.0)
+        across = np.einsum("fmi,fi->fm", p, np.cross([0.0, 0.0, 1.0], candidate))
+    out = np.zeros(p.shape[0])
+    for f in np.flatnonzero(low.sum(axis=1) >= FOOT_MARKERS):
+        zone = np.flatnonzero(low[f])
+        order = zone[np.argsort(across[f, zone])]
+        cut = int(np.argmax(np.diff(across[f, order]))) + 1 if len(order) > 1 else 0
+        vote = 0.0
+        for foot in (order[:cut], order[cut:]):
+            if len(foot) < FOOT_MARKERS:
+                continue
+            top = foot[np.argmax(h[f, foot])]
+            rest = foot[foot != top]
+            vote += np.sign(np.mean(along[f, rest]) - along[f, top])
+        out[f] = np.sign(vote)
+    return out
 
 
 def mirror_plane(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The vertical plane that best maps (K, 3) points onto each other: its unit horizontal
-    normal and a point on it (the median distance of a mirrored point to its nearest point,
-    over MIRROR_DIRECTIONS directions; the plane's offset from the mirrored pairs' midpoints).
-    """
+    normal and a point on it (`mirror_scores`' best direction)."""
+    scores, centres = mirror_scores(points_m)
+    a = int(np.argmin(scores))
+    return _normals()[a], centres[a]
+
+
+def _normals() -> np.ndarray:
     th = np.linspace(0.0, np.pi, MIRROR_DIRECTIONS, endpoint=False)
-    normals = np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], axis=1)
+    return np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], axis=1)
+
+
+def mirror_scores(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How well each of MIRROR_DIRECTIONS vertical planes maps (K, 3) points onto each other:
+    (A,) the median distance [m] of a mirrored point to its nearest point, and (A, 3) a point
+    on each plane (its offset from the mirrored pairs' midpoints). The planes pass through the
+    points' median, then through the best plane's midpoints, and are scored again there."""
+    normals = _normals()
     centre = np.median(points_m, axis=0)
-    best = normals[0]
+    centres = np.tile(centre, (len(normals), 1))
+    scores = np.zeros(len(normals))
     for _ in range(2):
         s = (points_m - centre) @ normals.T  # (K, A)
         mirrored = points_m[None] - 2.0 * s.T[:, :, None] * normals[:, None, :]
         d = np.linalg.norm(mirrored[:, :, None] - points_m[None, None], axis=3)
-        a = int(np.argmin(np.median(d.min(axis=2), axis=1)))
-        best = normals[a]
-        twin = d[a].argmin(axis=1)
-        mid = 0.5 * (points_m @ best + points_m[twin] @ best)
-        centre = centre + (float(np.median(mid)) - float(centre @ best)) * best
-    return best, centre
+        scores = np.median(d.min(axis=2), axis=1)
+        twin = d.argmin(axis=2)  # (A, K)
+        along = points_m @ normals.T  # (K, A)
+        mid = 0.5 * (along.T + np.take_along_axis(along.T, twin, axis=1))  # (A, K)
+        offset = np.median(mid, axis=1) - centre @ normals.T  # (A,)
+        centres = centre + offset[:, None] * normals
+        centre = centres[int(np.argmin(scores))]
+    return scores, centres
+
+
+def mirror_track(scores: np.ndarray) -> np.ndarray:
+    """The plane per fitted frame from (N, A) `mirror_scores`: the sequence of directions of
+    least total score whose steps stay under MIRROR_STEP_RAD (a Viterbi pass), as (N,) angles
+    [rad] unwrapped, so that the normals (cos, sin) keep one sign along the slice."""
+    n, a = scores.shape
+    step = np.arange(a)[:, None] - np.arange(a)[None]
+    step = np.abs((step + a // 2) % a - a // 2)  # circular: a plane's normal has no sign
+    allowed = step * (np.pi / a) < MIRROR_STEP_RAD
+    cost = scores[0].copy()
+    back = np.zeros((n, a), dtype=int)
+    for k in range(1, n):
+        total = np.where(allowed, cost[None, :], np.inf)  # (to, from)
+        back[k] = np.argmin(total, axis=1)
+        cost = total[np.arange(a), back[k]] + scores[k]
+    path = np.zeros(n, dtype=int)
+    path[-1] = int(np.argmin(cost))
+    for k in range(n - 1, 0, -1):
+        path[k - 1] = back[k, path[k]]
+    return np.unwrap(path * (np.pi / a), period=np.pi)
 
 
 def body_frame(p: np.ndarray, axis: np.ndarray | None = None) -> BodyFrame | None:
@@ -110,8 +172,9 @@ def body_frame(p: np.ndarray, axis: np.ndarray | None = None) -> BodyFrame | Non
 
     Args:
         p: sampled positions [m].
-        axis: (F, 3) a left-right direction (either sign) known from a pair of limbs (their
-            root joints); default: each frame's mirror plane.
+        axis: (F, 3) a left-right direction known from a pair of limbs (their root joints:
+            either sign, the same on every frame); default: the mirror planes of up to
+            MIRROR_FRAMES frames, tracked from frame to frame (`mirror_track`).
     """
     if not is_upright(p):
         return None
@@ -120,10 +183,17 @@ def body_frame(p: np.ndarray, axis: np.ndarray | None = None) -> BodyFrame | Non
     if axis is None:
         axis = np.full((n_f, 3), np.nan)
         picks = np.unique(np.linspace(0, n_f - 1, min(n_f, MIRROR_FRAMES)).round().astype(int))
+        fitted = []
         for f in picks:
             seen = np.isfinite(p[f]).all(axis=1)
             if seen.sum() >= 6:
-                axis[f], origin[f] = mirror_plane(p[f, seen])
+                fitted.append((f, *mirror_scores(p[f, seen])))
+        if fitted:
+            theta = mirror_track(np.stack([sc for _, sc, _ in fitted]))
+            a = np.round(theta / (np.pi / MIRROR_DIRECTIONS)).astype(int) % MIRROR_DIRECTIONS
+            for (f, _, centres), th, k in zip(fitted, theta, a, strict=True):
+                axis[f] = [np.cos(th), np.sin(th), 0.0]
+                origin[f] = centres[k]
         axis, origin = _nearest_fill(axis), _nearest_fill(origin)
     axis = axis.copy()
     axis[:, 2] = 0.0
@@ -135,12 +205,13 @@ def body_frame(p: np.ndarray, axis: np.ndarray | None = None) -> BodyFrame | Non
     if not counted.any():
         return None
     agree = float(np.mean(vote[counted] > 0))
-    # Frames without a foot on the floor take the majority's sign.
-    sign = np.where(counted, vote, 1.0 if agree >= 0.5 else -1.0)
+    # The axis keeps one sign along the trial (a limb pair's roots; the mirror planes'
+    # track): forward is the sign most frames' feet give it.
+    sign = 1.0 if agree >= 0.5 else -1.0
     agree = max(agree, 1.0 - agree)
     if agree < FEET_AGREE:
         return None
-    forward = cand * sign[:, None]
+    forward = cand * sign
     left = np.cross([0.0, 0.0, 1.0], forward)
     with np.errstate(all="ignore"):
         floor = np.nanmin(p[..., 2], axis=1)
@@ -192,6 +263,10 @@ class TemplateGeometry:
         acromion_m: height of the clavicle's (shoulder) marker.
         arm_cuts_m: distances from the shoulder joint between upper arm and forearm, forearm
             and hand markers.
+        elbow_zone_m: distances from the shoulder joint about the elbow: from between the
+            upper arm's markers (LUPA, LELB) to between the forearm's (LFRM, LWRA).
+        hand_from_elbow_m: from the elbow's marker (the upper arm's farthest from the
+            shoulder), between the forearm's farthest marker and the hand's nearest.
         foot_zone_m: below this height a leg's markers are the ankle's and the foot's.
         acromion_in_thorax_m: (lateral, forward, up) of the clavicle's marker: from the
             midplane, and ahead of and above the centre of the thorax's markers.
@@ -200,6 +275,7 @@ class TemplateGeometry:
         pelvis_top_m: its pelvis's highest marker's height.
         thigh_top_m: its thighs' highest marker's height.
         head_gap_m: from the thorax's highest marker up to the head's lowest.
+        mid_thigh_m: halfway between its hip and knee joints' heights.
     """
 
     top_m: float
@@ -209,6 +285,8 @@ class TemplateGeometry:
     shoulder_m: tuple[float, float]
     acromion_m: float
     arm_cuts_m: tuple[float, float]
+    elbow_zone_m: tuple[float, float]
+    hand_from_elbow_m: float
     foot_zone_m: float
     acromion_in_thorax_m: tuple[float, float, float]
     back_in_thorax_m: tuple[float, float, float]
@@ -216,6 +294,7 @@ class TemplateGeometry:
     pelvis_top_m: float
     thigh_top_m: float
     head_gap_m: float
+    mid_thigh_m: float
 
 
 @lru_cache(maxsize=1)
@@ -254,6 +333,9 @@ def template_geometry() -> TemplateGeometry:
         acromion_m=float(z["clavicle"].max()),
         arm_cuts_m=(0.5 * (float(dist["upperarm"].max()) + float(dist["forearm"].min())),
                     0.5 * (float(dist["forearm"].max()) + float(dist["hand"].min()))),
+        elbow_zone_m=(0.5 * (float(dist["upperarm"].min()) + float(dist["upperarm"].max())),
+                      0.5 * (float(dist["forearm"].min()) + float(dist["forearm"].max()))),
+        hand_from_elbow_m=_hand_from_elbow(by_seg, dist["upperarm"]),
         foot_zone_m=0.5 * (float(z["shank"].min()) + float(z["shank"].max())),
         acromion_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["clavicle"],
                                                              key=lambda v: abs(v[1]))),
@@ -264,7 +346,21 @@ def template_geometry() -> TemplateGeometry:
         pelvis_top_m=float(z["pelvis"].max()),
         thigh_top_m=float(z["thigh"].max()),
         head_gap_m=float(z["head"].min() - z["thorax"].max()),
+        mid_thigh_m=0.5 * float(joints[sk.index("l_thigh")][2] + joints[sk.index("l_shank")][2])
+        - floor,
     )
+
+
+def _hand_from_elbow(by_seg: dict[str, list[np.ndarray]], upper_from_shoulder: np.ndarray
+                     ) -> float:
+    """From the template's elbow marker (its upper arm's farthest from the shoulder), halfway
+    between its forearm's farthest marker and its hand's nearest [m] (one side: the left)."""
+    left = {s: [v for v in by_seg[s] if v[1] > 0] for s in ("upperarm", "forearm", "hand")}
+    elbow = by_seg["upperarm"][int(np.argmax(upper_from_shoulder))]
+    elbow = elbow * [1.0, np.sign(elbow[1]), 1.0]
+    fore = max(float(np.linalg.norm(v - elbow)) for v in left["forearm"])
+    hand = min(float(np.linalg.norm(v - elbow)) for v in left["hand"])
+    return 0.5 * (fore + hand)
 
 
 def _in_thorax(thorax: list[np.ndarray], v: np.ndarray) -> tuple[float, float, float]:
@@ -305,7 +401,12 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
         elif col in arms or (
                 abs(lat) >= k * t.arm_lateral_m and h >= k * t.cuts_m[("shank", "thigh")] and
                 (h >= k * t.cuts_m[("thigh", "pelvis")] or
-                 abs(lat) >= 2 * k * t.clavicle_lateral_m)):
+                 abs(lat) >= 2 * k * t.clavicle_lateral_m)) or (
+                k * t.cuts_m[("thigh", "pelvis")] <= h < k * t.cuts_m[("pelvis", "thorax")] and
+                abs(lat) >= k * t.shoulder_m[0]):
+            # (The last: beside the hips, as far out as the shoulder joint, an arm hangs;
+            # the pelvis's markers lie nearer the midplane: template 0.12 m, HDM05's at most
+            # 0.16 m, its hanging wrists 0.24-0.26 m.)
             if col in arms:
                 where += ", moving apart from the trunk above the knees"
             d = float(np.hypot(np.hypot(abs(lat) - k * t.shoulder_m[0], fwd),
@@ -385,7 +486,7 @@ def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]]
         lat0 = sign * float(med[top, 0])
         out[cols[top]] = (f"{side}_clavicle", out[cols[top]][1] + ", " + how)
         joint = np.array([lat0, float(med[top, 1]),
-                          float(med[top, 2]) - k * (t.shoulder_m[1] - t.acromion_m)])
+                          float(med[top, 2]) - k * (t.acromion_m - t.shoulder_m[1])])
         for j in cand:
             if j == top:
                 continue
@@ -394,12 +495,26 @@ def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]]
                                 "farther out")
             else:
                 out[cols[j]] = ("thorax", out[cols[j]][1] + ", below the shoulder's marker")
+        dist = {}
         for j, c in enumerate(cols):
             seg = out.get(c, ("", ""))[0]
             if seg in (f"{side}_upperarm", f"{side}_forearm", f"{side}_hand") and j not in cand:
                 pos = np.array([sign * med[j, 0], med[j, 1], med[j, 2]])
-                d = float(np.linalg.norm(pos - joint))
-                bone = "upperarm" if d < k * t.arm_cuts_m[0] else \
-                    "forearm" if d < k * t.arm_cuts_m[1] else "hand"
-                out[c] = (f"{side}_{bone}", out[c][1].split(", beyond")[0] +
-                          f", beyond the shoulder, {d * 1000:.0f} mm from its joint")
+                dist[j] = float(np.linalg.norm(pos - joint))
+        elbow = [j for j, d in dist.items() if k * t.elbow_zone_m[0] <= d < k * t.elbow_zone_m[1]]
+        # The elbow's marker and a forearm marker by it lie at alike distances (HDM05's FRM 4 cm
+        # past its ELB, the template's 12 cm): the nearer is the elbow's, and the markers beyond
+        # it take their bone by their distance from it (a bent elbow brings the hand nearer the
+        # shoulder, not nearer the elbow).
+        anchor = min(elbow, key=lambda i: dist[i]) if len(elbow) > 1 else None
+        for j, d in dist.items():
+            bone = "upperarm" if d < k * t.arm_cuts_m[0] else \
+                "forearm" if d < k * t.arm_cuts_m[1] else "hand"
+            where = f", beyond the shoulder, {d * 1000:.0f} mm from its joint"
+            if anchor is not None and j == anchor:
+                bone, where = "upperarm", where + ", the nearest of the markers about the elbow"
+            elif anchor is not None and d > dist[anchor]:
+                e = float(np.linalg.norm(med[j] - med[anchor]))
+                bone = "forearm" if e < k * t.hand_from_elbow_m else "hand"
+                where += f", {e * 1000:.0f} mm beyond the elbow's marker"
+            out[cols[j]] = (f"{side}_{bone}", out[cols[j]][1].split(", beyond")[0] + where)

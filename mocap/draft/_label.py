@@ -2,8 +2,9 @@
 
 - Limbs come in pairs: two branches at one node of the tree that hold alike numbers of
   markers and reach alike far (>= MIN_LIMB_REACH_M). The two best disjoint pairs are the legs
-  and the arms; the legs are the pair whose far ends are lower (or, when the body lies, the
-  pair that reaches farther: hip to toe is longer than shoulder to finger). The legs' node is
+  and the arms; the legs are the pair whose far ends are lower (the higher of the two: both
+  feet stand low, one hand can reach the floor; or, when the body lies, the pair that reaches
+  farther: hip to toe is longer than shoulder to finger). The legs' node is
   the pelvis, the arms' node the thorax; what hangs off the thorax away from the pelvis and
   the arms is the head; the rest of the trunk is pelvis or thorax by which is nearer.
 - Left and right: the body's own axes on every frame (up: pelvis to thorax, or feet to
@@ -59,12 +60,18 @@ HEAD_ABOVE_SHOULDERS_M = 0.12
 # Candidate pairs weighed against each other (best first): enough for every pairing of a
 # body's branches, few enough to stay quick.
 MAX_PAIRS = 40
-# Far ends this much lower [m] (median height) make a pair the legs.
+# Far ends this much lower [m] (median height, the higher of the pair's two) make a pair the
+# legs.
 LEGS_LOWER_M = 0.15
 # About a joint, a marker goes to the bone above when it is at most this many times less rigid
 # with that bone's sure markers than with the bone below's (median spreads): a joint marker is
 # about as rigid with both.
 JOINT_MARKER_RATIO = 1.1
+# A knee that did not bend in the trial keeps a marker's distances to both bones within this
+# [m] (skin and noise: HDM05 bd [1200:1440]'s LKNE 3 mm to the thigh, 2 mm to the shank; a
+# bending knee moves a shank marker's distances by centimetres): rigidity cannot tell, and a
+# marker about the knee goes to the thigh, whose end the knee marker marks (as ties do).
+KNEE_STILL_M = 0.005
 # A shoulder (acromion) marker lies this far [m] or more to the side of the thorax's midline
 # (template: 0.19 m; a back marker such as RBAC 0.09 m).
 SHOULDER_LATERAL_M = 0.13
@@ -248,8 +255,9 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     first, second = (pairs[0], None) if not combos else max(combos, key=lambda c: c[0])[1:]
     legs, arms = first, second
     if second is not None:
-        h1 = min(first[1].end_height_m, first[2].end_height_m)
-        h2 = min(second[1].end_height_m, second[2].end_height_m)
+        # Both feet stand low; one hand can reach as low (a crouch, a hand to the floor).
+        h1 = max(first[1].end_height_m, first[2].end_height_m)
+        h2 = max(second[1].end_height_m, second[2].end_height_m)
         if h2 < h1 - LEGS_LOWER_M or (abs(h2 - h1) <= LEGS_LOWER_M and
                                       min(second[1].reach_m, second[2].reach_m) >
                                       min(first[1].reach_m, first[2].reach_m)):
@@ -842,6 +850,14 @@ def _still_hips(p: np.ndarray, tree: ClusterTree, legs: list[_Limb], frame: Body
     if len(pelvis) < 2:
         return []
     with np.errstate(all="ignore"):
+        roots = [_nanmedian(frame.coordinates(tree.joint(leg.hub, leg.root).centre_m[:, None])
+                            [:, 0, 2], 0.0) for leg in legs]
+    if float(np.mean(roots)) >= k * t.mid_thigh_m:
+        # The legs hang from their hips (above the thigh's middle: Walk1's and Qualisys's
+        # 0.76-0.81 m), not from the knees (HDM05 mm [480:720], CMU 01_01 [1920:2160]:
+        # 0.44-0.53 m): no thigh marker lies in the pelvis's cluster.
+        return []
+    with np.errstate(all="ignore"):
         h = np.nanmedian(frame.coordinates(p[:, pelvis])[..., 2], axis=0)
     top = float(np.nanmax(h))
     low = [c for c, z in zip(pelvis, h, strict=True) if z < k * t.cuts_m[("thigh", "pelvis")]
@@ -927,11 +943,13 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
         b = _across(spread_m, [cols[i]], shank)
         if not (np.isfinite(a) and np.isfinite(b)):
             continue
-        band[i] = 0 if a <= JOINT_MARKER_RATIO * b else 1
+        still = max(a, b) < KNEE_STILL_M
+        band[i] = 0 if still or a <= JOINT_MARKER_RATIO * b else 1
         ratio = max(a, b) / max(min(a, b), 1e-6)
-        conf[i] = float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
+        conf[i] = 0.6 if still else float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
         why[i] += (f", at the knee: distance spread {a * 1000:.0f} mm to the thigh, "
-                   f"{b * 1000:.0f} mm to the shank")
+                   f"{b * 1000:.0f} mm to the shank" +
+                   (" (a still knee: taken as the thigh's end)" if still else ""))
 
 
 def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray,
