@@ -29,6 +29,7 @@ DIVERGED_FRAME = 5043  # where the stage gave up before the ladder
 # Marker error on the frames around the recovered one [mm]: the ladder maps them, it does not
 # just keep the run alive (the trial's mean is ~1.5 mm).
 RECOVERED_ERROR_MEAN_MAX_MM = 5.0
+REPRODUCER_FIT_TOLERANCE = 1e-5
 
 
 def _half_scale_inputs(shared_data: Path, tmp_path: Path, until: int
@@ -38,8 +39,10 @@ def _half_scale_inputs(shared_data: Path, tmp_path: Path, until: int
     path.write_text('name = "small"\ndescription = "the actor at 0.5x"\n\n[scale]\nall = 0.5\n')
     trial = read_trial(shared_data / HDM_BD)
     marker_set = load_marker_set("cmu")
+    # The skeleton fit's stop of the run that diverged (1e-5; the default is 1e-4 since):
+    # the divergence is a real trajectory's, and a skeleton a fraction of a mm off misses it.
     est, _ = estimate.run(estimate.EstimateInputs(trial, marker_set, mocap.human_template()),
-                          estimate.EstimateConfig())
+                          estimate.EstimateConfig(fit_rel_tolerance=REPRODUCER_FIT_TOLERANCE))
     rt, _ = retarget.run(retarget.RetargetInputs(est.skeleton, est.motion, est.landmarks_m,
                                                  trial, load_character(str(path))),
                          retarget.RetargetConfig())
