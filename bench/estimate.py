@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 import mocap  # noqa: E402
-from estimate import EstimateConfig, _fit, _gaps, _ik, _joint_centres, _model  # noqa: E402
+from estimate import EstimateConfig, _fit, _gaps, _ik, _joint_centres, _model, _normal  # noqa: E402
 from estimate.stage import fit_on_frames  # noqa: E402
 from mocap.io.trial import read_trial  # noqa: E402
 
@@ -77,6 +77,16 @@ def main() -> None:
                             max_iterations=config.ik_max_iterations,
                             step_tolerance=config.ik_step_tolerance_rad)
     t_pass = _cpu() - t0
+    # The same pass with the normal equations as J^T W J of the written-out Jacobian (the
+    # formulation before the moments), for the ratio in this run.
+    dense = _normal.DenseNormalEquations(top)
+    t0 = _cpu()
+    ik_dense, _ = _ik.solve_trial(top, fit.theta, markers, weights,
+                                  huber_delta_m=config.huber_delta_m,
+                                  max_iterations=config.ik_max_iterations,
+                                  step_tolerance=config.ik_step_tolerance_rad, normal=dense)
+    t_dense = _cpu() - t0
+    pose_diff = float(np.abs(ik_dense.state.rotations - ik.state.rotations).max())
     (r,) = _model.evaluate(top, "residual", ik.state, fit.theta, markers)
     ours_rms = _frame_rms(r, weights)
 
@@ -101,6 +111,9 @@ def main() -> None:
     print(f"pass one: {fps_ours:,.0f} frames/s ({ik.iterations.mean():.2f} iterations/frame, "
           f"{ik.status.value}); target >= 3,000 frames/s; per-frame RMS on all frames: median "
           f"{np.median(ours_rms) * 1000:.2f} mm, p95 {np.percentile(ours_rms, 95) * 1000:.2f} mm")
+    print(f"pass one with dense J^T W J normal equations: {trial.n_frames / t_dense:,.0f} "
+          f"frames/s; moments / dense: {t_dense / t_pass:.2f}x faster, poses within "
+          f"{pose_diff:.1e}")
     print(f"scipy.optimize.least_squares per frame: {fps_scipy:,.0f} frames/s "
           f"({nfev / sl.size:.1f} residual evaluations/frame) on {sl.size} frames")
     print(f"ratio ours / scipy: {fps_ours / fps_scipy:.1f}x")

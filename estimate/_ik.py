@@ -372,7 +372,7 @@ def _rest_landmarks(top: Topology, theta: np.ndarray) -> np.ndarray:
 def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
                  init: PoseState, delta_m: float, max_iterations: int, tol: float,
                  model: NumpyPoseJacobian, follow: np.ndarray | None = None,
-                 model_check: bool = True
+                 model_check: bool = True, normal: NormalEquations | None = None
                  ) -> tuple[PoseState, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on the frames of one chunk; finished frames leave the batch.
 
@@ -394,7 +394,7 @@ def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weight
     idx = np.arange(n)
     cur, ref, mk, wt = init.copy(), init.copy(), markers_m, weights
     fol = np.zeros(n, dtype=bool) if follow is None else np.asarray(follow, dtype=bool)
-    normal = _normal_equations(top)
+    normal = _normal_equations(top) if normal is None else normal
     kin = normal.kinematics(cur, theta, mk)
     cost, roww = robust_marker_weights(kin.r, wt, delta_m)
     e, prior_cost = pose_prior(top, cur, ref)
@@ -490,8 +490,8 @@ def solve_poses(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
 
 def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
                 *, huber_delta_m: float, max_iterations: int, step_tolerance: float,
-                stride_frames: int = 16, guess_stride_frames: int = 4
-                ) -> tuple[IKResult, PoseState]:
+                stride_frames: int = 16, guess_stride_frames: int = 4,
+                normal: NormalEquations | None = None) -> tuple[IKResult, PoseState]:
     """Pass one over a whole trial: coarse frames first, then the frames between them.
 
     Frames 0, s, 2s, ... (s = `stride_frames`) start from `chain_init`. Then, halving the
@@ -502,6 +502,9 @@ def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
     the other frames skip the guess). Frames a few hundredths of a second apart differ
     little, so the warm start needs one or two iterations and keeps neighbouring frames in the
     same solution branch, and each level is still solved as one batch.
+
+    `normal` chooses how the normal equations are formed (default: the moments,
+    `_normal.NormalEquations`; `_normal.DenseNormalEquations` is the dense reference).
 
     Returns:
         (the result for every frame, the starting pose of every frame).
@@ -555,7 +558,8 @@ def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
             sub = init.take(np.arange(start, start + chunk.size))
             st, it, cv, sl, cs = _solve_chunk(top, theta, markers_m[chunk], weights[chunk], sub,
                                               huber_delta_m, max_iterations, step_tolerance,
-                                              evaluate, follow[start:start + chunk.size])
+                                              evaluate, follow[start:start + chunk.size],
+                                              normal=normal)
             out.put(chunk, st)
             iters[chunk], conv[chunk], stall[chunk], cost[chunk] = it, cv, sl, cs
     return IKResult(out, iters, conv, stall, cost), starts

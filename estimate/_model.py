@@ -575,9 +575,14 @@ class NumpyPoseJacobian:
 
     def __call__(self, state: PoseState, theta: np.ndarray,
                  markers_m: np.ndarray) -> list[np.ndarray]:
-        top = self.top
-        n, nm = state.n_frames, top.n_markers
         r, x, world_r, world_p = self._markers(state, theta, markers_m)
+        return [r, self.jacobian(x, world_r, world_p, theta)]
+
+    def jacobian(self, x: np.ndarray, world_r: np.ndarray, world_p: np.ndarray,
+                 theta: np.ndarray) -> np.ndarray:
+        """(T, 3M, n_pose) pose Jacobian at marker positions x (T, M, 3) and segment poses."""
+        top = self.top
+        n, nm = x.shape[0], top.n_markers
         jac = np.zeros((n, 3 * nm * top.n_pose))
         jac[:, self._root_flat] = 1.0
         for layer, (pm, ps, flat) in enumerate(self._layers):
@@ -600,4 +605,4 @@ class NumpyPoseJacobian:
             axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
             world_a = np.einsum("tpij,pj->tpi", world_r[:, hs], axes)
             jac[:, hflat] = np.cross(world_a, x[:, hm] - world_p[:, hs]).reshape(n, -1)
-        return [r, jac.reshape(n, 3 * nm, top.n_pose)]
+        return jac.reshape(n, 3 * nm, top.n_pose)

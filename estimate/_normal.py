@@ -227,3 +227,15 @@ class NormalEquations:
         gvals = np.concatenate([r1[:, 0], grad_seg.reshape(n, -1)], axis=1)
         grad = self._g_scatter(gvals[:, self._g_src])
         return hess, grad
+
+
+class DenseNormalEquations(NormalEquations):
+    """The same equations as J^T W J of the written-out Jacobian (the formulation pass one
+    used before the moments): the reference `bench/estimate.py` times pass one against, and
+    an oracle for the tests."""
+
+    def __call__(self, kin: Kinematics, theta: np.ndarray, weights: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        jac = self.model.jacobian(kin.x, kin.world_r, kin.world_p, theta)
+        jwt = np.swapaxes(jac * np.repeat(weights, 3, axis=1)[:, :, None], 1, 2)
+        return jwt @ jac, (jwt @ kin.r[:, :, None])[:, :, 0]

@@ -32,6 +32,9 @@ FD_STEP = 1e-6
 FD_ATOL = 1e-7
 # Normal equations by moments against the Jacobian's products: round-off only.
 NORMAL_ATOL = 1e-11
+# Poses of two passes whose normal equations differ by round-off (a few LM steps amplify it;
+# CMU 01_01 measured 8e-11).
+POSE_ROUND_OFF = 1e-8
 ROTATION_ATOL = 1e-12  # exp/log round trips: pure round-off
 N_FRAMES = 6
 MAX_JOINT_ANGLE_RAD = 1.2
@@ -350,3 +353,27 @@ def test_normal_equations_equal_the_jacobians_products(rng: np.random.Generator,
     np.testing.assert_allclose(hess, jwt @ jp, atol=NORMAL_ATOL, rtol=0)
     np.testing.assert_allclose(grad, (jwt @ r[:, :, None])[:, :, 0], atol=NORMAL_ATOL, rtol=0)
     assert np.abs(hess).max() > 1.0 and np.abs(grad).max() > 1e-3
+
+
+def test_pass_one_by_moments_equals_pass_one_by_the_dense_jacobian() -> None:
+    """The whole coarse-to-fine pass gives the same poses and iterations with either form of
+    the normal equations (they differ by round-off only), on noisy markers with gaps."""
+    from synthetic import make_synthetic_trial
+
+    from estimate._ik import solve_trial
+    from estimate._normal import DenseNormalEquations
+
+    case = make_synthetic_trial(5, n_frames=120, noise_m=0.001, soft_tissue_m=0.0)
+    top = _model.build_topology(case.skeleton, case.marker_set.names,
+                                [m.segment for m in case.marker_set.markers])
+    theta = _model.theta_from_skeleton(top, case.skeleton)
+    markers = np.array(case.trial.positions_m)
+    weights = np.where(np.isfinite(markers).all(axis=2), 1.0, 0.0)
+    kw = {"huber_delta_m": 0.01, "max_iterations": 20, "step_tolerance": 1e-8}
+    moments, _ = solve_trial(top, theta, markers, weights, **kw)
+    dense, _ = solve_trial(top, theta, markers, weights, normal=DenseNormalEquations(top), **kw)
+    np.testing.assert_array_equal(moments.iterations, dense.iterations)
+    np.testing.assert_allclose(moments.state.rotations, dense.state.rotations, rtol=0,
+                               atol=POSE_ROUND_OFF)
+    np.testing.assert_allclose(moments.state.root_m, dense.state.root_m, rtol=0,
+                               atol=POSE_ROUND_OFF)
