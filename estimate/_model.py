@@ -99,6 +99,18 @@ class Topology:
         return len({b for b in self.block_of() if b >= 0})
 
     @functools.lru_cache(maxsize=64)  # noqa: B019 (a few topologies per process)
+    def ancestors(self) -> tuple[tuple[int, ...], ...]:
+        """Each active segment's path to the root, the segment itself first."""
+        out = []
+        for j in range(self.n_segments):
+            chain, k = [], j
+            while k >= 0:
+                chain.append(k)
+                k = self.parents[k]
+            out.append(tuple(chain))
+        return tuple(out)
+
+    @functools.lru_cache(maxsize=64)  # noqa: B019 (a few topologies per process)
     def hinge_of(self) -> tuple[int, ...]:
         """Hinge index of each active segment (-1 when not a hinge)."""
         out, n = [], 0
@@ -491,15 +503,9 @@ class NumpyPoseJacobian:
     def __init__(self, top: Topology) -> None:
         top.validate()
         self.top = top
-        nseg, nm, nb = top.n_segments, top.n_markers, top.n_blocks
+        nm, nb = top.n_markers, top.n_blocks
         self._blocks, self._hinges = top.block_of(), top.hinge_of()
-        ancestors = []
-        for j in range(nseg):
-            chain, k = [], j
-            while k >= 0:
-                chain.append(k)
-                k = top.parents[k]
-            ancestors.append(chain)
+        ancestors = top.ancestors()
         # (marker, segment) pairs for every segment on the marker's path to the root; rotation
         # pairs go into layers in which each (marker, block) cell appears at most once.
         rot_pairs: list[list[tuple[int, int]]] = []

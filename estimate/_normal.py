@@ -14,9 +14,10 @@ ancestor; generators on different branches share no marker and their block is ze
 needs only the weighted moments of the markers below each segment,
 ``S0 = sum w``, ``S1 = sum w x``, ``S2 = sum w x x^T``, and the gradient
 ``U_g^T sum w (a_g x r)`` only ``sum w r`` and ``sum w x x r``. A frame's equations then cost
-a few 3x3 products per ancestor pair (about 130 on the CMU set) instead of the product of a
+a few 3x3 products per ancestor pair (77 on the CMU set) instead of the product of a
 123 x 60 Jacobian with itself, and the kinematics of the trial point, which the step's
-acceptance test evaluates anyway, is all they need: no Jacobian is ever formed.
+acceptance test evaluates anyway, is all they need: no Jacobian is formed
+(`DenseNormalEquations` forms it, as the reference they are checked and timed against).
 """
 
 from __future__ import annotations
@@ -98,17 +99,11 @@ class NormalEquations:
         nseg, nm, n_pose = top.n_segments, top.n_markers, top.n_pose
         nb = top.n_blocks
         blocks, hinges = top.block_of(), top.hinge_of()
-        ancestors: list[list[int]] = []
-        for j in range(nseg):
-            chain, k = [], j
-            while k >= 0:
-                chain.append(k)
-                k = top.parents[k]
-            ancestors.append(chain)
+        ancestors = top.ancestors()
         # below[m, j]: marker m is carried by segment j or a segment below it.
         below = np.zeros((nm, nseg))
         for m, s in enumerate(top.marker_segments):
-            below[m, ancestors[s]] = 1.0
+            below[m, list(ancestors[s])] = 1.0
         self._below = below
         # Pose rows of each segment's generator (3 for a block, 1 for a hinge; -1 = unused).
         rows = -np.ones((nseg, 3), dtype=np.intp)
