@@ -371,8 +371,8 @@ def _rest_landmarks(top: Topology, theta: np.ndarray) -> np.ndarray:
 
 def _solve_chunk(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights: np.ndarray,
                  init: PoseState, delta_m: float, max_iterations: int, tol: float,
-                 model: NumpyPoseJacobian, follow: np.ndarray | None = None,
-                 model_check: bool = True, normal: NormalEquations | None = None
+                 follow: np.ndarray | None = None, model_check: bool = True,
+                 normal: NormalEquations | None = None
                  ) -> tuple[PoseState, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on the frames of one chunk; finished frames leave the batch.
 
@@ -472,7 +472,6 @@ def solve_poses(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
     """
     n = init.n_frames
     size = min(chunk_frames, n)
-    evaluate = _numpy_jacobian(top)
     out = init.copy()
     iters = np.zeros(n, dtype=int)
     conv = np.zeros(n, dtype=bool)
@@ -482,7 +481,7 @@ def solve_poses(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
         frames = np.arange(start, min(start + size, n))
         st, it, cv, sl, cs = _solve_chunk(top, theta, markers_m[frames], weights[frames],
                                           init.take(frames), huber_delta_m, max_iterations,
-                                          step_tolerance, evaluate, model_check=False)
+                                          step_tolerance, model_check=False)
         out.put(frames, st)
         iters[frames], conv[frames], stall[frames], cost[frames] = it, cv, sl, cs
     return IKResult(out, iters, conv, stall, cost)
@@ -558,7 +557,7 @@ def solve_trial(top: Topology, theta: np.ndarray, markers_m: np.ndarray, weights
             sub = init.take(np.arange(start, start + chunk.size))
             st, it, cv, sl, cs = _solve_chunk(top, theta, markers_m[chunk], weights[chunk], sub,
                                               huber_delta_m, max_iterations, step_tolerance,
-                                              evaluate, follow[start:start + chunk.size],
+                                              follow[start:start + chunk.size],
                                               normal=normal)
             out.put(chunk, st)
             iters[chunk], conv[chunk], stall[chunk], cost[chunk] = it, cv, sl, cs
@@ -580,7 +579,6 @@ def _midpoint(a: PoseState, b: PoseState) -> PoseState:
                      0.5 * (a.angles_rad + b.angles_rad))
 
 
-_NUMPY_MEMO: dict[tuple, NumpyPoseJacobian] = {}
 _NORMAL_MEMO: dict[tuple, NormalEquations] = {}
 
 
@@ -593,8 +591,5 @@ def _normal_equations(top: Topology) -> NormalEquations:
 
 
 def _numpy_jacobian(top: Topology) -> NumpyPoseJacobian:
-    """The numpy residual-and-Jacobian of a topology (a pure cache of index tables)."""
-    key = top.key()
-    if key not in _NUMPY_MEMO:
-        _NUMPY_MEMO[key] = NumpyPoseJacobian(top)
-    return _NUMPY_MEMO[key]
+    """The numpy residual-and-Jacobian of a topology (the one the normal equations hold)."""
+    return _normal_equations(top).model
