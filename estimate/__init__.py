@@ -37,8 +37,9 @@ __getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 # Bumped by hand whenever the stage's results change.
-STAGE_VERSION = 5  # 3: knee frames on the flexion axis (cmu), rest poses straightened; 4: stood;
-# 5: pass one by moments (round-off), the report's plausibility
+STAGE_VERSION = 6  # 3: knee frames on the flexion axis (cmu), rest poses straightened; 4: stood;
+# 5: pass one by moments (round-off), the report's plausibility; 6: hinge-like knees on the
+# leg's mechanical axis
 
 __all__ = [
     "STAGE_VERSION",

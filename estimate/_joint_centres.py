@@ -17,7 +17,10 @@ moves; a wrist seen by one finger marker), that direction comes from the templat
 the actor and anchored on the ancestor's nearest markers; with two or three such directions
 the joint falls back to the template entirely. Those directions are returned, and the skeleton
 fit keeps holding them at the template (`_fit.WEAK_AXIS_WEIGHT`). A hinge's centre along its
-own axis is only a convention: the template places it. Segments without markers between two
+own axis is only a convention: the template places it, and a ball joint that the motion turns
+about one axis in a limb the template holds straight (a knee with one or two markers below
+it) goes on the limb's mechanical axis, midway along that axis between the joints above and
+below (a second walk, once the joint below is known). Segments without markers between two
 with markers (lumbar, neck) get the functional centre of the pair, split evenly at template
 proportions. The fits are robust (Cauchy-reweighted) against mislabeled samples, and the frames
 of segments with mirror-symmetric template layouts (pelvis, thorax, head) are turned so that
@@ -55,6 +58,16 @@ _ROBUST_SCALE_M = 0.01
 _CLUSTER_SCALE_M = 0.01
 # Marker pairs on one segment closer than this in the template say little about the scale.
 _MIN_PAIR_DISTANCE_M = 0.04
+
+# A joint whose segment turns on its parent's mostly about one axis (the ratio of SARA's two
+# smallest singular values below this: one axis dominates the others by 2x; free ball joints
+# give 0.7-0.8, a knee 0.2-0.3), in a limb the template holds straight at it (its bones
+# within `_STRAIGHT_LIMB_RAD` of one line: the knee, not the hip or the ankle), is fitted as
+# the hinge it moves like: its centre along the axis is only a convention, and the convention
+# is the limb's mechanical axis (the centre midway, along the axis, between the joints above
+# and below it: hip, knee and ankle in line in the frontal plane, within a few degrees in adults).
+_HINGE_LIKE_RATIO = 0.5
+_STRAIGHT_LIMB_RAD = np.deg2rad(20.0)
 
 FUNCTIONAL = "functional"
 FUNCTIONAL_AXIS_FROM_TEMPLATE = "functional, along one axis from the template"
@@ -419,16 +432,70 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
     frames_per_sample = max(1.0, ERROR_CORRELATION_S * rate_hz)
     real = [m for m in range(top.n_markers) if m not in virtual]
     k = overall_scale(top, template_landmarks_m, markers_m, real)
-    walk = _start_walk(top, template, template_landmarks_m * k, markers_m, frames_per_sample, k,
-                       virtual)
-    walk.rules = dict(rules or {})
+    walk = _walk(top, template, template_landmarks_m * k, markers_m, frames_per_sample, k,
+                 virtual, dict(rules or {}), {})
+    along = _mechanical_axes(walk)
+    if along:
+        walk = _walk(top, template, template_landmarks_m * k, markers_m, frames_per_sample, k,
+                     virtual, dict(rules or {}), along)
+    _reorigin_root(walk)
+    return InitialGuess(_theta(walk), k, walk.methods, walk.hinge_notes, walk.weak_axes)
+
+
+def _walk(top: Topology, template: Skeleton, tpl_lm: np.ndarray, markers_m: np.ndarray,
+          frames_per_sample: float, k: float, virtual: frozenset[int],
+          rules: dict[int, tuple[np.ndarray, str]],
+          along_axis: dict[int, tuple[np.ndarray, float]]) -> _Walk:
+    """One walk down the tree: the root framed, then every joint placed."""
+    walk = _start_walk(top, template, tpl_lm, markers_m, frames_per_sample, k, virtual)
+    walk.rules = rules
+    walk.along_axis = along_axis
     _frame_root(walk)
     done: set[int] = {0}
     for j in range(1, top.n_segments):
         if j not in done:
             done.update(_place_joint(walk, j))
-    _reorigin_root(walk)
-    return InitialGuess(_theta(walk), k, walk.methods, walk.hinge_notes, walk.weak_axes)
+    return walk
+
+
+def _mechanical_axes(w: _Walk) -> dict[int, tuple[np.ndarray, float]]:
+    """The hinge-like joints of a walk (`_HINGE_LIKE_RATIO`) that a sphere fit placed (a
+    segment with one or two markers, in its parent's frame), by segment: their SARA axis in the
+    parent's frame and the place along it midway between the joint above (the parent's) and
+    the joint below (the child's, which the walk placed after it)."""
+    top = w.top
+    out: dict[int, tuple[np.ndarray, float]] = {}
+    for j in range(1, top.n_segments):
+        p, a = top.parents[j], w.framed_ancestor(j)
+        kids = w.children[j]
+        method = w.methods.get(top.segment_names[j])
+        if (j in w.rules or a != p or a < 0 or j not in w.frames or len(kids) != 1
+                or top.kinds[j] == HINGE or method is None or method.technique != "sphere"):
+            continue
+        c = kids[0]
+        if c not in w.joint_in:
+            continue
+        bone_in, bone_out = w.tpl_off[j], w.tpl_off[c]
+        cos = bone_in @ bone_out / max(float(np.linalg.norm(bone_in) * np.linalg.norm(bone_out)),
+                                       1e-12)
+        if np.arccos(np.clip(cos, -1.0, 1.0)) > _STRAIGHT_LIMB_RAD:
+            continue
+        fa, fj = w.frames[a], w.frames[j]
+        ok = fa.ok & fj.ok
+        if ok.sum() < 4:
+            continue
+        axis, _, ratio = sara_axis(fa.rot, fj.rot, ok)
+        if ratio > _HINGE_LIKE_RATIO:
+            continue
+        c_frame, c_local = w.joint_in[c]
+        fc = w.frames[c_frame]
+        ok &= fc.ok
+        below_a = _to_frame(fa, _from_frame(fc, c_local)[:, None, :])[ok, 0]
+        if below_a.shape[0] < 4:
+            continue
+        above_a = w.joint_in[p][1] if w.joint_in[p][0] == a else np.zeros(3)
+        out[j] = (axis, 0.5 * float(axis @ above_a + np.median(below_a @ axis)))
+    return out
 
 
 @dataclass
@@ -479,6 +546,7 @@ class _Walk:
     joint_ok_of: dict[int, np.ndarray] = field(default_factory=dict)
     hinge_notes: dict[str, str] = field(default_factory=dict)
     rules: dict[int, tuple[np.ndarray, str]] = field(default_factory=dict)
+    along_axis: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)
 
     def framed_ancestor(self, j: int) -> int:
         """The nearest ancestor of segment j that has a frame (-1: none)."""
@@ -649,6 +717,14 @@ def _fit_centre(w: _Walk, chain: list[int], a: int, span: np.ndarray, prior_eff:
     if kind == TEMPLATE:
         centre_a = prior_eff
         weak = np.eye(3)
+    on_mechanical_axis = j in w.along_axis and len(chain) == 1
+    if on_mechanical_axis:
+        # Placed by the convention along its axis, and held there by the fit like an unseen
+        # direction (the motion of a hinge says nothing about it).
+        axis, place = w.along_axis[j]
+        centre_a = centre_a + (place - axis @ centre_a) * axis
+        basis, sv, _ = np.linalg.svd(np.vstack([weak, axis[None, :]]).T, full_matrices=False)
+        weak = basis[:, sv > 1e-6].T
     if len(chain) == 1:
         w.weak_axes[j] = weak
     detail = {FUNCTIONAL: f"{technique} fit over {used} samples",
@@ -658,6 +734,9 @@ def _fit_centre(w: _Walk, chain: list[int], a: int, span: np.ndarray, prior_eff:
               TEMPLATE: f"too little range of motion for a {technique} fit "
                         f"({n_weak} of 3 directions unseen): template proportions "
                         "scaled to the actor"}[kind]
+    if on_mechanical_axis:
+        detail += ("; along the axis it turns about (it moves like a hinge), midway between "
+                   "the joints above and below it (the limb's mechanical axis)")
     method = JointMethod(kind, technique, detail, n_weak, used,
                          tuple(tuple(float(v) for v in row) for row in weak))
     return _CentreFit(centre_a, method, owner_frame, sphere_inputs)
