@@ -92,9 +92,15 @@ def _view(scene: PreviewScene, frames: np.ndarray, horizontal_axis: int, flip: b
     pe = _pixels(_project(scene.bone_ends_m[frames], *args))
     parents = np.asarray(scene.parents)
     child = np.flatnonzero(parents >= 0)
-    # Joint to child joint, then every joint to its segment's far end (as drawn before).
+    # Joint to child joint, then each joint to its segment's far end where that is another
+    # line: a segment ending at one of its children's joints in every drawn frame (same
+    # pixels) is that bone already, and drawing it twice only darkens its anti-aliased edge.
+    ends_at_child = np.zeros(len(parents), dtype=bool)
+    for c in child:
+        ends_at_child[parents[c]] |= bool((pe[:, parents[c]] == pj[:, c]).all())
+    own = np.flatnonzero(~ends_at_child)
     bones = np.concatenate([np.stack([pj[:, parents[child]], pj[:, child]], axis=2),
-                            np.stack([pj, pe], axis=2)], axis=1)
+                            np.stack([pj[:, own], pe[:, own]], axis=2)], axis=1)
     targets = scene.targets_m[frames]
     seen = ~np.isnan(targets).any(axis=2)
     pt = _pixels(_project(np.where(seen[..., None], targets, 0.0), *args))
