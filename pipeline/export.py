@@ -37,7 +37,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 EXPORT_ACTOR_VERSION = 2
-EXPORT_VERSION = 2  # 2: the stick preview drawn with one polylines call per view and frame
+# 2: the stick preview drawn with one polylines call per view and frame; 3: each bone drawn
+# once, a keyframe every 2 s (the video's bytes change)
+EXPORT_VERSION = 3
 EXPORT_CALIBRATION_VERSION = 1
 PREVIEW_STYLES = ("stick", "render")
 

@@ -157,6 +157,9 @@ def test_the_background_encoder_writes_the_same_file_as_direct_writes(tmp_path, 
         def __init__(self, writer) -> None:
             self.writer = writer
 
+        def blank(self, background):
+            return background.copy()
+
         def write(self, frame) -> None:
             self.writer.write(frame)
 
@@ -193,3 +196,73 @@ def test_an_encoder_error_reaches_the_caller_and_leaves_no_file(tmp_path) -> Non
     finally:
         preview._draw_view = original
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_segment_ending_at_its_childs_joint_is_drawn_once() -> None:
+    from pipeline.preview import _view
+
+    scene = two_bone_scene()
+    frames = np.arange(0, 60, 4)
+    # Ends 5 cm below each joint: three segments of their own beside the two bones.
+    assert _view(scene, frames, 0, False, 200.0, 160, 200).bones.shape[1] == 2 + 3
+    ends = scene.bone_ends_m.copy()
+    ends[:, 0], ends[:, 1] = scene.joint_positions_m[:, 1], scene.joint_positions_m[:, 2]
+    joined = PreviewScene(**{**scene.__dict__, "bone_ends_m": ends})
+    view = _view(joined, frames, 0, False, 200.0, 160, 200)
+    assert view.bones.shape[1] == 2 + 1  # the pelvis and thigh segments are the two bones
+    np.testing.assert_array_equal(view.bones[:, 2, 0], view.bones[:, 1, 1])  # the leaf's own
+
+
+def test_the_preview_reads_back_with_its_frames_and_size(tmp_path: Path) -> None:
+    path = tmp_path / "p.mp4"
+    frames = render_preview(path, two_bone_scene(90))  # the default 2 x 360 x 400 px
+    cap = cv2.VideoCapture(str(path))
+    size = (cap.get(cv2.CAP_PROP_FRAME_WIDTH), cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    assert size == (720, 400) and cap.get(cv2.CAP_PROP_FRAME_COUNT) == frames == 23
+    read = 0
+    while cap.read()[0]:
+        read += 1
+    cap.release()
+    assert read == frames
+
+
+def test_aligned_frames_are_drawable_and_meet_opencvs_alignment() -> None:
+    from pipeline.preview import _PAGE_BYTES, _SIMD_OVERRUN_BYTES, _aligned_frame
+
+    for height, width in [(400, 720)] * 20 + [(7, 13), (200, 320)]:
+        frame = _aligned_frame(height, width)
+        assert frame.shape == (height, width, 3) and frame.dtype == np.uint8
+        step = frame.strides[0]
+        assert step % 32 == 0 and step >= 3 * width and frame.ctypes.data % 32 == 0
+        end = frame.ctypes.data + height * step
+        assert (end - _SIMD_OVERRUN_BYTES) // _PAGE_BYTES == \
+            (end + _SIMD_OVERRUN_BYTES) // _PAGE_BYTES
+        frame[...] = 0
+        cv2.line(frame, (0, 0), (width - 1, height - 1), (255, 255, 255), 1)
+        assert frame[0, 0].tolist() == [255, 255, 255]  # drawn in place, not on a copy
+
+
+def test_frames_are_reused_only_once_the_encoder_has_written_them() -> None:
+    import time
+
+    from pipeline.preview import _BackgroundWriter
+
+    class Slow:
+        def __init__(self) -> None:
+            self.values: list[int] = []
+
+        def write(self, frame) -> None:
+            time.sleep(0.002)  # slower than the drawer: the queue fills, frames come back
+            self.values.append(int(frame[0, 0, 0]))
+            assert (frame == frame[0, 0, 0]).all()
+
+    slow, background = Slow(), np.zeros((6, 10, 3), np.uint8)
+    writer = _BackgroundWriter(slow, depth=3)
+    for i in range(40):
+        frame = writer.blank(background)
+        assert (frame == 0).all()
+        frame[...] = i
+        writer.write(frame)
+    writer.close()
+    assert slow.values == list(range(40))
+    assert len(writer._frames) <= 3 + 2  # the queue's, the encoder's and the drawer's
