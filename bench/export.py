@@ -12,7 +12,8 @@ with MuJoCo's render. Prints medians [s], CPU seconds of this process beside the
 preview's growth of the export as a share of the simulate stage. `--breakdown` also times the
 stick preview's two halves apart: its drawing alone (frames drawn and dropped) and its
 encoding alone (the same frames, drawn beforehand and held in memory, written by the
-preview's writer), with the video's size. `--preview-fps` times the previews at another
+preview's writer, and as many copies of its first frame: what the encoder costs for a still
+picture), with the video's size. `--preview-fps` times the previews at another
 `[export] preview_fps` than the default.
 """
 
@@ -183,7 +184,13 @@ def breakdown_cases(deps: dict[str, Any], config: export.ExportConfig, tmp_path:
                 writer.write(frame)
         encoded_out.append(out)
 
-    return {"stick: drawing only": draw_only, "stick: encoding only": encode_only}
+    def encode_still() -> None:  # the same number of frames, all the first one
+        with preview.video_writer(fresh(tmp_path) / "preview.mp4", fps, size[0]) as writer:
+            for _ in frames:
+                writer.write(frames[0])
+
+    return {"stick: drawing only": draw_only, "stick: encoding only": encode_only,
+            "stick: encoding, still": encode_still}
 
 
 def describe_video(path: Path) -> str:
