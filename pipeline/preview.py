@@ -142,14 +142,14 @@ def preview_frames(n_frames: int, rate_hz: float, fps: float) -> np.ndarray:
 
 
 # OpenCV's FFmpeg writer copies a frame into an aligned buffer of its own before converting
-# it unless its rows start 32 bytes apart and its end lies 32 bytes or more from a 4 KiB page
-# boundary (its SIMD reads run past the end); a 720 px BGR row is 2160 bytes, so every
+# it unless its row step is a multiple of 32 bytes and its end lies 32 bytes or more from a
+# 4 KiB page boundary (SIMD reads run past the end); a 720 px BGR row is 2160 bytes, so every
 # frame of the default preview was copied once more on the encoder's thread.
 _ROW_ALIGN_BYTES = 64
 _PAGE_BYTES = 4096
 _SIMD_OVERRUN_BYTES = 32
 # A keyframe every 2 s instead of OpenCV's default of every 12 frames: the picture is the
-# same, the demo's video ~9% smaller, and a player still seeks within 2 s of decoding.
+# same, the demo's video ~9% smaller, and a seeking player decodes at most 2 s to a frame.
 _KEYFRAME_INTERVAL_S = 2.0
 
 
