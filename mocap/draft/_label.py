@@ -905,6 +905,12 @@ FOOT_SURE = 0.97
 # forearm of three markers) is the upper arm's.
 ELBOW_ZONE = (0.44, 0.66)
 ELBOW_NEAR_M = 0.06
+# ... unless it lies this far [m] or more beyond the elbow's marker (the arm's marker nearest
+# the fitted centre) along the forearm (from the centre towards the forearm's far markers): a
+# forearm marker near the joint (HDM05's FRM, 4-6 cm from the centre: measured 64-138 mm
+# beyond the elbow's marker along the forearm in the 2 s slices of HDM05 bd and mm), where
+# a second marker at the elbow (a medial epicondyle) lies across the forearm, not along it.
+ELBOW_BEYOND_M = 0.03
 # The arm's nearest marker within this reach fraction is the clavicle's (the acromion).
 CLAVICLE_REACH = 0.22
 # Percentile of a marker's distance from the root joint that stands for the stretched limb.
@@ -1034,9 +1040,30 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
         frames = cluster_frames(p, fore) if upper else None
         joint = sphere_joint(frames, p, upper) if frames is not None else None
         lowest = min(zone, key=lambda i: r[i]) if len(zone) > 1 else None
-        if joint is not None and zone and min(_nanmedian(np.linalg.norm(
-                p[:, cols[i]] - joint.centre_m, axis=1)) for i in zone) >= ELBOW_NEAR_M:
-            joint = None  # no marker at the fitted centre: the fit missed the elbow
+        beyond = np.zeros(len(cols))
+        if joint is not None:
+            to_centre = p[:, cols] - joint.centre_m[:, None]
+            near_m = np.array([_nanmedian(np.linalg.norm(to_centre[:, i], axis=1))
+                               for i in range(len(cols))])
+            # The elbow's marker: of the markers about the elbow (and, when the fitted centre
+            # lies in the elbow's zone itself, those short of it: a root joint fitted off
+            # squeezes the fractions), the nearest the fitted centre; none within
+            # ELBOW_NEAR_M: the fit missed the elbow.
+            with np.errstate(all="ignore"):
+                at = np.nanpercentile(np.linalg.norm(joint.centre_m - root, axis=1),
+                                      STRETCHED_PERCENTILE) / reach
+            short = [i for i in range(len(cols)) if r[i] < ELBOW_ZONE[1]] \
+                if ELBOW_ZONE[0] <= at < ELBOW_ZONE[1] else zone
+            at_elbow = min(short, key=lambda i: near_m[i]) if zone and short else None
+            if at_elbow is None or near_m[at_elbow] >= ELBOW_NEAR_M:
+                joint = None
+            else:
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    axis = _centroid(p, fore) - joint.centre_m
+                    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+                along = np.array([_nanmedian(np.sum(to_centre[:, i] * axis, axis=1), 0.0)
+                                  for i in range(len(cols))])
+                beyond = along - along[at_elbow]
         for i in zone:
             if joint is None:
                 if lowest is not None:
@@ -1045,10 +1072,12 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
                         " of the markers about the elbow"
                 conf[i] = 0.6
                 continue
-            near = _nanmedian(np.linalg.norm(p[:, cols[i]] - joint.centre_m, axis=1))
-            band[i] = 0 if near < ELBOW_NEAR_M else 1
+            near = float(near_m[i])
+            band[i] = 0 if near < ELBOW_NEAR_M and beyond[i] < ELBOW_BEYOND_M else 1
             conf[i] = 0.8
             why[i] += f", {near * 1000:.0f} mm from the elbow centre"
+            if near < ELBOW_NEAR_M and beyond[i] >= ELBOW_BEYOND_M:
+                why[i] += f", {beyond[i] * 1000:.0f} mm beyond the elbow's marker"
     side_conf = limb.side_confidence
     prefix = f"{limb.side}_"
     segs = [names[k] for k in band]
