@@ -267,6 +267,8 @@ class TemplateGeometry:
             upper arm's markers (LUPA, LELB) to between the forearm's (LFRM, LWRA).
         hand_from_elbow_m: from the elbow's marker (the upper arm's farthest from the
             shoulder), between the forearm's farthest marker and the hand's nearest.
+        hand_beyond_wrist_m: from the elbow's marker, the hand's nearest marker lies this much
+            farther than the forearm's farthest (the wrist's).
         foot_zone_m: below this height a leg's markers are the ankle's and the foot's.
         acromion_in_thorax_m: (lateral, forward, up) of the clavicle's marker: from the
             midplane, and ahead of and above the centre of the thorax's markers.
@@ -287,6 +289,7 @@ class TemplateGeometry:
     arm_cuts_m: tuple[float, float]
     elbow_zone_m: tuple[float, float]
     hand_from_elbow_m: float
+    hand_beyond_wrist_m: float
     foot_zone_m: float
     acromion_in_thorax_m: tuple[float, float, float]
     back_in_thorax_m: tuple[float, float, float]
@@ -335,7 +338,8 @@ def template_geometry() -> TemplateGeometry:
                     0.5 * (float(dist["forearm"].max()) + float(dist["hand"].min()))),
         elbow_zone_m=(0.5 * (float(dist["upperarm"].min()) + float(dist["upperarm"].max())),
                       0.5 * (float(dist["forearm"].min()) + float(dist["forearm"].max()))),
-        hand_from_elbow_m=_hand_from_elbow(by_seg, dist["upperarm"]),
+        hand_from_elbow_m=_hand_from_elbow(by_seg, dist["upperarm"])[0],
+        hand_beyond_wrist_m=_hand_from_elbow(by_seg, dist["upperarm"])[1],
         foot_zone_m=0.5 * (float(z["shank"].min()) + float(z["shank"].max())),
         acromion_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["clavicle"],
                                                              key=lambda v: abs(v[1]))),
@@ -352,15 +356,16 @@ def template_geometry() -> TemplateGeometry:
 
 
 def _hand_from_elbow(by_seg: dict[str, list[np.ndarray]], upper_from_shoulder: np.ndarray
-                     ) -> float:
+                     ) -> tuple[float, float]:
     """From the template's elbow marker (its upper arm's farthest from the shoulder), halfway
-    between its forearm's farthest marker and its hand's nearest [m] (one side: the left)."""
+    between its forearm's farthest marker and its hand's nearest, and the gap between the two
+    [m] (one side: the left)."""
     left = {s: [v for v in by_seg[s] if v[1] > 0] for s in ("upperarm", "forearm", "hand")}
     elbow = by_seg["upperarm"][int(np.argmax(upper_from_shoulder))]
     elbow = elbow * [1.0, np.sign(elbow[1]), 1.0]
     fore = max(float(np.linalg.norm(v - elbow)) for v in left["forearm"])
     hand = min(float(np.linalg.norm(v - elbow)) for v in left["hand"])
-    return 0.5 * (fore + hand)
+    return 0.5 * (fore + hand), hand - fore
 
 
 def _in_thorax(thorax: list[np.ndarray], v: np.ndarray) -> tuple[float, float, float]:
@@ -444,6 +449,18 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
 # [m] farther out than the shoulder's (template: LUPA 14 cm beyond LSHO; HDM05's 12 cm).
 SHOULDER_MEDIAL = 0.5
 SHOULDER_TO_ARM_M = 0.05
+# An arm marker nearer the shoulder joint than the elbow's marker is still beyond the elbow
+# when the way from the joint to it through the elbow's marker is this many times the joint's
+# distance to the elbow's marker or more: an upper-arm marker lies near that line (template
+# LUPA 3 % longer; skin markers 4-5 cm off the bone add under 10 %), a forearm marker of an
+# elbow bent 45 deg or more 40 % and more (HDM05 bd's hands held in front).
+UPPER_ARM_DETOUR = 1.2
+# The arm's farthest marker from the elbow's is the hand's when it lies at least this fraction
+# of the template's hand-beyond-wrist gap (LFIN 0.10 m past LWRA) beyond the next farthest:
+# HDM05's FIN 63-97 mm past its wrist markers, whose forearms are shorter than the
+# template's (FIN 289-331 mm from ELB, under the template's cut); a wrist pair lies across
+# the wrist, 0-3 cm apart in distance from the elbow.
+HAND_GAP = 0.5
 
 
 def shoulder_like(at: np.ndarray, scale: float) -> bool:
@@ -507,14 +524,28 @@ def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]]
         # it take their bone by their distance from it (a bent elbow brings the hand nearer the
         # shoulder, not nearer the elbow).
         anchor = min(elbow, key=lambda i: dist[i]) if len(elbow) > 1 else None
+        past: dict[int, float] = {}  # markers beyond the elbow -> distance from its marker
         for j, d in dist.items():
             bone = "upperarm" if d < k * t.arm_cuts_m[0] else \
                 "forearm" if d < k * t.arm_cuts_m[1] else "hand"
             where = f", beyond the shoulder, {d * 1000:.0f} mm from its joint"
+            e = float(np.linalg.norm(med[j] - med[anchor])) if anchor is not None else 0.0
             if anchor is not None and j == anchor:
                 bone, where = "upperarm", where + ", the nearest of the markers about the elbow"
-            elif anchor is not None and d > dist[anchor]:
-                e = float(np.linalg.norm(med[j] - med[anchor]))
+            elif anchor is not None and (d > dist[anchor] or
+                                         d + e > UPPER_ARM_DETOUR * dist[anchor]):
+                # (The second: a bent elbow brings the forearm back towards the shoulder, off
+                # the line from the shoulder joint to the elbow's marker.)
+                past[j] = e
                 bone = "forearm" if e < k * t.hand_from_elbow_m else "hand"
                 where += f", {e * 1000:.0f} mm beyond the elbow's marker"
             out[cols[j]] = (f"{side}_{bone}", out[cols[j]][1].split(", beyond")[0] + where)
+        if len(past) >= 2:
+            # The arm's farthest marker from the elbow's, well beyond the next (a wrist's),
+            # is the hand's, however long the forearm (as a moving limb's farthest marker is
+            # its end's).
+            far = sorted(past, key=lambda j: past[j])
+            if past[far[-1]] - past[far[-2]] >= HAND_GAP * k * t.hand_beyond_wrist_m:
+                c = cols[far[-1]]
+                out[c] = (f"{side}_hand", out[c][1] + ", the arm's farthest from it, "
+                          f"{(past[far[-1]] - past[far[-2]]) * 1000:.0f} mm beyond the next")
