@@ -499,3 +499,30 @@ def test_name_sides() -> None:
         ["l", "r", "l", "r", "l", "l", "r", "", "", "", ""]
     assert common_prefix(["LRFHD", "LLFHD", "LCLAV"]) == "L"
     assert name_sides(["LRFHD", "LLFHD", "LCLAV", "LL_IPS"]) == ["r", "l", "", "l"]
+
+
+def test_short_slice_forearm_marker_beyond_the_elbow(shared_data: Path) -> None:
+    """HDM05 mm [240:480]: the left arm's FRM lies 58 mm from the fitted elbow centre, as near
+    as its ELB (41 mm), but 90 mm beyond it along the forearm: it is the forearm's (it went to
+    the upper arm: 92.7 %)."""
+    agreement, drafted = _slice_segments(shared_data / HDM, 240)
+    assert drafted["LELB"] == "l_upperarm"
+    assert drafted["LFRM"] == "l_forearm"
+    assert agreement >= AGREEMENT_MIN
+
+
+@pytest.mark.parametrize("start", [4080, 4320])
+def test_short_slice_hands_held_in_front(shared_data: Path, start: int) -> None:
+    """HDM05 bd [4080:4320] and [4320:4560]: no limb pair moves, the hands are held in front of
+    the trunk with the elbows bent; the still body's geometry drafts the arms. A wrist nearer
+    the shoulder than the elbow's marker, off the line from the shoulder to it, is beyond the
+    elbow; the arm's farthest marker from the elbow's (FIN, 60-100 mm past the wrists) is the
+    hand's, under the template's hand cut; arm markers within the shoulders' width, below the
+    shoulder joint, are the arm's, not the clavicle's or the thorax's (92.7 % and 85.4 %)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, start)
+    for side in "LR":
+        s = side.lower()
+        assert drafted[f"{side}FIN"] == f"{s}_hand", side
+        assert drafted[f"{side}WRA"] == f"{s}_forearm", side
+        assert drafted[f"{side}ELB"] == f"{s}_upperarm", side
+    assert agreement >= AGREEMENT_MIN
