@@ -772,10 +772,30 @@ def _upright_frame(p: np.ndarray, tree: ClusterTree, pair: list[_Limb]) -> BodyF
 ROOT_MIRROR_M = 0.10
 
 
+# ... unless its first bone's markers keep their distance to the mirror image this many times
+# less constant than to the fitted joint (5-95 % spread, median over the root cluster's
+# markers): a root joint is a point of the limb's first bone, whose markers keep their distance
+# to it. Measured: crouching 2 s slices of HDM05 mm and bd (the pelvis tilted, the hips fitted
+# 20-29 cm off each other's mirror images) 5-24 mm to the fitted hip, 120-181 mm (5-36x) to
+# the mirror image; Qualisys's walk (its left hip fitted 13 cm low) 28 and 44 mm (1.6x).
+ROOT_SPREAD_RATIO = 3.0
+
+
+def _root_spread(p: np.ndarray, tree: ClusterTree, limb: _Limb, centre_m: np.ndarray) -> float:
+    """How much [m] the distances from the limb's root cluster's markers to `centre_m` (F, 3)
+    spread over the frames (5-95 %, median over the markers; 0 when unseen)."""
+    cols = list(tree.clusters[limb.root])
+    d = np.linalg.norm(p[:, cols] - centre_m[:, None], axis=2)
+    with np.errstate(all="ignore"):
+        spread = np.nanpercentile(d, 95, axis=0) - np.nanpercentile(d, 5, axis=0)
+    return _nanmedian(spread, 0.0)
+
+
 def _mirror_roots(p: np.ndarray, tree: ClusterTree, pair: list[_Limb], left: np.ndarray,
                   pel: np.ndarray, tho: np.ndarray | None) -> list[str]:
     """Replace the worse of a limb pair's root joints by the better one's mirror image when
-    the two are not mirror images (ROOT_MIRROR_M); a note when it did."""
+    the two are not mirror images (ROOT_MIRROR_M) and its limb's first bone keeps its
+    distances to that image about as well (ROOT_SPREAD_RATIO); a note when it did."""
     from mocap.draft._joints import Joint
 
     if len(pair) != 2 or tho is None:
@@ -799,6 +819,10 @@ def _mirror_roots(p: np.ndarray, tree: ClusterTree, pair: list[_Limb], left: np.
     o = offs[good]
     mirrored = pel + o - 2.0 * np.sum(o * left, axis=1, keepdims=True) * left
     limb = pair[bad]
+    fitted_m, mirrored_m = (_root_spread(p, tree, limb, c)
+                            for c in (joints[bad].centre_m, mirrored))
+    if mirrored_m > ROOT_SPREAD_RATIO * fitted_m:
+        return []
     key = (min(limb.hub, limb.root), max(limb.hub, limb.root))
     tree.edges[key] = Joint(joints[bad].cost_m, mirrored)
     return [f"the {pair[bad].side} {pair[bad].kind}'s root joint lay {gap * 1000:.0f} mm off "
