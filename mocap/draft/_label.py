@@ -982,6 +982,38 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
                    (" (a still knee: taken as the thigh's end)" if still else ""))
 
 
+# A marker the reach put on the shank, short of the ankle, is the thigh's when its distance to
+# the hip joint (a point of the femur) spreads less than this fraction of the most a shank
+# marker's does (the reach's shank: the ankle's included), the knee bent (that most at least
+# KNEE_BENDS_M): a thigh marker keeps that distance (skin: the knee markers of HDM05 mm's
+# crouching 2 s slices 0.04-0.11 of the most), a shank marker's changes with the knee (a
+# tibial tuberosity just below it, Qualisys's R_TTC, 0.22; Walking_Hybrid_2's SHANK_1
+# 0.26-0.33; a mid-shin marker 0.35-0.7, HDM05 and CMU 01_01 slices). It matters in a crouch:
+# the folded leg's reach puts the knee marker at 48-87 % of it, in the knee's zone or past it.
+KNEE_HIP_RATIO = 0.15
+KNEE_BENDS_M = 0.05
+
+
+def _on_the_femur(d: np.ndarray, r: np.ndarray, band: np.ndarray, conf: np.ndarray,
+                  why: list[str]) -> None:
+    """Shank markers short of the ankle whose (F, K) distances `d` to the hip joint stay
+    as constant as a thigh's (KNEE_HIP_RATIO) go to the thigh."""
+    shank = band == 1
+    if not shank.any():
+        return
+    with np.errstate(all="ignore"):
+        spread = np.nanpercentile(d, 95, axis=0) - np.nanpercentile(d, 5, axis=0)
+    most = float(np.nanmax(spread[shank])) if np.isfinite(spread[shank]).any() else 0.0
+    if most < KNEE_BENDS_M:
+        return
+    for i in range(len(r)):
+        if shank[i] and r[i] < ANKLE_ZONE[0] and spread[i] < KNEE_HIP_RATIO * most:
+            band[i] = 0
+            conf[i] = 0.7
+            why[i] += (f", its distance to the hip spreads {spread[i] * 1000:.0f} mm (the "
+                       f"shank's up to {most * 1000:.0f} mm): on the femur")
+
+
 def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray,
                  band: np.ndarray, why: list[str]) -> None:
     """A leg folded (a crouch) brings its heel nearer the hip than the ankle zone's reach: of
@@ -1039,6 +1071,7 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     why[tip] += " (its farthest marker)"
     if leg:
         _knee_zone(spread_m, cols, r, band, conf, why)
+        _on_the_femur(d, r, band, conf, why)
         zone = [i for i in range(len(cols)) if ANKLE_ZONE[0] <= r[i] < ANKLE_ZONE[1] and
                 i != tip]
         shank = [cols[i] for i in range(len(cols)) if band[i] == 1 and r[i] < ANKLE_ZONE[0]]
