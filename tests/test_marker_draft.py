@@ -343,12 +343,7 @@ def test_mirror_track_follows_a_turn_through_frontal_flips() -> None:
     assert err.max() <= 180 / a
 
 
-# HDM05 mm [3120:3360]'s draft (19.5 % before the tracked mirror planes): its right thigh and
-# heel markers are still drafted wrong, its right knee marker left out (see README).
-STANDING_UP_MIN = 0.9
-
-
-@pytest.mark.parametrize(("start", "least"), [(3120, STANDING_UP_MIN), (3360, AGREEMENT_MIN)])
+@pytest.mark.parametrize(("start", "least"), [(3120, AGREEMENT_MIN), (3360, AGREEMENT_MIN)])
 def test_short_slice_turning_body_frame(shared_data: Path, start: int, least: float) -> None:
     """HDM05 mm [3120:3360] (standing up) and [3360:3600] (a half turn on the spot, the feet
     pivoting, the arms hanging): each frame's best mirror plane flips to the frontal one on
@@ -552,3 +547,16 @@ def test_short_slice_crouch_knee_on_the_femur(shared_data: Path, start: int) -> 
         assert drafted[f"{side}SHN"] == f"{s}_shank", side
     if start == 2160:
         assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_rising_ankle_above_the_foot_zone(shared_data: Path) -> None:
+    """HDM05 mm [3120:3360]: rising from a crouch, drafted from the still body's geometry; the
+    right ankle marker stands 8 mm above the foot zone, the heel is the zone's highest: the
+    ankle's is the marker just above the zone and the heel the foot's (92.7 % when the heel
+    went to the shank; the right thigh marker is still the pelvis's, the knee's left out)."""
+    agreement, drafted = _slice_segments(shared_data / HDM, 3120)
+    assert drafted["RHEE"] == "r_foot"
+    assert drafted["RANK"] == "r_shank"
+    assert drafted["LHEE"] == "l_foot"
+    assert drafted["LANK"] == "l_shank"
+    assert agreement >= AGREEMENT_MIN

@@ -270,6 +270,7 @@ class TemplateGeometry:
         hand_beyond_wrist_m: from the elbow's marker, the hand's nearest marker lies this much
             farther than the forearm's farthest (the wrist's).
         foot_zone_m: below this height a leg's markers are the ankle's and the foot's.
+        shin_m: its shank's highest marker's height (the shin's).
         acromion_in_thorax_m: (lateral, forward, up) of the clavicle's marker: from the
             midplane, and ahead of and above the centre of the thorax's markers.
         back_in_thorax_m: the same for the thorax's most lateral marker (a back marker).
@@ -291,6 +292,7 @@ class TemplateGeometry:
     hand_from_elbow_m: float
     hand_beyond_wrist_m: float
     foot_zone_m: float
+    shin_m: float
     acromion_in_thorax_m: tuple[float, float, float]
     back_in_thorax_m: tuple[float, float, float]
     pelvis_to_thorax_m: float
@@ -341,6 +343,7 @@ def template_geometry() -> TemplateGeometry:
         hand_from_elbow_m=_hand_from_elbow(by_seg, dist["upperarm"])[0],
         hand_beyond_wrist_m=_hand_from_elbow(by_seg, dist["upperarm"])[1],
         foot_zone_m=0.5 * (float(z["shank"].min()) + float(z["shank"].max())),
+        shin_m=float(z["shank"].max()),
         acromion_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["clavicle"],
                                                              key=lambda v: abs(v[1]))),
         back_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["thorax"],
@@ -436,12 +439,26 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
     _shoulders(cols, med, out, k)
     for side, zone in zones.items():
         top = max(zone, key=lambda j: med[j, 2]) if len(zone) > 1 else None
+        shin = [j for j, c in enumerate(cols) if out.get(c, ("", ""))[1].endswith(
+            ", below the knee") and out[c][0] == f"{side}_shank"]
+        if shin and min(float(med[j, 2]) for j in shin) < k * (
+                t.foot_zone_m + ANKLE_OVER_ZONE * (t.shin_m - t.foot_zone_m)):
+            # The ankle's marker stands just above the foot zone (a heel raised, the subject
+            # rising from a crouch): the zone's markers are all the foot's.
+            top = None
         for j in zone:
             h = float(med[j, 2])
             where = f"still body: {h * 1000:.0f} mm up, in the {side} foot zone"
             out[cols[j]] = ((f"{side}_shank", where + ", its highest marker (the ankle)")
                             if j == top else (f"{side}_foot", where))
     return out
+
+
+# A side's lowest marker below the knee lying less than this fraction of the template's gap
+# from the foot zone's top up to its shin marker (LSHN 0.27 m, the zone's top 0.16 m) above
+# the zone is the ankle's (template LANK: 0.05 m, in the zone; HDM05 mm [3120:3360], rising
+# from a crouch: RANK 8 mm above it, RSHN 40 mm, the heel the zone's highest).
+ANKLE_OVER_ZONE = 0.5
 
 
 # A shoulder candidate lies at least this fraction of the template's clavicle cut to the side
