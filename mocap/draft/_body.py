@@ -529,16 +529,12 @@ def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]]
                                 "farther out")
             else:
                 out[cols[j]] = ("thorax", out[cols[j]][1] + ", below the shoulder's marker")
-        def d_joint(j: int) -> float:
-            return float(np.linalg.norm(np.array([sign * med[j, 0], med[j, 1], med[j, 2]]) -
-                                        joint))
-
         dist = {}
         for j, c in enumerate(cols):
             seg = out.get(c, ("", ""))[0]
+            d = float(np.linalg.norm(np.array([sign * med[j, 0], med[j, 1], med[j, 2]]) -
+                                     joint))
             if seg in (f"{side}_upperarm", f"{side}_forearm", f"{side}_hand"):
-                pos = np.array([sign * med[j, 0], med[j, 1], med[j, 2]])
-                d = float(np.linalg.norm(pos - joint))
                 # A candidate farther out than the shoulder's marker lies by the shoulder or,
                 # below the shoulder joint and as far from it as the elbow (an arm held in
                 # front of the trunk, within the shoulders' width), on the arm beyond it.
@@ -546,11 +542,11 @@ def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]]
                     dist[j] = d
             elif seg == "thorax" and j in cand and centre is not None and \
                     med[j, 1] > centre[1] and med[j, 2] < joint[2] and \
-                    d_joint(j) >= k * t.elbow_zone_m[0]:
+                    d >= k * t.elbow_zone_m[0]:
                 # Off the midline ahead of the thorax's centre (its back markers lie behind
                 # it: template RBAC 9 cm) and as far from the shoulder joint as the elbow: a
                 # hand held to the chest.
-                dist[j] = d_joint(j)
+                dist[j] = d
                 out[c] = (f"{side}_forearm", out[c][1].split(", below")[0])
         elbow = [j for j, d in dist.items() if k * t.elbow_zone_m[0] <= d < k * t.elbow_zone_m[1]]
         # The elbow's marker and a forearm marker by it lie at alike distances (HDM05's FRM 4 cm
