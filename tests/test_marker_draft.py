@@ -560,3 +560,13 @@ def test_short_slice_rising_ankle_above_the_foot_zone(shared_data: Path) -> None
     assert drafted["LHEE"] == "l_foot"
     assert drafted["LANK"] == "l_shank"
     assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_bowed_head(shared_data: Path) -> None:
+    """HDM05 bd [1920:2160]: only the arms move; the still body's geometry drafts the trunk.
+    The head is bowed: RBHD lies 1 mm under the template's neck cut, on the midline, 121 mm
+    above C7: the head's, not the thorax's (92.7 % when it went to the thorax)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 1920)
+    assert [drafted[m] for m in ("RBHD", "LBHD", "RFHD", "LFHD")] == ["head"] * 4
+    assert [drafted[m] for m in ("C7", "CLAV")] == ["thorax"] * 2
+    assert agreement >= AGREEMENT_MIN

@@ -436,6 +436,7 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
             out[col] = (f"{side}_shank", where + ", below the knee")
         else:
             zones[side].append(j)
+    _bowed_head(cols, med, out, k)
     _shoulders(cols, med, out, k)
     for side, zone in zones.items():
         top = max(zone, key=lambda j: med[j, 2]) if len(zone) > 1 else None
@@ -459,6 +460,34 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
 # the zone is the ankle's (template LANK: 0.05 m, in the zone; HDM05 mm [3120:3360], rising
 # from a crouch: RANK 8 mm above it, RSHN 40 mm, the heel the zone's highest).
 ANKLE_OVER_ZONE = 0.5
+
+
+# A trunk marker by the midline this fraction of the template's gap from the thorax's highest
+# marker up to the head's lowest (C7 1.41 m, the head's 1.62 m) above the thorax's other
+# midline markers is the head's, below the template's neck cut or not: a bowed head (HDM05 bd
+# [1920:2160]: RBHD 121 mm above C7, 1 mm under the cut); the thorax's own markers lie within
+# 3-5 cm of its highest.
+HEAD_OVER_THORAX = 0.5
+
+
+def _bowed_head(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]],
+                k: float) -> None:
+    """Thorax-drafted markers by the midline well above the thorax's others go to the head."""
+    t = template_geometry()
+    thorax = [j for j, c in enumerate(cols) if out.get(c, ("", ""))[0] == "thorax"]
+    # The thorax's markers on its midline (C7, CLAV, STRN, T10; a shoulder marker, still
+    # drafted the thorax's here, lies off it).
+    midline = [j for j in thorax if abs(float(med[j, 0])) < SHOULDER_MEDIAL * k *
+               t.clavicle_lateral_m]
+    for j in thorax:
+        others = [float(med[i, 2]) for i in midline if i != j]
+        if not others or abs(float(med[j, 0])) >= k * t.clavicle_lateral_m:
+            continue
+        above = float(med[j, 2]) - max(others)
+        if above >= HEAD_OVER_THORAX * k * t.head_gap_m:
+            out[cols[j]] = ("head", out[cols[j]][1].split(", on the trunk")[0] +
+                            f", {above * 1000:.0f} mm above the thorax's other markers (a "
+                            "bowed head)")
 
 
 # A shoulder candidate lies at least this fraction of the template's clavicle cut to the side
