@@ -333,7 +333,8 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     if heads and "no head cluster found" in notes:
         notes.remove("no head cluster found")
     for limb in limbs:
-        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols, heads)
+        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols, heads,
+                      frame.scale if frame is not None else 1.0)
     _trochanters(spread_m, limbs[:2], choices)
     if frame is not None:
         notes += _still_hips(p, tree, limbs[:2], frame, choices)
@@ -640,7 +641,7 @@ def _arms_on_still_body(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     choices = _from_geometry(p, [c for c in every if c not in in_arms], frame)
     thorax = [c for c, ch in choices.items() if ch.segment == "thorax"]
     for limb in (a, b):
-        _segment_limb(p, spread_m, tree, limb, choices, thorax)
+        _segment_limb(p, spread_m, tree, limb, choices, thorax, scale=frame.scale)
     pelvis = [c for c, ch in choices.items() if ch.segment == "pelvis"]
     if pelvis:
         _acromia(p, tree, [a, b], _centroid(p, pelvis), frame.left, frame.scale, choices)
@@ -992,6 +993,23 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
 # the folded leg's reach puts the knee marker at 48-87 % of it, in the knee's zone or past it.
 KNEE_HIP_RATIO = 0.15
 KNEE_BENDS_M = 0.05
+# ... in a folded leg only: its stretched reach under this fraction of the template's (hip
+# joint to its farthest foot marker, 0.92 m) at the body's scale (crouching 2 s slices of
+# HDM05 mm 0.58-0.66 m; walking and jumping legs 0.80-0.97 m, and c3d.org sub_labels's
+# 0.78 m, whose Plug-in Gait femur and tibia points about the knee stay as the reach and
+# rigidity draft them).
+FOLDED_REACH = 0.8
+
+
+def _template_leg_reach_m() -> float:
+    """The template's leg reach [m]: from its hip joint to its farthest foot marker."""
+    from mocap.skeleton import human_template
+
+    sk = human_template()
+    hip = sk.rest_positions_m()[sk.index("l_thigh")]
+    marks = sk.rest_landmarks_m()
+    return max(float(np.linalg.norm(m - hip)) for lm, m in zip(sk.landmarks, marks, strict=True)
+               if lm.segment == "l_foot")
 
 
 def _on_the_femur(d: np.ndarray, r: np.ndarray, band: np.ndarray, conf: np.ndarray,
@@ -1051,7 +1069,9 @@ def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray
 
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
                   choices: dict[int, Choice], thorax: list[int],
-                  exclude: frozenset[int] = frozenset()) -> None:
+                  exclude: frozenset[int] = frozenset(), scale: float = 1.0) -> None:
+    """Each of the limb's markers on one of its bones (`choices`), `scale` the body's size
+    over the template's (1 where no upright body frame gives it)."""
     from mocap.draft._joints import cluster_frames, sphere_joint
 
     cols = [c for c in _markers(tree, limb.nodes) if c not in exclude]
@@ -1071,7 +1091,6 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     why[tip] += " (its farthest marker)"
     if leg:
         _knee_zone(spread_m, cols, r, band, conf, why)
-        _on_the_femur(d, r, band, conf, why)
         zone = [i for i in range(len(cols)) if ANKLE_ZONE[0] <= r[i] < ANKLE_ZONE[1] and
                 i != tip]
         shank = [cols[i] for i in range(len(cols)) if band[i] == 1 and r[i] < ANKLE_ZONE[0]]
@@ -1089,6 +1108,10 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
             conf[i] = float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
             why[i] += (f", at the ankle: distance spread {a * 1000:.0f} mm to the shank, "
                        f"{b * 1000:.0f} mm to the foot")
+        # (After the ankle's: the shank's markers by the reach are the core the ankle's and
+        # the foot's are told apart by.)
+        if reach < FOLDED_REACH * scale * _template_leg_reach_m():
+            _on_the_femur(d, r, band, conf, why)
         _folded_foot(p, cols, root, r, band, why)
     else:
         zone = [i for i in range(len(cols)) if ELBOW_ZONE[0] <= r[i] < ELBOW_ZONE[1]]
