@@ -28,6 +28,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -1001,6 +1002,7 @@ KNEE_BENDS_M = 0.05
 FOLDED_REACH = 0.8
 
 
+@lru_cache(maxsize=1)
 def _template_leg_reach_m() -> float:
     """The template's leg reach [m]: from its hip joint to its farthest foot marker."""
     from mocap.skeleton import human_template
