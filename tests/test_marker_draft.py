@@ -343,12 +343,7 @@ def test_mirror_track_follows_a_turn_through_frontal_flips() -> None:
     assert err.max() <= 180 / a
 
 
-# HDM05 mm [3120:3360]'s draft (19.5 % before the tracked mirror planes): its right thigh and
-# heel markers are still drafted wrong, its right knee marker left out (see README).
-STANDING_UP_MIN = 0.9
-
-
-@pytest.mark.parametrize(("start", "least"), [(3120, STANDING_UP_MIN), (3360, AGREEMENT_MIN)])
+@pytest.mark.parametrize(("start", "least"), [(3120, AGREEMENT_MIN), (3360, AGREEMENT_MIN)])
 def test_short_slice_turning_body_frame(shared_data: Path, start: int, least: float) -> None:
     """HDM05 mm [3120:3360] (standing up) and [3360:3600] (a half turn on the spot, the feet
     pivoting, the arms hanging): each frame's best mirror plane flips to the frontal one on
@@ -499,3 +494,79 @@ def test_name_sides() -> None:
         ["l", "r", "l", "r", "l", "l", "r", "", "", "", ""]
     assert common_prefix(["LRFHD", "LLFHD", "LCLAV"]) == "L"
     assert name_sides(["LRFHD", "LLFHD", "LCLAV", "LL_IPS"]) == ["r", "l", "", "l"]
+
+
+def test_short_slice_forearm_marker_beyond_the_elbow(shared_data: Path) -> None:
+    """HDM05 mm [240:480]: the left arm's FRM lies 58 mm from the fitted elbow centre, as near
+    as its ELB (41 mm), but 90 mm beyond it along the forearm: it is the forearm's (it went to
+    the upper arm: 92.7 %)."""
+    agreement, drafted = _slice_segments(shared_data / HDM, 240)
+    assert drafted["LELB"] == "l_upperarm"
+    assert drafted["LFRM"] == "l_forearm"
+    assert agreement >= AGREEMENT_MIN
+
+
+@pytest.mark.parametrize("start", [4080, 4320])
+def test_short_slice_hands_held_in_front(shared_data: Path, start: int) -> None:
+    """HDM05 bd [4080:4320] and [4320:4560]: no limb pair moves, the hands are held in front of
+    the trunk with the elbows bent; the still body's geometry drafts the arms. A wrist nearer
+    the shoulder than the elbow's marker, off the line from the shoulder to it, is beyond the
+    elbow; the arm's farthest marker from the elbow's (FIN, 60-100 mm past the wrists) is the
+    hand's, under the template's hand cut; arm markers within the shoulders' width, below the
+    shoulder joint, are the arm's, not the clavicle's or the thorax's (92.7 % and 85.4 %)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, start)
+    for side in "LR":
+        s = side.lower()
+        assert drafted[f"{side}FIN"] == f"{s}_hand", side
+        assert drafted[f"{side}WRA"] == f"{s}_forearm", side
+        assert drafted[f"{side}ELB"] == f"{s}_upperarm", side
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_crouch_keeps_its_hips(shared_data: Path) -> None:
+    """HDM05 bd [4800:5040]: a crouch tilts the pelvis, the hips fit 22 cm off each other's
+    mirror images, but the right thigh keeps its distances to its fitted hip (5 mm) far
+    better than to the left one's mirror image (181 mm): the fitted hip stays, and the leg's
+    bones with it (90.2 % when the mirror image replaced it; the left leg's LSHN and LANK are
+    still wrong, its thigh clustered with the pelvis)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 4800)
+    assert [drafted[m] for m in ("RTHI", "RSHN", "RANK")] == ["r_thigh", "r_shank", "r_shank"]
+    assert agreement >= AGREEMENT_MIN
+
+
+@pytest.mark.parametrize("start", [2160, 2640, 2880])
+def test_short_slice_crouch_knee_on_the_femur(shared_data: Path, start: int) -> None:
+    """HDM05 mm [2160:2400], [2640:2880], [2880:3120]: crouching, the folded legs' reach puts
+    the knee markers among the shin's; their distances to the hip stay constant (a point of
+    the femur) while the shin's change with the knee: they are the thighs' (all four went to
+    the shanks but one). ([2640:2880] and [2880:3120] still miss 95 %: heels and shoulders.)"""
+    agreement, drafted = _slice_segments(shared_data / HDM, start)
+    for side in "LR":
+        s = side.lower()
+        assert drafted[f"{side}KNE"] == f"{s}_thigh", side
+        assert drafted[f"{side}SHN"] == f"{s}_shank", side
+    if start == 2160:
+        assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_rising_ankle_above_the_foot_zone(shared_data: Path) -> None:
+    """HDM05 mm [3120:3360]: rising from a crouch, drafted from the still body's geometry; the
+    right ankle marker stands 8 mm above the foot zone, the heel is the zone's highest: the
+    ankle's is the marker just above the zone and the heel the foot's (92.7 % when the heel
+    went to the shank; the right thigh marker is still the pelvis's, the knee's left out)."""
+    agreement, drafted = _slice_segments(shared_data / HDM, 3120)
+    assert drafted["RHEE"] == "r_foot"
+    assert drafted["RANK"] == "r_shank"
+    assert drafted["LHEE"] == "l_foot"
+    assert drafted["LANK"] == "l_shank"
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_bowed_head(shared_data: Path) -> None:
+    """HDM05 bd [1920:2160]: only the arms move; the still body's geometry drafts the trunk.
+    The head is bowed: RBHD lies 1 mm under the template's neck cut, on the midline, 121 mm
+    above C7: the head's, not the thorax's (92.7 % when it went to the thorax)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 1920)
+    assert [drafted[m] for m in ("RBHD", "LBHD", "RFHD", "LFHD")] == ["head"] * 4
+    assert [drafted[m] for m in ("C7", "CLAV")] == ["thorax"] * 2
+    assert agreement >= AGREEMENT_MIN

@@ -267,7 +267,10 @@ class TemplateGeometry:
             upper arm's markers (LUPA, LELB) to between the forearm's (LFRM, LWRA).
         hand_from_elbow_m: from the elbow's marker (the upper arm's farthest from the
             shoulder), between the forearm's farthest marker and the hand's nearest.
+        hand_beyond_wrist_m: from the elbow's marker, the hand's nearest marker lies this much
+            farther than the forearm's farthest (the wrist's).
         foot_zone_m: below this height a leg's markers are the ankle's and the foot's.
+        shin_m: its shank's highest marker's height (the shin's).
         acromion_in_thorax_m: (lateral, forward, up) of the clavicle's marker: from the
             midplane, and ahead of and above the centre of the thorax's markers.
         back_in_thorax_m: the same for the thorax's most lateral marker (a back marker).
@@ -287,7 +290,9 @@ class TemplateGeometry:
     arm_cuts_m: tuple[float, float]
     elbow_zone_m: tuple[float, float]
     hand_from_elbow_m: float
+    hand_beyond_wrist_m: float
     foot_zone_m: float
+    shin_m: float
     acromion_in_thorax_m: tuple[float, float, float]
     back_in_thorax_m: tuple[float, float, float]
     pelvis_to_thorax_m: float
@@ -335,8 +340,10 @@ def template_geometry() -> TemplateGeometry:
                     0.5 * (float(dist["forearm"].max()) + float(dist["hand"].min()))),
         elbow_zone_m=(0.5 * (float(dist["upperarm"].min()) + float(dist["upperarm"].max())),
                       0.5 * (float(dist["forearm"].min()) + float(dist["forearm"].max()))),
-        hand_from_elbow_m=_hand_from_elbow(by_seg, dist["upperarm"]),
+        hand_from_elbow_m=_hand_from_elbow(by_seg, dist["upperarm"])[0],
+        hand_beyond_wrist_m=_hand_from_elbow(by_seg, dist["upperarm"])[1],
         foot_zone_m=0.5 * (float(z["shank"].min()) + float(z["shank"].max())),
+        shin_m=float(z["shank"].max()),
         acromion_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["clavicle"],
                                                              key=lambda v: abs(v[1]))),
         back_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["thorax"],
@@ -352,15 +359,16 @@ def template_geometry() -> TemplateGeometry:
 
 
 def _hand_from_elbow(by_seg: dict[str, list[np.ndarray]], upper_from_shoulder: np.ndarray
-                     ) -> float:
+                     ) -> tuple[float, float]:
     """From the template's elbow marker (its upper arm's farthest from the shoulder), halfway
-    between its forearm's farthest marker and its hand's nearest [m] (one side: the left)."""
+    between its forearm's farthest marker and its hand's nearest, and the gap between the two
+    [m] (one side: the left)."""
     left = {s: [v for v in by_seg[s] if v[1] > 0] for s in ("upperarm", "forearm", "hand")}
     elbow = by_seg["upperarm"][int(np.argmax(upper_from_shoulder))]
     elbow = elbow * [1.0, np.sign(elbow[1]), 1.0]
     fore = max(float(np.linalg.norm(v - elbow)) for v in left["forearm"])
     hand = min(float(np.linalg.norm(v - elbow)) for v in left["hand"])
-    return 0.5 * (fore + hand)
+    return 0.5 * (fore + hand), hand - fore
 
 
 def _in_thorax(thorax: list[np.ndarray], v: np.ndarray) -> tuple[float, float, float]:
@@ -428,9 +436,17 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
             out[col] = (f"{side}_shank", where + ", below the knee")
         else:
             zones[side].append(j)
+    _bowed_head(cols, med, out, k)
     _shoulders(cols, med, out, k)
     for side, zone in zones.items():
         top = max(zone, key=lambda j: med[j, 2]) if len(zone) > 1 else None
+        shin = [j for j, c in enumerate(cols) if out.get(c, ("", ""))[1].endswith(
+            ", below the knee") and out[c][0] == f"{side}_shank"]
+        if shin and min(float(med[j, 2]) for j in shin) < k * (
+                t.foot_zone_m + ANKLE_OVER_ZONE * (t.shin_m - t.foot_zone_m)):
+            # The ankle's marker stands just above the foot zone (a heel raised, the subject
+            # rising from a crouch): the zone's markers are all the foot's.
+            top = None
         for j in zone:
             h = float(med[j, 2])
             where = f"still body: {h * 1000:.0f} mm up, in the {side} foot zone"
@@ -439,11 +455,58 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
     return out
 
 
+# A side's lowest marker below the knee lying less than this fraction of the template's gap
+# from the foot zone's top up to its shin marker (LSHN 0.27 m, the zone's top 0.16 m) above
+# the zone is the ankle's (template LANK: 0.05 m, in the zone; HDM05 mm [3120:3360], rising
+# from a crouch: RANK 8 mm above it, RSHN 40 mm, the heel the zone's highest).
+ANKLE_OVER_ZONE = 0.5
+
+
+# A trunk marker by the midline this fraction of the template's gap from the thorax's highest
+# marker up to the head's lowest (C7 1.41 m, the head's 1.62 m) above the thorax's other
+# midline markers is the head's, below the template's neck cut or not: a bowed head (HDM05 bd
+# [1920:2160]: RBHD 121 mm above C7, 1 mm under the cut); the thorax's own markers lie within
+# 3-5 cm of its highest.
+HEAD_OVER_THORAX = 0.5
+
+
+def _bowed_head(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]],
+                k: float) -> None:
+    """Thorax-drafted markers by the midline well above the thorax's others go to the head."""
+    t = template_geometry()
+    thorax = [j for j, c in enumerate(cols) if out.get(c, ("", ""))[0] == "thorax"]
+    # The thorax's markers on its midline (C7, CLAV, STRN, T10; a shoulder marker, still
+    # drafted the thorax's here, lies off it).
+    midline = [j for j in thorax if abs(float(med[j, 0])) < SHOULDER_MEDIAL * k *
+               t.clavicle_lateral_m]
+    for j in thorax:
+        others = [float(med[i, 2]) for i in midline if i != j]
+        if not others or abs(float(med[j, 0])) >= k * t.clavicle_lateral_m:
+            continue
+        above = float(med[j, 2]) - max(others)
+        if above >= HEAD_OVER_THORAX * k * t.head_gap_m:
+            out[cols[j]] = ("head", out[cols[j]][1].split(", on the trunk")[0] +
+                            f", {above * 1000:.0f} mm above the thorax's other markers (a "
+                            "bowed head)")
+
+
 # A shoulder candidate lies at least this fraction of the template's clavicle cut to the side
 # of the midplane (C7, CLAV, STRN, T10 lie on it); an upper-arm marker at least SHOULDER_TO_ARM_M
 # [m] farther out than the shoulder's (template: LUPA 14 cm beyond LSHO; HDM05's 12 cm).
 SHOULDER_MEDIAL = 0.5
 SHOULDER_TO_ARM_M = 0.05
+# An arm marker nearer the shoulder joint than the elbow's marker is still beyond the elbow
+# when the way from the joint to it through the elbow's marker is this many times the joint's
+# distance to the elbow's marker or more: an upper-arm marker lies near that line (template
+# LUPA 3 % longer; skin markers 4-5 cm off the bone add under 10 %), a forearm marker of an
+# elbow bent 45 deg or more 40 % and more (HDM05 bd's hands held in front).
+UPPER_ARM_DETOUR = 1.2
+# The arm's farthest marker from the elbow's is the hand's when it lies at least this fraction
+# of the template's hand-beyond-wrist gap (LFIN 0.10 m past LWRA) beyond the next farthest:
+# HDM05's FIN 63-97 mm past its wrist markers, whose forearms are shorter than the
+# template's (FIN 289-331 mm from ELB, under the template's cut); a wrist pair lies across
+# the wrist, 0-3 cm apart in distance from the elbow.
+HAND_GAP = 0.5
 
 
 def shoulder_like(at: np.ndarray, scale: float) -> bool:
@@ -498,23 +561,50 @@ def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]]
         dist = {}
         for j, c in enumerate(cols):
             seg = out.get(c, ("", ""))[0]
-            if seg in (f"{side}_upperarm", f"{side}_forearm", f"{side}_hand") and j not in cand:
-                pos = np.array([sign * med[j, 0], med[j, 1], med[j, 2]])
-                dist[j] = float(np.linalg.norm(pos - joint))
+            d = float(np.linalg.norm(np.array([sign * med[j, 0], med[j, 1], med[j, 2]]) -
+                                     joint))
+            if seg in (f"{side}_upperarm", f"{side}_forearm", f"{side}_hand"):
+                # A candidate farther out than the shoulder's marker lies by the shoulder or,
+                # below the shoulder joint and as far from it as the elbow (an arm held in
+                # front of the trunk, within the shoulders' width), on the arm beyond it.
+                if j not in cand or (d >= k * t.elbow_zone_m[0] and med[j, 2] < joint[2]):
+                    dist[j] = d
+            elif seg == "thorax" and j in cand and centre is not None and \
+                    med[j, 1] > centre[1] and med[j, 2] < joint[2] and \
+                    d >= k * t.elbow_zone_m[0]:
+                # Off the midline ahead of the thorax's centre (its back markers lie behind
+                # it: template RBAC 9 cm) and as far from the shoulder joint as the elbow: a
+                # hand held to the chest.
+                dist[j] = d
+                out[c] = (f"{side}_forearm", out[c][1].split(", below")[0])
         elbow = [j for j, d in dist.items() if k * t.elbow_zone_m[0] <= d < k * t.elbow_zone_m[1]]
         # The elbow's marker and a forearm marker by it lie at alike distances (HDM05's FRM 4 cm
         # past its ELB, the template's 12 cm): the nearer is the elbow's, and the markers beyond
         # it take their bone by their distance from it (a bent elbow brings the hand nearer the
         # shoulder, not nearer the elbow).
         anchor = min(elbow, key=lambda i: dist[i]) if len(elbow) > 1 else None
+        past: dict[int, float] = {}  # markers beyond the elbow -> distance from its marker
         for j, d in dist.items():
             bone = "upperarm" if d < k * t.arm_cuts_m[0] else \
                 "forearm" if d < k * t.arm_cuts_m[1] else "hand"
             where = f", beyond the shoulder, {d * 1000:.0f} mm from its joint"
+            e = float(np.linalg.norm(med[j] - med[anchor])) if anchor is not None else 0.0
             if anchor is not None and j == anchor:
                 bone, where = "upperarm", where + ", the nearest of the markers about the elbow"
-            elif anchor is not None and d > dist[anchor]:
-                e = float(np.linalg.norm(med[j] - med[anchor]))
+            elif anchor is not None and (d > dist[anchor] or
+                                         d + e > UPPER_ARM_DETOUR * dist[anchor]):
+                # (The second: a bent elbow brings the forearm back towards the shoulder, off
+                # the line from the shoulder joint to the elbow's marker.)
+                past[j] = e
                 bone = "forearm" if e < k * t.hand_from_elbow_m else "hand"
                 where += f", {e * 1000:.0f} mm beyond the elbow's marker"
             out[cols[j]] = (f"{side}_{bone}", out[cols[j]][1].split(", beyond")[0] + where)
+        if len(past) >= 2:
+            # The arm's farthest marker from the elbow's, well beyond the next (a wrist's),
+            # is the hand's, however long the forearm (as a moving limb's farthest marker is
+            # its end's).
+            far = sorted(past, key=lambda j: past[j])
+            if past[far[-1]] - past[far[-2]] >= HAND_GAP * k * t.hand_beyond_wrist_m:
+                c = cols[far[-1]]
+                out[c] = (f"{side}_hand", out[c][1] + ", the arm's farthest from it, "
+                          f"{(past[far[-1]] - past[far[-2]]) * 1000:.0f} mm beyond the next")

@@ -28,6 +28,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -333,7 +334,8 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     if heads and "no head cluster found" in notes:
         notes.remove("no head cluster found")
     for limb in limbs:
-        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols, heads)
+        _segment_limb(p, spread_m, tree, limb, choices, thorax_cols, heads,
+                      frame.scale if frame is not None else 1.0)
     _trochanters(spread_m, limbs[:2], choices)
     if frame is not None:
         notes += _still_hips(p, tree, limbs[:2], frame, choices)
@@ -640,7 +642,7 @@ def _arms_on_still_body(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     choices = _from_geometry(p, [c for c in every if c not in in_arms], frame)
     thorax = [c for c, ch in choices.items() if ch.segment == "thorax"]
     for limb in (a, b):
-        _segment_limb(p, spread_m, tree, limb, choices, thorax)
+        _segment_limb(p, spread_m, tree, limb, choices, thorax, scale=frame.scale)
     pelvis = [c for c, ch in choices.items() if ch.segment == "pelvis"]
     if pelvis:
         _acromia(p, tree, [a, b], _centroid(p, pelvis), frame.left, frame.scale, choices)
@@ -772,10 +774,30 @@ def _upright_frame(p: np.ndarray, tree: ClusterTree, pair: list[_Limb]) -> BodyF
 ROOT_MIRROR_M = 0.10
 
 
+# ... unless its first bone's markers keep their distance to the mirror image this many times
+# less constant than to the fitted joint (5-95 % spread, median over the root cluster's
+# markers): a root joint is a point of the limb's first bone, whose markers keep their distance
+# to it. Measured: crouching 2 s slices of HDM05 mm and bd (the pelvis tilted, the hips fitted
+# 20-29 cm off each other's mirror images) 5-24 mm to the fitted hip, 120-181 mm (5-36x) to
+# the mirror image; Qualisys's walk (its left hip fitted 13 cm low) 28 and 44 mm (1.6x).
+ROOT_SPREAD_RATIO = 3.0
+
+
+def _root_spread(p: np.ndarray, tree: ClusterTree, limb: _Limb, centre_m: np.ndarray) -> float:
+    """How much [m] the distances from the limb's root cluster's markers to `centre_m` (F, 3)
+    spread over the frames (5-95 %, median over the markers; 0 when unseen)."""
+    cols = list(tree.clusters[limb.root])
+    d = np.linalg.norm(p[:, cols] - centre_m[:, None], axis=2)
+    with np.errstate(all="ignore"):
+        spread = np.nanpercentile(d, 95, axis=0) - np.nanpercentile(d, 5, axis=0)
+    return _nanmedian(spread, 0.0)
+
+
 def _mirror_roots(p: np.ndarray, tree: ClusterTree, pair: list[_Limb], left: np.ndarray,
                   pel: np.ndarray, tho: np.ndarray | None) -> list[str]:
     """Replace the worse of a limb pair's root joints by the better one's mirror image when
-    the two are not mirror images (ROOT_MIRROR_M); a note when it did."""
+    the two are not mirror images (ROOT_MIRROR_M) and its limb's first bone keeps its
+    distances to that image about as well (ROOT_SPREAD_RATIO); a note when it did."""
     from mocap.draft._joints import Joint
 
     if len(pair) != 2 or tho is None:
@@ -799,6 +821,10 @@ def _mirror_roots(p: np.ndarray, tree: ClusterTree, pair: list[_Limb], left: np.
     o = offs[good]
     mirrored = pel + o - 2.0 * np.sum(o * left, axis=1, keepdims=True) * left
     limb = pair[bad]
+    fitted_m, mirrored_m = (_root_spread(p, tree, limb, c)
+                            for c in (joints[bad].centre_m, mirrored))
+    if mirrored_m > ROOT_SPREAD_RATIO * fitted_m:
+        return []
     key = (min(limb.hub, limb.root), max(limb.hub, limb.root))
     tree.edges[key] = Joint(joints[bad].cost_m, mirrored)
     return [f"the {pair[bad].side} {pair[bad].kind}'s root joint lay {gap * 1000:.0f} mm off "
@@ -905,6 +931,12 @@ FOOT_SURE = 0.97
 # forearm of three markers) is the upper arm's.
 ELBOW_ZONE = (0.44, 0.66)
 ELBOW_NEAR_M = 0.06
+# ... unless it lies this far [m] or more beyond the elbow's marker (the arm's marker nearest
+# the fitted centre) along the forearm (from the centre towards the forearm's far markers): a
+# forearm marker near the joint (HDM05's FRM, 4-6 cm from the centre: measured 64-138 mm
+# beyond the elbow's marker along the forearm in the 2 s slices of HDM05 bd and mm), where
+# a second marker at the elbow (a medial epicondyle) lies across the forearm, not along it.
+ELBOW_BEYOND_M = 0.03
 # The arm's nearest marker within this reach fraction is the clavicle's (the acromion).
 CLAVICLE_REACH = 0.22
 # Percentile of a marker's distance from the root joint that stands for the stretched limb.
@@ -952,6 +984,56 @@ def _knee_zone(spread_m: np.ndarray, cols: list[int], r: np.ndarray, band: np.nd
                    (" (a still knee: taken as the thigh's end)" if still else ""))
 
 
+# A marker the reach put on the shank, short of the ankle, is the thigh's when its distance to
+# the hip joint (a point of the femur) spreads less than this fraction of the most a shank
+# marker's does (the reach's shank: the ankle's included), the knee bent (that most at least
+# KNEE_BENDS_M): a thigh marker keeps that distance (skin: the knee markers of HDM05 mm's
+# crouching 2 s slices 0.04-0.11 of the most), a shank marker's changes with the knee (a
+# tibial tuberosity just below it, Qualisys's R_TTC, 0.22; Walking_Hybrid_2's SHANK_1
+# 0.26-0.33; a mid-shin marker 0.35-0.7, HDM05 and CMU 01_01 slices). It matters in a crouch:
+# the folded leg's reach puts the knee marker at 48-87 % of it, in the knee's zone or past it.
+KNEE_HIP_RATIO = 0.15
+KNEE_BENDS_M = 0.05
+# ... in a folded leg only: its stretched reach under this fraction of the template's (hip
+# joint to its farthest foot marker, 0.92 m) at the body's scale (crouching 2 s slices of
+# HDM05 mm 0.58-0.66 m; walking and jumping legs 0.80-0.97 m, and c3d.org sub_labels's
+# 0.78 m, whose Plug-in Gait femur and tibia points about the knee stay as the reach and
+# rigidity draft them).
+FOLDED_REACH = 0.8
+
+
+@lru_cache(maxsize=1)
+def _template_leg_reach_m() -> float:
+    """The template's leg reach [m]: from its hip joint to its farthest foot marker."""
+    from mocap.skeleton import human_template
+
+    sk = human_template()
+    hip = sk.rest_positions_m()[sk.index("l_thigh")]
+    marks = sk.rest_landmarks_m()
+    return max(float(np.linalg.norm(m - hip)) for lm, m in zip(sk.landmarks, marks, strict=True)
+               if lm.segment == "l_foot")
+
+
+def _on_the_femur(d: np.ndarray, r: np.ndarray, band: np.ndarray, conf: np.ndarray,
+                  why: list[str]) -> None:
+    """Shank markers short of the ankle whose (F, K) distances `d` to the hip joint stay
+    as constant as a thigh's (KNEE_HIP_RATIO) go to the thigh."""
+    shank = band == 1
+    if not shank.any():
+        return
+    with np.errstate(all="ignore"):
+        spread = np.nanpercentile(d, 95, axis=0) - np.nanpercentile(d, 5, axis=0)
+    most = float(np.nanmax(spread[shank])) if np.isfinite(spread[shank]).any() else 0.0
+    if most < KNEE_BENDS_M:
+        return
+    for i in range(len(r)):
+        if shank[i] and r[i] < ANKLE_ZONE[0] and spread[i] < KNEE_HIP_RATIO * most:
+            band[i] = 0
+            conf[i] = 0.7
+            why[i] += (f", its distance to the hip spreads {spread[i] * 1000:.0f} mm (the "
+                       f"shank's up to {most * 1000:.0f} mm): on the femur")
+
+
 def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray,
                  band: np.ndarray, why: list[str]) -> None:
     """A leg folded (a crouch) brings its heel nearer the hip than the ankle zone's reach: of
@@ -989,7 +1071,9 @@ def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray
 
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
                   choices: dict[int, Choice], thorax: list[int],
-                  exclude: frozenset[int] = frozenset()) -> None:
+                  exclude: frozenset[int] = frozenset(), scale: float = 1.0) -> None:
+    """Each of the limb's markers on one of its bones (`choices`), `scale` the body's size
+    over the template's (1 where no upright body frame gives it)."""
     from mocap.draft._joints import cluster_frames, sphere_joint
 
     cols = [c for c in _markers(tree, limb.nodes) if c not in exclude]
@@ -1026,6 +1110,10 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
             conf[i] = float(min(0.9, 0.5 + 0.4 * np.log(ratio) / np.log(2.0)))
             why[i] += (f", at the ankle: distance spread {a * 1000:.0f} mm to the shank, "
                        f"{b * 1000:.0f} mm to the foot")
+        # (After the ankle's: the shank's markers by the reach are the core the ankle's and
+        # the foot's are told apart by.)
+        if reach < FOLDED_REACH * scale * _template_leg_reach_m():
+            _on_the_femur(d, r, band, conf, why)
         _folded_foot(p, cols, root, r, band, why)
     else:
         zone = [i for i in range(len(cols)) if ELBOW_ZONE[0] <= r[i] < ELBOW_ZONE[1]]
@@ -1034,9 +1122,30 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
         frames = cluster_frames(p, fore) if upper else None
         joint = sphere_joint(frames, p, upper) if frames is not None else None
         lowest = min(zone, key=lambda i: r[i]) if len(zone) > 1 else None
-        if joint is not None and zone and min(_nanmedian(np.linalg.norm(
-                p[:, cols[i]] - joint.centre_m, axis=1)) for i in zone) >= ELBOW_NEAR_M:
-            joint = None  # no marker at the fitted centre: the fit missed the elbow
+        beyond = np.zeros(len(cols))
+        if joint is not None:
+            to_centre = p[:, cols] - joint.centre_m[:, None]
+            near_m = np.array([_nanmedian(np.linalg.norm(to_centre[:, i], axis=1))
+                               for i in range(len(cols))])
+            # The elbow's marker: of the markers about the elbow (and, when the fitted centre
+            # lies in the elbow's zone itself, those short of it: a root joint fitted off
+            # squeezes the fractions), the nearest the fitted centre; none within
+            # ELBOW_NEAR_M: the fit missed the elbow.
+            with np.errstate(all="ignore"):
+                at = np.nanpercentile(np.linalg.norm(joint.centre_m - root, axis=1),
+                                      STRETCHED_PERCENTILE) / reach
+            short = [i for i in range(len(cols)) if r[i] < ELBOW_ZONE[1]] \
+                if ELBOW_ZONE[0] <= at < ELBOW_ZONE[1] else zone
+            at_elbow = min(short, key=lambda i: near_m[i]) if zone and short else None
+            if at_elbow is None or near_m[at_elbow] >= ELBOW_NEAR_M:
+                joint = None
+            else:
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    axis = _centroid(p, fore) - joint.centre_m
+                    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+                along = np.array([_nanmedian(np.sum(to_centre[:, i] * axis, axis=1), 0.0)
+                                  for i in range(len(cols))])
+                beyond = along - along[at_elbow]
         for i in zone:
             if joint is None:
                 if lowest is not None:
@@ -1045,10 +1154,12 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
                         " of the markers about the elbow"
                 conf[i] = 0.6
                 continue
-            near = _nanmedian(np.linalg.norm(p[:, cols[i]] - joint.centre_m, axis=1))
-            band[i] = 0 if near < ELBOW_NEAR_M else 1
+            near = float(near_m[i])
+            band[i] = 0 if near < ELBOW_NEAR_M and beyond[i] < ELBOW_BEYOND_M else 1
             conf[i] = 0.8
             why[i] += f", {near * 1000:.0f} mm from the elbow centre"
+            if near < ELBOW_NEAR_M and beyond[i] >= ELBOW_BEYOND_M:
+                why[i] += f", {beyond[i] * 1000:.0f} mm beyond the elbow's marker"
     side_conf = limb.side_confidence
     prefix = f"{limb.side}_"
     segs = [names[k] for k in band]
