@@ -2,6 +2,9 @@
 
 The reproducer is real: the shared HDM05 `bd` trial onto a 0.5x character diverged at frame
 5043 (42.0 s; a light hand spinning up about its forearm) and the stage used to give up. The
+divergence belongs to that run's skeleton (a skeleton a fraction of a millimetre off misses
+it), so the skeleton is kept in `data/hdm_bd_reproducer_skeleton.json` (the estimate of
+commit f664860, skeleton fit stopped at 1e-5) and the trial is estimated on it (pass one). The
 ladder's own rungs are exercised on a synthetic stance with a step made to fail on purpose.
 """
 
@@ -19,6 +22,7 @@ import estimate
 import mocap
 import retarget
 import simulate
+from mocap.io.artifact import load_json, skeleton_from_dict
 from mocap.io.character import load_character
 from mocap.io.trial import read_trial
 from mocap.markers import load_marker_set
@@ -29,7 +33,7 @@ DIVERGED_FRAME = 5043  # where the stage gave up before the ladder
 # Marker error on the frames around the recovered one [mm]: the ladder maps them, it does not
 # just keep the run alive (the trial's mean is ~1.5 mm).
 RECOVERED_ERROR_MEAN_MAX_MM = 5.0
-REPRODUCER_FIT_TOLERANCE = 1e-5
+REPRODUCER_SKELETON = Path(__file__).resolve().parent / "data" / "hdm_bd_reproducer_skeleton.json"
 
 
 def _half_scale_inputs(shared_data: Path, tmp_path: Path, until: int
@@ -39,10 +43,9 @@ def _half_scale_inputs(shared_data: Path, tmp_path: Path, until: int
     path.write_text('name = "small"\ndescription = "the actor at 0.5x"\n\n[scale]\nall = 0.5\n')
     trial = read_trial(shared_data / HDM_BD)
     marker_set = load_marker_set("cmu")
-    # The skeleton fit's stop of the run that diverged (1e-5; the default is 1e-4 since):
-    # the divergence is a real trajectory's, and a skeleton a fraction of a mm off misses it.
-    est, _ = estimate.run(estimate.EstimateInputs(trial, marker_set, mocap.human_template()),
-                          estimate.EstimateConfig(fit_rel_tolerance=REPRODUCER_FIT_TOLERANCE))
+    skeleton = skeleton_from_dict(load_json(REPRODUCER_SKELETON), str(REPRODUCER_SKELETON))
+    est, _ = estimate.run(estimate.EstimateInputs(trial, marker_set, mocap.human_template(),
+                                                  skeleton=skeleton), estimate.EstimateConfig())
     rt, _ = retarget.run(retarget.RetargetInputs(est.skeleton, est.motion, est.landmarks_m,
                                                  trial, load_character(str(path))),
                          retarget.RetargetConfig())
