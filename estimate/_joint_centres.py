@@ -61,13 +61,17 @@ _MIN_PAIR_DISTANCE_M = 0.04
 
 # A joint whose segment turns on its parent's mostly about one axis (the ratio of SARA's two
 # smallest singular values below this: one axis dominates the others by 2x; free ball joints
-# give 0.7-0.8, a knee 0.2-0.3), in a limb the template holds straight at it (its bones
-# within `_STRAIGHT_LIMB_RAD` of one line: the knee, not the hip or the ankle), is fitted as
-# the hinge it moves like: its centre along the axis is only a convention, and the convention
-# is the limb's mechanical axis (the centre midway, along the axis, between the joints above
-# and below it: hip, knee and ankle in line in the frontal plane, within a few degrees in adults).
+# give 0.7-0.8, knees 0.12-0.48), in a leg the template holds straight at it (its bones within
+# `_STRAIGHT_LIMB_RAD` of one line: the knee, not the hip or the ankle), is fitted as the
+# hinge it moves like: its centre along the axis is only a convention, and the convention is
+# the leg's mechanical axis (the centre midway, along the axis, between the joints above and
+# below it: hip, knee and ankle in line in the frontal plane, within a few degrees in adults).
+# Not the elbow: its carrying angle (10-15 deg in adults) puts it off the shoulder-wrist line
+# (measured: a drafted elbow moved so puts one forearm 13 % longer than the other). A leg is a
+# limb whose template rest pose reaches below `_LEG_REACH_FRACTION` of the root's height.
 _HINGE_LIKE_RATIO = 0.5
 _STRAIGHT_LIMB_RAD = np.deg2rad(20.0)
+_LEG_REACH_FRACTION = 0.5
 
 FUNCTIONAL = "functional"
 FUNCTIONAL_AXIS_FROM_TEMPLATE = "functional, along one axis from the template"
@@ -459,14 +463,18 @@ def _walk(top: Topology, template: Skeleton, tpl_lm: np.ndarray, markers_m: np.n
 
 
 def _mechanical_axes(w: _Walk) -> dict[int, tuple[np.ndarray, float]]:
-    """The hinge-like joints of a walk (`_HINGE_LIKE_RATIO`) that a sphere fit placed (a
+    """The hinge-like leg joints of a walk (`_HINGE_LIKE_RATIO`) that a sphere fit placed (a
     segment with one or two markers, in its parent's frame), by segment: their SARA axis in the
     parent's frame and the place along it midway between the joint above (the parent's) and
     the joint below (the child's, which the walk placed after it)."""
     top = w.top
     out: dict[int, tuple[np.ndarray, float]] = {}
+    lowest_m = float(w.tpl_rest[:, 2].min())  # the template's feet, below its root
     for j in range(1, top.n_segments):
         p, a = top.parents[j], w.framed_ancestor(j)
+        below = [c for c in range(top.n_segments) if j in top.ancestors()[c]]
+        if float(w.tpl_rest[below, 2].min()) > _LEG_REACH_FRACTION * lowest_m:
+            continue  # not a leg
         kids = w.children[j]
         method = w.methods.get(top.segment_names[j])
         if (j in w.rules or a != p or a < 0 or j not in w.frames or len(kids) != 1

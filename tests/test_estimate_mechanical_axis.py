@@ -1,4 +1,4 @@
-"""Knees on the limb's mechanical axis: planted truth from a real CMU solve (issue 10).
+"""Knees on the leg's mechanical axis: planted truth from a real CMU solve (issue 10).
 
 A knee seen through one or two shank markers (the `cmu` set) turns about its flexion axis, and
 the motion cannot say where along that axis its centre lies. The estimate puts it midway,
@@ -53,3 +53,27 @@ def test_knee_centre_on_the_mechanical_axis(solved, side: str) -> None:
     assert median <= KNEE_MEDIAN_MAX_M
     assert sideways <= KNEE_SIDEWAYS_MAX_M
     assert "mechanical axis" in report.joint_centres[shank]["detail"]
+
+
+VICON_ZEROWIRE = CMU_DATA.parent / "c3d_org_samples" / "sample_32" / "vicon_zerowire.c3d"
+# Left/right forearms of the drafted vicon_zerowire capture: within the 3 % the estimate
+# holds pairs to on real captures (measured 234 / 231 mm; 180 / 204 mm, 13 % apart, when the
+# mechanical axis was applied to its left elbow too).
+FOREARM_PAIR_RTOL = 0.03
+
+
+def test_elbows_stay_off_the_mechanical_axis() -> None:
+    # An elbow's carrying angle puts it off the shoulder-wrist line: only legs take the rule.
+    if not VICON_ZEROWIRE.exists():
+        pytest.skip(f"{VICON_ZEROWIRE} is absent (the shared c3d.org samples)")
+    from mocap.draft import draft_marker_set
+    from mocap.io.trial import read_trial
+
+    trial = read_trial(VICON_ZEROWIRE)
+    marker_set = draft_marker_set(trial).marker_set()
+    _, report = estimate.run(estimate.EstimateInputs(trial, marker_set, mocap.human_template()),
+                             estimate.EstimateConfig())
+    for segment in ("l_forearm", "r_forearm", "l_hand", "r_hand"):
+        assert "mechanical axis" not in report.joint_centres[segment]["detail"], segment
+    left, right = report.bone_lengths_m["l_forearm"], report.bone_lengths_m["r_forearm"]
+    assert abs(left - right) <= FOREARM_PAIR_RTOL * max(left, right), (left, right)
