@@ -60,6 +60,22 @@ MIN_SEEN = 0.10
 # a dropped wand): body markers keep one partner within 5-20 mm (finger to wrist, acromion to
 # sternum); a point still in the room spreads by the body's whole travel.
 GHOST_SPREAD_M = 0.04
+# ... unless it spreads at most GHOST_ON_BODY_SPREAD_M [m] to that partner and stays on the
+# body: its nearest marker within ON_BODY_M [m] on 95 % of the frames. An acromion rides the
+# shoulder girdle's shrug over a roll on the floor (numediart 03_rolling: LRAC 55 mm against
+# the upper arm and the thorax, LLAC 44 mm) but never leaves them (nearest marker 134 mm at
+# the 95th percentile); the ghosts leave the body (a random walk, a marker fallen off a foot,
+# a reflection: nearest marker 191-1540 mm at the 95th percentile in the bench's trials) or
+# spread more (a flicker by a foot: 89-113 mm, left out as seen too rarely anyway).
+GHOST_ON_BODY_SPREAD_M = 0.08
+ON_BODY_M = 0.15
+# A marker whose distances to the others spread less than this fraction of the trial's
+# markers' (medians over partners) was seen only while the body held still: rigid with
+# everything, the motion cannot tell what it moves with (numediart 03_rolling: LR_FME and
+# LR_FM5, seen on 18 % of the frames, spread 12-15 mm to every marker, the trial's markers
+# 377 mm; the least moving trial of the bench, HDM05 bd, spreads 62 mm, its least moving
+# point 40 mm). Only where the trial's markers spread more than BODY_MOVES_M.
+STILL_SEEN_RATIO = 0.2
 # A marker that moves less than this [m] (95th percentile distance from its median place)
 # while the trial's markers move more than BODY_MOVES_M is still in the room.
 STILL_IN_ROOM_M = 0.005
@@ -189,13 +205,16 @@ def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name
             left_out[i] = (f"seen on {100 * stats.seen[i]:.0f} % of the frames (< "
                            f"{100 * MIN_SEEN:.0f} %): too little to tell what it moves with")
     _still_in_room(trial, left_out)
+    _seen_still(stats, [i for i in range(trial.n_markers) if i not in left_out], left_out)
     kept = [i for i in range(trial.n_markers) if i not in left_out]
     spread = stats.spread_m.copy()
     np.fill_diagonal(spread, np.inf)
-    for i in kept:
+    on_body = _nearest_p95_m(stats, kept)
+    for k, i in enumerate(kept):
         partners = [j for j in kept if j != i]
         best = float(np.min(spread[i, partners])) if partners else np.inf
-        if best > GHOST_SPREAD_M:
+        if best > GHOST_SPREAD_M and not (best <= GHOST_ON_BODY_SPREAD_M and
+                                          on_body[k] <= ON_BODY_M):
             left_out[i] = ("rigid with no other marker (its most rigid partner's distance "
                            f"spreads {best * 1000:.0f} mm > {GHOST_SPREAD_M * 1000:.0f} mm): "
                            "a ghost or a dropped marker")
@@ -237,6 +256,44 @@ def _draft(trial: MarkerTrial, static: MarkerTrial | None, use_names: bool, name
     return MarkerDraft(name, trial.source, tuple(markers),
                        tuple(LeftOut(trial.names[i], r) for i, r in sorted(left_out.items())),
                        tuple(notes), trial.n_frames)
+
+
+def _seen_still(stats: PairStats, kept: list[int], left_out: dict[int, str]) -> None:
+    """Markers rigid with every other (STILL_SEEN_RATIO of the trial's spread) are left out:
+    seen only on frames where the body held still, their spreads say nothing."""
+    if len(kept) < MIN_MARKERS:
+        return
+    s = stats.spread_m[np.ix_(kept, kept)].copy()
+    np.fill_diagonal(s, np.nan)
+    s[~np.isfinite(s)] = np.nan
+    with np.errstate(all="ignore"):
+        per = np.nanmedian(s, axis=1)
+    typical = _nanmedian(per)
+    if not np.isfinite(typical) or typical < BODY_MOVES_M:
+        return
+    for k, i in enumerate(kept):
+        if np.isfinite(per[k]) and per[k] < STILL_SEEN_RATIO * typical:
+            left_out[i] = (f"seen only while the body held still ({100 * stats.seen[i]:.0f} % "
+                           f"of the frames): its distances to the other markers spread "
+                           f"{per[k] * 1000:.0f} mm (median), the trial's markers' "
+                           f"{typical * 1000:.0f} mm; the motion cannot tell what it moves with")
+
+
+def _nanmedian(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else float("nan")
+
+
+def _nearest_p95_m(stats: PairStats, kept: list[int]) -> np.ndarray:
+    """(K,) per marker of `kept`, its distance [m] to its nearest other marker of `kept`, 95th
+    percentile over the sampled frames that see it (inf: never seen with another)."""
+    p = stats.positions_m[:, kept]
+    d = np.linalg.norm(p[:, :, None] - p[:, None], axis=3)
+    d[:, np.arange(len(kept)), np.arange(len(kept))] = np.nan
+    with np.errstate(all="ignore"):
+        near = np.nanmin(d, axis=2)
+        out = np.nanpercentile(near, 95, axis=0)
+    return np.where(np.isfinite(out), out, np.inf)
 
 
 def _refuse_separate_bodies(trial: MarkerTrial, stats: PairStats, kept: list[int]) -> None:
