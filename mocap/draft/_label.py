@@ -1091,6 +1091,35 @@ def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray
                        "(the ankle's): the foot of a folded leg")
 
 
+# An arm is folded through the trial when the way from its root joint to its farthest marker
+# through one of its markers (the elbow's) is this many times the straight reach or more: an
+# arm that stretches keeps that way within 5-15 % of the reach (markers 4-5 cm off the bones);
+# arms held bent through a roll on the floor (numediart 03_rolling: hands by the chest)
+# squeeze the straight fractions (the elbow's markers at 73-81 % of the reach, the hand's at
+# 87-96 %, where ARM_EDGES put the wrist and the hand).
+ARM_FOLDED_RATIO = 1.3
+
+
+def _unfolded(d: np.ndarray, p: np.ndarray, cols: list[int], tip: int, reach: float,
+              r: np.ndarray, why: list[str]) -> np.ndarray:
+    """The arm's reach fractions, or in an arm folded through the trial (ARM_FOLDED_RATIO)
+    each marker's fraction of the way from the root joint to the farthest marker through it
+    (distance from the root over that plus its distance to the farthest marker: the elbow's
+    halfway however bent the elbow)."""
+    with np.errstate(all="ignore"):
+        to_tip = np.nanmedian(np.linalg.norm(p[:, cols] - p[:, cols[tip]][:, None], axis=2),
+                              axis=0)
+        way = np.nanpercentile(d, STRETCHED_PERCENTILE, axis=0) + to_tip
+    if not np.isfinite(way).any() or float(np.nanmax(way)) < ARM_FOLDED_RATIO * reach:
+        return r
+    out = np.nan_to_num(r * reach / way, nan=0.0)
+    out[tip] = 1.0
+    for i in range(len(cols)):
+        why[i] = (f"{100 * out[i]:.0f} % of the folded arm's way from its root joint to its "
+                  "farthest marker through it")
+    return out
+
+
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
                   choices: dict[int, Choice], thorax: list[int],
                   exclude: frozenset[int] = frozenset(), scale: float = 1.0) -> None:
@@ -1111,6 +1140,8 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     conf = np.full(len(cols), 0.85)
     why = [f"{100 * x:.0f} % of the {limb.kind}'s reach from its root joint" for x in r]
     tip = int(np.argmax(r))
+    if not leg:
+        r = _unfolded(d, p, cols, tip, reach, r, why)
     band[tip] = len(names) - 1
     why[tip] += " (its farthest marker)"
     if leg:
