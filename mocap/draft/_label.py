@@ -307,8 +307,11 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         elif tho_c is None:
             seg, why, conf = "thorax", "on the trunk above the pelvis (no arms found)", 0.5
         else:
-            seg, why, conf = _trunk_part(p, spread_m, list(tree.clusters[n]), pelvis_cols,
-                                         thorax_cols)
+            here = _centroid(p, list(tree.clusters[n]))
+            d_p = _nanmedian(np.linalg.norm(here - pel_c, axis=1))
+            d_t = _nanmedian(np.linalg.norm(here - tho_c, axis=1))
+            seg = "thorax" if d_t <= d_p else "pelvis"
+            why, conf = f"on the trunk, nearer the {seg} cluster", 0.75
         for c in tree.clusters[n]:
             choices[c] = Choice(seg, why, conf)
     if thorax and not head_nodes:
@@ -344,31 +347,6 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         _acromia(p, tree, limbs[2:], pel_c, left, frame.scale if frame else 1.0,
                  choices)
     return choices, notes
-
-
-# A trunk cluster between the pelvis and the thorax goes to the one it is this many times more
-# rigid with (median distance spreads) however near the other lies: a rolling trunk bends
-# (numediart 03_rolling: STRN and T10 spread 26-36 mm to CLAV and C7, 53-68 mm to the pelvis,
-# their centroid nearer the pelvis's, whose trochanters clustered with it pull it up); where
-# neither is clearly more rigid (a trunk that barely bends), the nearer.
-TRUNK_RIGID_RATIO = 1.5
-
-
-def _trunk_part(p: np.ndarray, spread_m: np.ndarray, cols: list[int], pelvis: list[int],
-                thorax: list[int]) -> tuple[str, str, float]:
-    """Pelvis or thorax for a trunk cluster of neither hub: (segment, why, confidence)."""
-    to_p, to_t = _across(spread_m, cols, pelvis), _across(spread_m, cols, thorax)
-    if np.isfinite(to_p) and np.isfinite(to_t) and \
-            max(to_p, to_t) >= TRUNK_RIGID_RATIO * min(to_p, to_t):
-        seg = "thorax" if to_t < to_p else "pelvis"
-        return seg, (f"on the trunk, more rigid with the {seg} cluster (distance spread "
-                     f"{min(to_p, to_t) * 1000:.0f} mm to it, {max(to_p, to_t) * 1000:.0f} mm "
-                     "to the other)"), 0.75
-    here = _centroid(p, cols)
-    d_p = _nanmedian(np.linalg.norm(here - _centroid(p, pelvis), axis=1))
-    d_t = _nanmedian(np.linalg.norm(here - _centroid(p, thorax), axis=1))
-    seg = "thorax" if d_t <= d_p else "pelvis"
-    return seg, f"on the trunk, nearer the {seg} cluster", 0.75
 
 
 # A marker is above the thorax's top, as the head's are, when it lies at least this fraction of
