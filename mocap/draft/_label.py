@@ -1079,23 +1079,26 @@ ARM_FOLDED_RATIO = 1.3
 
 
 def _unfolded(d: np.ndarray, p: np.ndarray, cols: list[int], tip: int, reach: float,
-              r: np.ndarray, why: list[str]) -> np.ndarray:
+              r: np.ndarray, why: list[str]) -> tuple[np.ndarray, np.ndarray]:
     """The arm's reach fractions, or in an arm folded through the trial (ARM_FOLDED_RATIO)
     each marker's fraction of the way from the root joint to the farthest marker through it
     (distance from the root over that plus its distance to the farthest marker: the elbow's
-    halfway however bent the elbow)."""
+    halfway however bent the elbow); and each marker's distance from the root joint over the
+    unfolded reach (the longest such way; the reach where the arm stretches), by which the
+    nearest is the acromion (CLAVICLE_REACH: a folded arm's short reach puts the acromion
+    beyond it, numediart 03_rolling's LRAC at 24 % of it, 16 % of the unfolded)."""
     with np.errstate(all="ignore"):
         to_tip = np.nanmedian(np.linalg.norm(p[:, cols] - p[:, cols[tip]][:, None], axis=2),
                               axis=0)
         way = np.nanpercentile(d, STRETCHED_PERCENTILE, axis=0) + to_tip
     if not np.isfinite(way).any() or float(np.nanmax(way)) < ARM_FOLDED_RATIO * reach:
-        return r
+        return r, r
     out = np.nan_to_num(r * reach / way, nan=0.0)
     out[tip] = 1.0
     for i in range(len(cols)):
         why[i] = (f"{100 * out[i]:.0f} % of the folded arm's way from its root joint to its "
                   "farthest marker through it")
-    return out
+    return out, r * reach / float(np.nanmax(way))
 
 
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
@@ -1118,8 +1121,9 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     conf = np.full(len(cols), 0.85)
     why = [f"{100 * x:.0f} % of the {limb.kind}'s reach from its root joint" for x in r]
     tip = int(np.argmax(r))
+    near_r = r
     if not leg:
-        r = _unfolded(d, p, cols, tip, reach, r, why)
+        r, near_r = _unfolded(d, p, cols, tip, reach, r, why)
     band[tip] = len(names) - 1
     why[tip] += " (its farthest marker)"
     if leg:
@@ -1195,17 +1199,17 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     prefix = f"{limb.side}_"
     segs = [names[k] for k in band]
     if not leg:
-        first = int(np.argmin(r))
-        by_shoulder = [i for i in range(len(cols)) if r[i] < CLAVICLE_REACH]
+        first = int(np.argmin(near_r))
+        by_shoulder = [i for i in range(len(cols)) if near_r[i] < CLAVICLE_REACH]
         what = "the arm's nearest marker"
         if len(by_shoulder) > 1 and thorax:
             # Of the markers by the shoulder, the acromion's moves with the thorax best (an
             # upper-arm marker can lie as near the shoulder centre).
             first = min(by_shoulder, key=lambda i: _across(spread_m, [cols[i]], thorax))
             what = "of the arm's markers by the shoulder, the one moving with the thorax best"
-        if r[first] < CLAVICLE_REACH and len(cols) > 2:
+        if near_r[first] < CLAVICLE_REACH and len(cols) > 2:
             segs[first] = "clavicle"
-            why[first] = f"{what} ({100 * r[first]:.0f} % of its reach from the shoulder)"
+            why[first] = f"{what} ({100 * near_r[first]:.0f} % of its reach from the shoulder)"
             conf[first] = 0.75
     for i, c in enumerate(cols):
         choices[c] = Choice(prefix + segs[i], f"{why[i]}; {limb.side_evidence}",
