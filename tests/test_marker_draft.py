@@ -575,8 +575,8 @@ def test_short_slice_bowed_head(shared_data: Path) -> None:
 # The share of numediart 03_rolling's markers the draft puts on the hand-written set's segment
 # (examples/markers/numediart.markers.toml, used only to score): main drafted 12 of 68
 # (17.6 %: an acromion left out as a ghost, a knee and a toe marker seen only while the body
-# held still clustered with an upper arm and the pelvis, the tree's limbs lost), this 52 of
-# 68 (76.5 %: the trochanters ride with the pelvis in this trial, the knee and ankle markers
+# held still clustered with an upper arm and the pelvis, the tree's limbs lost), this 54 of
+# 68 (79 %: the trochanters ride with the pelvis in this trial, the knee and ankle markers
 # tie between their bones, the sternum and T10 lie nearer the pelvis, two markers seen only
 # while still are left out).
 ROLLING_AGREEMENT_MIN = 0.75
@@ -586,8 +586,9 @@ ROLLING = "numediart/03_rolling.c3d"
 def test_rolling_on_the_floor(shared_data: Path) -> None:
     """numediart 03_rolling (a person rolling on the floor, never upright): the markers seen
     only while the body held still are left out (rigid with every marker, they joined an arm
-    to a knee), the acromia that ride the shrugging shoulders stay (not ghosts), and the
-    folded arms' elbows go to the upper arms."""
+    to a knee), the acromia that ride the shrugging shoulders stay (not ghosts) and are the
+    clavicles' (by the folded arms' unfolded reach), and the folded arms' elbows go to the
+    upper arms."""
     path = shared_data / ROLLING
     if not path.is_file():
         pytest.skip(f"{path} is absent (numediart's rolling capture is not in this data folder)")
@@ -605,5 +606,6 @@ def test_rolling_on_the_floor(shared_data: Path) -> None:
     for side in "LR":
         s = side.lower()
         assert drafted[f"L{side}_HLE"] == f"{s}_upperarm"
+        assert drafted[f"L{side}AC"] == f"{s}_clavicle"
         assert [drafted[f"L{side}_{m}"] for m in ("IAS", "IPS")] == ["pelvis"] * 2
         assert {drafted[f"L{side}_{m}"] for m in ("TH1", "TH2", "TH3", "TH4")} == {f"{s}_thigh"}
