@@ -79,6 +79,20 @@ BRANCH_IK_ITERATIONS = 4
 BRANCH_RAD = 1.5
 
 
+def frame_targets(schedule: Schedule) -> np.ndarray:
+    """(T, M, 3) the targets of every frame at one step per frame, `schedule.sample(t, 1)[0]`
+    for all t at once (the same arithmetic, so the same numbers; one call instead of T)."""
+    n = schedule.n_frames
+    # sample(): lead + step_lag * period * (1 - 1 / n_sub), with n_sub = 1.
+    lead = schedule.lead_s + schedule.step_lag * schedule.period_s * 0.0
+    at = (np.arange(n, dtype=float) - 1.0 + 1.0) + lead / schedule.period_s
+    at = np.clip(at, 0.0, n - 1.0)
+    lo = np.floor(at).astype(int)
+    hi = np.minimum(lo + 1, n - 1)
+    frac = (at - lo)[:, None, None]
+    return (1.0 - frac) * schedule.targets_m[lo] + frac * schedule.targets_m[hi]
+
+
 def _deepest_m(model: mujoco.MjModel, data: mujoco.MjData) -> float:
     """The deepest contact of the data's present pose [m] (0 when none overlaps)."""
     mujoco.mj_kinematics(model, data)
@@ -103,12 +117,22 @@ class HardStops:
         self.lo = np.asarray(range_rad, dtype=float)[:, 0]
         self.hi = np.asarray(range_rad, dtype=float)[:, 1]
         self.hits = 0  # steps on which a stop acted
+        # A robot's hinges usually follow one another in qpos: a slice reads them without a
+        # copy (this runs after every step).
+        n = len(self.qpos_adr)
+        first = int(self.qpos_adr[0]) if n else 0
+        self._span: slice | np.ndarray = (
+            slice(first, first + n) if np.array_equal(self.qpos_adr, first + np.arange(n))
+            else self.qpos_adr)
+        self._past = np.empty(n)
 
     def apply(self, data: mujoco.MjData) -> None:
-        q = data.qpos[self.qpos_adr]
-        low, high = q < self.lo, q > self.hi
-        if not (low.any() or high.any()):
+        q = data.qpos[self._span]
+        # How far past its nearer stop each hinge is (> 0 outside the range): one reduction.
+        past = np.maximum(np.subtract(self.lo, q, out=self._past), q - self.hi, out=self._past)
+        if not past.max(initial=0.0) > 0.0:
             return
+        low, high = q < self.lo, q > self.hi
         self.hits += 1
         data.qpos[self.qpos_adr] = np.clip(q, self.lo, self.hi)
         v = data.qvel[self.dof_adr]
@@ -339,8 +363,8 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
                 and np.array_equal(cm.eq_ids, np.arange(n_markers)))
     mocap_ids, eq_ids = cm.mocap_ids, cm.eq_ids
     friction = _FrictionSwitch(cm, model, friction_planted, friction_sliding)
-    frame_targets = np.stack([schedule.sample(t, 1)[0] for t in range(schedule.n_frames)])
-    _settle(model, data, cm, frame_targets[0], schedule.visible[0], stops,
+    targets_at = frame_targets(schedule)
+    _settle(model, data, cm, targets_at[0], schedule.visible[0], stops,
             round(settle_s / float(model.opt.timestep)))
     friction.set(schedule.planted[0])
     data.qvel[:] = qvel0
@@ -378,9 +402,9 @@ def run_robot_native(cm: CharacterModel, schedule: Schedule, qpos0: np.ndarray,
     def steps_of(t: int, n_sub: int) -> None:
         if n_sub == 1:
             if in_order:
-                mocap_pos[:n_markers] = frame_targets[t]
+                mocap_pos[:n_markers] = targets_at[t]
             else:
-                mocap_pos[mocap_ids] = frame_targets[t]
+                mocap_pos[mocap_ids] = targets_at[t]
             mujoco.mj_step(model, data)
             if lock is not None and pinning is not None and pinning.n_pinned:
                 lock.apply(data, pinning.pinned)

@@ -274,6 +274,41 @@ def test_hard_stops_put_a_joint_back_on_its_stop() -> None:
     assert stops.hits == 1
 
 
+
+def test_hard_stops_on_hinges_apart_in_qpos() -> None:
+    """Hinges that do not follow one another in qpos (read by index, not as a slice) are
+    stopped the same way, and the hinge between them is left alone."""
+    from simulate._robot_physics import HardStops
+
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><compiler angle='radian'/><worldbody><body><joint name='a' range='-0.5 0.5'/>"
+        "<joint name='b' range='-0.5 0.5'/><joint name='c' range='-0.5 0.5'/>"
+        "<geom size='0.1'/></body></worldbody></mujoco>")
+    data = mujoco.MjData(model)
+    stops = HardStops(np.array([0, 2]), np.array([0, 2]), model.jnt_range[[0, 2]])
+    data.qpos[:] = [0.7, -0.9, -0.6]
+    data.qvel[:] = [3.0, 2.0, 1.0]
+    stops.apply(data)
+    np.testing.assert_array_equal(data.qpos, [0.5, -0.9, -0.5])
+    np.testing.assert_array_equal(data.qvel, [0.0, 2.0, 1.0])
+    data.qpos[:] = [0.5, -0.9, 0.0]
+    stops.apply(data)
+    assert stops.hits == 1
+
+
+def test_frame_targets_are_the_schedules_samples() -> None:
+    """The per-frame targets computed at once are exactly `Schedule.sample(t, 1)[0]`, with a
+    lead and a step lag, at both ends of the trial too."""
+    from simulate._physics import Schedule
+    from simulate._robot_physics import frame_targets
+
+    rng = np.random.default_rng(13)
+    n = 37
+    schedule = Schedule(rng.normal(size=(n, 5, 3)), np.ones((n, 5), dtype=bool),
+                        np.zeros((n, 2), dtype=bool), 1.0 / 120.0, 0.0123, 1.0)
+    expected = np.stack([schedule.sample(t, 1)[0] for t in range(n)])
+    np.testing.assert_array_equal(frame_targets(schedule), expected)
+
 @needs_g1
 def test_physics_on_the_robot_holds_its_stops_where_targets_ask_beyond() -> None:
     """Planted truth whose elbows bend 0.4 rad past their stop (2.0944 rad): the physical
