@@ -361,9 +361,10 @@ def build_robot(robot: RobotModel, character: Skeleton, floor_height_m: float,
     if not np.array_equal(model.geom_bodyid[geoms], base.geom_bodyid[geoms - 1]):
         raise SimulateError(f"internal: robot model {where}: geoms renumbered unexpectedly")
     mjcf_xml = spec.to_xml()
-    # The user's actuators stay in the model but do not act while mapping.
+    # The user's actuators stay in the model but do not act while mapping. The robot on the
+    # floor is one constraint island: MuJoCo's island discovery only costs (~5 % of a step).
     spec.option.disableflags = int(spec.option.disableflags) | int(
-        mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+        mujoco.mjtDisableBit.mjDSBL_ACTUATION) | int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
     model = _compile(spec, where)
     if not params.joint_limits:
         model.jnt_limited[:] = 0
