@@ -111,6 +111,16 @@ def test_short_slice_head_hung_on_an_arm(shared_data: Path) -> None:
     assert agreement >= AGREEMENT_MIN
 
 
+def test_short_slice_trunk_broken_while_turning(shared_data: Path) -> None:
+    """CMU 01_01 [960:1200]: turning, the tree hangs the head's markers on the thorax and the
+    left arm and takes CLAV for the head (legs and arms still found); its head holds none of
+    the upright body's head by the geometry, which drafts the body (71 % before)."""
+    agreement, drafted = _slice_segments(shared_data / CMU, 960)
+    assert [drafted[m] for m in ("LFHD", "RFHD", "LBHD", "RBHD")] == ["head"] * 4
+    assert [drafted[m] for m in ("C7", "CLAV", "STRN", "T10")] == ["thorax"] * 4
+    assert agreement >= AGREEMENT_MIN
+
+
 def test_short_slice_still_hips(shared_data: Path) -> None:
     """HDM05 mm [480:720]: the hips do not move, both thigh markers cluster with the pelvis
     and the legs hang from the knees; the thigh markers go to the thighs and the shin

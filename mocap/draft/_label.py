@@ -198,16 +198,23 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     Raises:
         ValueError: no pair of limbs found.
     """
-    choices, notes = _label_by_motion(p, spread_m, tree, sides_from_names)
-    if LEGS_ONLY_NOTE not in notes or not choices:
+    choices, notes, two_pairs = _label_by_motion(p, spread_m, tree, sides_from_names)
+    if not choices or not (LEGS_ONLY_NOTE in notes or two_pairs):
         return choices, notes
-    # One pair of limbs, taken as the legs: the tree may be broken. Its body frame from the
-    # body's own markers (the points left out, ghosts still in the room, would bend its
-    # midplane and feet).
+    # One pair of limbs, taken as the legs, or two whose head may not be the body's: the tree
+    # may be broken. Its body frame from the body's own markers (the points left out, ghosts
+    # still in the room, would bend its midplane and feet).
     frame = body_frame(p[:, sorted(choices)])
     if frame is None:
         return choices, notes
     geo = _from_geometry(p, list(choices), frame)
+    if two_pairs:
+        lost = _head_lost(choices, geo)
+        if lost is None:
+            return choices, notes
+        return geo, [f"the cluster tree's head holds {lost} of the {_head_count(geo)} "
+                     "markers the upright body's geometry puts on the head (a trunk the tree "
+                     "broke): every marker drafted from the geometry (review all)"]
     same = sum(_bone(geo[c].segment) == _bone(ch.segment) for c, ch in choices.items()
                if c in geo)
     if same >= BROKEN_TREE_AGREE * len(choices):
@@ -226,6 +233,31 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
 # they move), 24-51 % where it fails.
 BROKEN_TREE_AGREE = 0.5
 LEGS_ONLY_NOTE = "one pair of limbs found: taken as the legs"
+# Where the tree gave two pairs of limbs, its head holds at least this fraction of the markers
+# the upright body's geometry puts on the head (above the neck, by the midline), or the trunk
+# is broken (CMU 01_01 [960:1200], turning: the head's markers hung on the thorax and the left
+# arm, CLAV taken for the head) and the geometry drafts the body. Measured on the 2 s slices
+# of CMU 01_01, 85_02 and HDM05 bd and mm: 75-100 % kept on every slice the motion drafts
+# right, 0 % on that one.
+HEAD_KEPT = 0.5
+# The geometry's head holds at least this many markers to weigh against the tree's (one
+# marker above the neck can be a raised hand's: HDM05 bd [5280:5520], bent over, where the
+# tree's head is right); the template's head has 4.
+HEAD_MIN_MARKERS = 2
+
+
+def _head_count(choices: dict[int, Choice]) -> int:
+    return sum(ch.segment == "head" for ch in choices.values())
+
+
+def _head_lost(choices: dict[int, Choice], geo: dict[int, Choice]) -> int | None:
+    """How many of the geometry's head markers the tree's head holds, when fewer than
+    HEAD_KEPT of them (of at least HEAD_MIN_MARKERS); else None."""
+    head = [c for c, g in geo.items() if g.segment == "head"]
+    if len(head) < HEAD_MIN_MARKERS:
+        return None
+    kept = sum(choices[c].segment == "head" for c in head if c in choices)
+    return kept if kept < HEAD_KEPT * len(head) else None
 
 
 def _bone(segment: str) -> str:
@@ -234,8 +266,9 @@ def _bone(segment: str) -> str:
 
 def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
                      sides_from_names: list[str] | None
-                     ) -> tuple[dict[int, Choice], list[str]]:
-    """`label_tree` from the tree's limbs (and the geometry where they are missing)."""
+                     ) -> tuple[dict[int, Choice], list[str], bool]:
+    """`label_tree` from the tree's limbs (and the geometry where they are missing); and
+    whether two pairs of limbs (legs and arms) were found."""
     notes: list[str] = []
     pairs = _limb_pairs(p, tree)
     every = _markers(tree, list(range(len(tree.clusters))))
@@ -247,7 +280,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
                              "with its feet on the floor (its geometry cannot stand in)")
         notes.append("no pair of limbs moved apart from the trunk: every marker drafted from "
                      "the still body's geometry (review all)")
-        return _from_geometry(p, every, still, _moved_arms(p, tree, still)), notes
+        return _from_geometry(p, every, still, _moved_arms(p, tree, still)), notes, False
     # Legs and arms: the two disjoint pairs that score best together (a branch that holds
     # the trunk, the head and both arms can pair with a leg when the legs move as one: with
     # it no second pair is left, with the two legs the arms are).
@@ -266,7 +299,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     else:
         lone = _arms_alone(p, tree, first)
         if lone is not None:
-            return _arms_on_still_body(p, spread_m, tree, first, lone, every, notes)
+            return (*_arms_on_still_body(p, spread_m, tree, first, lone, every, notes), False)
         notes.append(LEGS_ONLY_NOTE)
     pelvis = _hubs(tree, legs)
     thorax = _hubs(tree, arms) if arms is not None else []
@@ -346,7 +379,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
             notes.remove("no head cluster found")
         _acromia(p, tree, limbs[2:], pel_c, left, frame.scale if frame else 1.0,
                  choices)
-    return choices, notes
+    return choices, notes, arms is not None
 
 
 # A marker is above the thorax's top, as the head's are, when it lies at least this fraction of
