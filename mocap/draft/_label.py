@@ -198,23 +198,26 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     Raises:
         ValueError: no pair of limbs found.
     """
-    choices, notes, two_pairs = _label_by_motion(p, spread_m, tree, sides_from_names)
-    if not choices or not (LEGS_ONLY_NOTE in notes or two_pairs):
-        return choices, notes
-    # One pair of limbs, taken as the legs, or two whose head may not be the body's: the tree
-    # may be broken. Its body frame from the body's own markers (the points left out, ghosts
-    # still in the room, would bend its midplane and feet).
-    frame = body_frame(p[:, sorted(choices)])
-    if frame is None:
-        return choices, notes
-    geo = _from_geometry(p, list(choices), frame)
-    if two_pairs:
+    choices, notes, legs_frame = _label_by_motion(p, spread_m, tree, sides_from_names)
+    if choices and legs_frame is not None:
+        # Legs and arms found: the tree's head may not be the body's (a trunk the tree broke).
+        # The upright body's frame from the legs' hips (quicker than the mirror planes).
+        geo = _from_geometry(p, list(choices), legs_frame)
         lost = _head_lost(choices, geo)
         if lost is None:
             return choices, notes
         return geo, [f"the cluster tree's head holds {lost} of the {_head_count(geo)} "
                      "markers the upright body's geometry puts on the head (a trunk the tree "
                      "broke): every marker drafted from the geometry (review all)"]
+    if LEGS_ONLY_NOTE not in notes or not choices:
+        return choices, notes
+    # One pair of limbs, taken as the legs: the tree may be broken. Its body frame from the
+    # body's own markers (the points left out, ghosts still in the room, would bend its
+    # midplane and feet).
+    frame = body_frame(p[:, sorted(choices)])
+    if frame is None:
+        return choices, notes
+    geo = _from_geometry(p, list(choices), frame)
     same = sum(_bone(geo[c].segment) == _bone(ch.segment) for c, ch in choices.items()
                if c in geo)
     if same >= BROKEN_TREE_AGREE * len(choices):
@@ -266,9 +269,10 @@ def _bone(segment: str) -> str:
 
 def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
                      sides_from_names: list[str] | None
-                     ) -> tuple[dict[int, Choice], list[str], bool]:
+                     ) -> tuple[dict[int, Choice], list[str], BodyFrame | None]:
     """`label_tree` from the tree's limbs (and the geometry where they are missing); and
-    whether two pairs of limbs (legs and arms) were found."""
+    where two pairs of limbs (legs and arms) were found, the upright body's frame from the
+    legs (None when not upright, or not two pairs)."""
     notes: list[str] = []
     pairs = _limb_pairs(p, tree)
     every = _markers(tree, list(range(len(tree.clusters))))
@@ -280,7 +284,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
                              "with its feet on the floor (its geometry cannot stand in)")
         notes.append("no pair of limbs moved apart from the trunk: every marker drafted from "
                      "the still body's geometry (review all)")
-        return _from_geometry(p, every, still, _moved_arms(p, tree, still)), notes, False
+        return _from_geometry(p, every, still, _moved_arms(p, tree, still)), notes, None
     # Legs and arms: the two disjoint pairs that score best together (a branch that holds
     # the trunk, the head and both arms can pair with a leg when the legs move as one: with
     # it no second pair is left, with the two legs the arms are).
@@ -299,7 +303,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     else:
         lone = _arms_alone(p, tree, first)
         if lone is not None:
-            return (*_arms_on_still_body(p, spread_m, tree, first, lone, every, notes), False)
+            return (*_arms_on_still_body(p, spread_m, tree, first, lone, every, notes), None)
         notes.append(LEGS_ONLY_NOTE)
     pelvis = _hubs(tree, legs)
     thorax = _hubs(tree, arms) if arms is not None else []
@@ -379,7 +383,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
             notes.remove("no head cluster found")
         _acromia(p, tree, limbs[2:], pel_c, left, frame.scale if frame else 1.0,
                  choices)
-    return choices, notes, arms is not None
+    return choices, notes, frame if arms is not None else None
 
 
 # A marker is above the thorax's top, as the head's are, when it lies at least this fraction of
