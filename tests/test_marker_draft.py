@@ -121,6 +121,15 @@ def test_short_slice_trunk_broken_while_turning(shared_data: Path) -> None:
     assert agreement >= AGREEMENT_MIN
 
 
+def test_short_slice_legs_hung_from_a_thigh(shared_data: Path) -> None:
+    """CMU 01_01 [1920:2160]: the legs hang from a thigh cluster and the pelvis's markers are
+    taken for the thorax's (legs and arms still found); the tree's pelvis shares none of the
+    upright body's pelvis by the geometry, which drafts the body (71 % before)."""
+    agreement, drafted = _slice_segments(shared_data / CMU, 1920)
+    assert [drafted[m] for m in ("LFWT", "RFWT", "LBWT", "RBWT")] == ["pelvis"] * 4
+    assert agreement >= AGREEMENT_MIN
+
+
 def test_short_slice_still_hips(shared_data: Path) -> None:
     """HDM05 mm [480:720]: the hips do not move, both thigh markers cluster with the pelvis
     and the legs hang from the knees; the thigh markers go to the thighs and the shin

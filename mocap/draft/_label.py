@@ -200,15 +200,21 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     """
     choices, notes, legs_frame = _label_by_motion(p, spread_m, tree, sides_from_names)
     if choices and legs_frame is not None:
-        # Legs and arms found: the tree's head may not be the body's (a trunk the tree broke).
-        # The upright body's frame from the legs' hips (quicker than the mirror planes).
-        geo = _from_geometry(p, list(choices), legs_frame)
-        lost = _head_lost(choices, geo)
+        # Legs and arms found: the tree's head or pelvis may not be the body's (a trunk the
+        # tree broke). The upright body's frame: its left axis from the legs' hips (quicker
+        # than the mirror planes), its floor and feet from the body's own markers (the points
+        # left out, ghosts still in the room, would move them).
+        frame = body_frame(p[:, sorted(choices)], legs_frame.left)
+        if frame is None:
+            return choices, notes
+        geo = _from_geometry(p, list(choices), frame)
+        lost = _trunk_part_lost(choices, geo)
         if lost is None:
             return choices, notes
-        return geo, [f"the cluster tree's head holds {lost} of the {_head_count(geo)} "
-                     "markers the upright body's geometry puts on the head (a trunk the tree "
-                     "broke): every marker drafted from the geometry (review all)"]
+        part, shared, n = lost
+        return geo, [f"the cluster tree's {part} holds {shared} of the {n} markers the upright "
+                     f"body's geometry puts on the {part} (a trunk the tree broke): every "
+                     "marker drafted from the geometry (review all)"]
     if LEGS_ONLY_NOTE not in notes or not choices:
         return choices, notes
     # One pair of limbs, taken as the legs: the tree may be broken. Its body frame from the
@@ -236,31 +242,36 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
 # they move), 24-51 % where it fails.
 BROKEN_TREE_AGREE = 0.5
 LEGS_ONLY_NOTE = "one pair of limbs found: taken as the legs"
-# Where the tree gave two pairs of limbs, its head holds at least this fraction of the markers
-# the upright body's geometry puts on the head (above the neck, by the midline), or the trunk
-# is broken (CMU 01_01 [960:1200], turning: the head's markers hung on the thorax and the left
-# arm, CLAV taken for the head) and the geometry drafts the body. Measured on the 2 s slices
-# of CMU 01_01, 85_02 and HDM05 bd and mm: 75-100 % kept on every slice the motion drafts
-# right, 0 % on that one.
-HEAD_KEPT = 0.5
-# The geometry's head holds at least this many markers to weigh against the tree's (one
+# Where the tree gave two pairs of limbs, its head and its pelvis each share at least this
+# fraction of the markers the upright body's geometry puts there (head: above the neck, by the
+# midline; pelvis: waist height), or of their own where they hold fewer, or the trunk is broken
+# and the geometry drafts the body: CMU 01_01 [960:1200], turning (the head's markers hung on
+# the thorax and the left arm, CLAV taken for the head: 0 shared) and [1920:2160] (the legs
+# hang from a thigh cluster, the pelvis's markers taken for the thorax: 0 shared). Measured on
+# the 2 s slices of CMU 01_01, 85_02 and HDM05 bd and mm: all shared on every other slice
+# (the hands by the hips add to the geometry's pelvis, not the tree's).
+TRUNK_PART_SHARED = 0.5
+# The geometry's part holds at least this many markers to weigh against the tree's (one
 # marker above the neck can be a raised hand's: HDM05 bd [5280:5520], bent over, where the
-# tree's head is right); the template's head has 4.
-HEAD_MIN_MARKERS = 2
+# tree's head is right); the template's head and pelvis have 4 each.
+TRUNK_PART_MIN_MARKERS = 2
+TRUNK_PARTS = ("head", "pelvis")
 
 
-def _head_count(choices: dict[int, Choice]) -> int:
-    return sum(ch.segment == "head" for ch in choices.values())
-
-
-def _head_lost(choices: dict[int, Choice], geo: dict[int, Choice]) -> int | None:
-    """How many of the geometry's head markers the tree's head holds, when fewer than
-    HEAD_KEPT of them (of at least HEAD_MIN_MARKERS); else None."""
-    head = [c for c, g in geo.items() if g.segment == "head"]
-    if len(head) < HEAD_MIN_MARKERS:
-        return None
-    kept = sum(choices[c].segment == "head" for c in head if c in choices)
-    return kept if kept < HEAD_KEPT * len(head) else None
+def _trunk_part_lost(choices: dict[int, Choice], geo: dict[int, Choice]
+                     ) -> tuple[str, int, int] | None:
+    """The first of TRUNK_PARTS whose tree and geometry share under TRUNK_PART_SHARED of the
+    smaller one's markers (the geometry's of at least TRUNK_PART_MIN_MARKERS): (part, shared,
+    the geometry's count); None when each is shared."""
+    for part in TRUNK_PARTS:
+        by_geo = {c for c, g in geo.items() if g.segment == part}
+        by_tree = {c for c, ch in choices.items() if ch.segment == part}
+        if len(by_geo) < TRUNK_PART_MIN_MARKERS:
+            continue
+        shared = len(by_geo & by_tree)
+        if shared < TRUNK_PART_SHARED * min(len(by_geo), len(by_tree)):
+            return part, shared, len(by_geo)
+    return None
 
 
 def _bone(segment: str) -> str:
