@@ -18,9 +18,9 @@ the actor and anchored on the ancestor's nearest markers; with two or three such
 the joint falls back to the template entirely. Those directions are returned, and the skeleton
 fit keeps holding them at the template (`_fit.WEAK_AXIS_WEIGHT`). A hinge's centre along its
 own axis is only a convention: the template places it, and a ball joint that the motion turns
-about one axis in a limb the template holds straight (a knee with one or two markers below
-it) goes on the limb's mechanical axis, midway along that axis between the joints above and
-below (a second walk, once the joint below is known). Segments without markers between two
+about one axis in a leg the template holds straight (a knee with one or two markers below
+it) goes on the leg's mechanical axis, midway along that axis between the joints above and
+below (placed again once the joint below is known). Segments without markers between two
 with markers (lumbar, neck) get the functional centre of the pair, split evenly at template
 proportions. The fits are robust (Cauchy-reweighted) against mislabeled samples, and the frames
 of segments with mirror-symmetric template layouts (pelvis, thorax, head) are turned so that
@@ -437,23 +437,27 @@ def initial_guess(top: Topology, template: Skeleton, template_landmarks_m: np.nd
     real = [m for m in range(top.n_markers) if m not in virtual]
     k = overall_scale(top, template_landmarks_m, markers_m, real)
     walk = _walk(top, template, template_landmarks_m * k, markers_m, frames_per_sample, k,
-                 virtual, dict(rules or {}), {})
+                 virtual, dict(rules or {}))
     along = _mechanical_axes(walk)
     if along:
-        walk = _walk(top, template, template_landmarks_m * k, markers_m, frames_per_sample, k,
-                     virtual, dict(rules or {}), along)
+        # Placed again: those joints on their axes, and every joint below them (their frames
+        # turn about the moved joints); the rest of the tree does not depend on them.
+        walk.along_axis = along
+        ancestors = top.ancestors()
+        again: set[int] = set()
+        for j in range(1, top.n_segments):
+            if j not in again and any(h in ancestors[j] for h in along):
+                again.update(_place_joint(walk, j))
     _reorigin_root(walk)
     return InitialGuess(_theta(walk), k, walk.methods, walk.hinge_notes, walk.weak_axes)
 
 
 def _walk(top: Topology, template: Skeleton, tpl_lm: np.ndarray, markers_m: np.ndarray,
           frames_per_sample: float, k: float, virtual: frozenset[int],
-          rules: dict[int, tuple[np.ndarray, str]],
-          along_axis: dict[int, tuple[np.ndarray, float]]) -> _Walk:
+          rules: dict[int, tuple[np.ndarray, str]]) -> _Walk:
     """One walk down the tree: the root framed, then every joint placed."""
     walk = _start_walk(top, template, tpl_lm, markers_m, frames_per_sample, k, virtual)
     walk.rules = rules
-    walk.along_axis = along_axis
     _frame_root(walk)
     done: set[int] = {0}
     for j in range(1, top.n_segments):
