@@ -300,9 +300,15 @@ def fit_skeleton(top: Topology, markers_m: np.ndarray, weights: np.ndarray,
                 status = Status.CONVERGED
                 break
         else:
+            costs.append(cost)
+            if cost_t - cost <= rel_tolerance * cost:
+                # A rejected step that changes the cost by less than the tolerance either way:
+                # the quadratic model's promise is below what the nonlinearity moves the cost
+                # (Ceres's function tolerance takes |cost change| of every trial step alike).
+                status = Status.CONVERGED
+                break
             lam *= nu
             nu *= 2.0
-            costs.append(cost)
             if lam > _LM_LAMBDA_MAX:
                 status = Status.NO_IMPROVEMENT
                 break

@@ -54,10 +54,12 @@ class EstimateConfig:
             between it and its child; a tiny prior keeps the even split where nothing
             decides), or "shared", exactly as its child turns (the bend split evenly).
         fit_max_iterations: Levenberg-Marquardt iterations of the skeleton fit (at most).
-        fit_rel_tolerance: the skeleton fit stops when one step lowers the cost by less than
-            this fraction of it (dimensionless). 1e-4: on CMU 01_01 the fit stops after 11
-            iterations instead of 23 at 1e-5 (the 12 more gained 0.05 % of the cost, moved no
-            bone by more than 0.7 mm and left the residual at 2.9 / 5.7 mm).
+        fit_rel_tolerance: the skeleton fit stops when one step, taken or rejected, changes
+            the cost by less than this fraction of it (dimensionless). 1e-4: on CMU 01_01 the
+            fit stops after 11 iterations instead of 23 at 1e-5 (the 12 more gained 0.05 % of
+            the cost, moved no bone by more than 0.7 mm and left the residual at 2.9 / 5.7 mm);
+            counting rejected steps too, 12 instead of 16 (four rejected steps in a row, each
+            within 6e-5 of the cost, then two tiny taken ones; no bone moved by 0.4 mm).
         ik_max_iterations: Gauss-Newton iterations per frame of pass one (at most).
         ik_step_tolerance_rad: pass one stops on a frame when no rotation increment exceeds
             this [rad] (root position increments count alike, in metres), or when a step
