@@ -383,6 +383,21 @@ def test_model_outputs_stored_as_points_are_dropped(tmp_path: Path) -> None:
     assert trial.names == ("LKNE",) and trial.metadata["non_marker_points_dropped"] == 2
 
 
+def test_a_models_segment_axes_are_dropped_and_look_alike_markers_kept(tmp_path: Path) -> None:
+    # Plug-in Gait writes each segment as four points (origin, anterior, lateral, proximal)
+    # that no POINT group lists; RCLA and LTHAP end in those letters but have no other three.
+    labels = ["Matt:PELO", "Matt:PELA", "Matt:PELL", "Matt:PELP", "Matt:RCLA", "Matt:LTHAP",
+              "Matt:LASI", "Matt:LFEO", "Matt:LFEA", "Matt:LFEL"]
+    pts = np.arange(2 * len(labels) * 3, dtype=float).reshape(2, len(labels), 3) + 1.0
+    path = _write_raw(tmp_path / "pig.c3d", labels, pts)
+    trial = read_c3d(path)
+    # LFEO/LFEA/LFEL lack LFEP: not a whole segment, so they stay (a raw marker could be one).
+    assert trial.names == ("RCLA", "LTHAP", "LASI", "LFEO", "LFEA", "LFEL")
+    assert trial.metadata["non_marker_points_dropped"] == 4
+    kept = read_c3d(path, model_outputs=True)
+    assert kept.names[:4] == ("PELO", "PELA", "PELL", "PELP") and kept.n_markers == len(labels)
+
+
 def test_y_screen_breaks_a_tie(tmp_path: Path) -> None:
     """A cube of markers has no tallest axis: POINT:Y_SCREEN decides, its sign ignored."""
     corners = np.array([[x, y, z] for x in (0, 500) for y in (0, 500) for z in (0, 500)], float)
@@ -538,6 +553,9 @@ def test_a_models_joint_centres_are_not_read_as_markers() -> None:
     trial = read_c3d(path)
     # POINT:MODELED_MARKERS lists the CGM joint centres (its segment points it does not list).
     assert "LKNE" in trial.names and "LKJC_CGM_2.4" not in trial.names
+    # Nor its segment axes (PELO ... RTOP, PELVIS_CGM_2.4O ...): 28 raw markers are left.
+    assert "LFEO" not in trial.names and "PELVIS_CGM_2.4O" not in trial.names
+    assert trial.n_markers == 28 and "LTHAP" in trial.names
     kept = read_c3d(path, model_outputs=True)
     assert "LKJC_CGM_2.4" in kept.names
     np.testing.assert_array_equal(kept.positions_m[:, kept.index("LKNE")],

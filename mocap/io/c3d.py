@@ -23,7 +23,9 @@ Parameters (labels, units, rates) always come from `_scan`'s own parse, so both 
 the same labels; LABELS2, LABELS3, ... continue LABELS for files with more than 255 points.
 Points that POINT:ANGLES, FORCES, MOMENTS, POWERS, SCALARS or REACTIONS name (model outputs
 that Vicon stores as points: degrees, newtons, watts) are not markers and are dropped, and so
-are those POINT:MODELED_MARKERS names (a model's joint centres) unless `model_outputs=True`.
+are those POINT:MODELED_MARKERS names (a model's joint centres) and a model's segment axes
+(`segment_axis_points`: Plug-in Gait's `PELO`/`PELA`/`PELL`/`PELP`, ...) unless
+`model_outputs=True`.
 
 Up axis. POINT:Y_SCREEN (the axis the default view shows as up) is only a hint: files get it
 wrong (ART files say +Y for Z-up data, Phoenix files +Z for X-up data); see
@@ -436,6 +438,30 @@ def _read_points(path: Path, layout: _Layout) -> tuple[np.ndarray, str]:
 
 # --- reading ----------------------------------------------------------------------------------
 
+# The suffixes of a model segment's axis points: origin, anterior, lateral (left), proximal.
+_SEGMENT_AXIS_SUFFIXES = ("O", "A", "L", "P")
+
+
+def segment_axis_points(labels: list[str]) -> set[str]:
+    """The labels that are a model's segment axes rather than markers.
+
+    Plug-in Gait and CGM store each segment they compute as four points named by one stem and
+    the suffixes O, A, L, P (`PELO`, `PELA`, `PELL`, `PELP`; `LFEMUR_CGM_2.4O`, ...), listed in
+    no POINT group. A label counts only when the file holds all four points of its stem, so a
+    raw marker that merely ends in one of the letters (`RCLA`, `LTHAP`) stays a marker. Labels
+    are compared without a subject prefix (`Matt:PELO`).
+    """
+    short = {lab: lab.rsplit(":", 1)[-1] for lab in labels if lab}
+    present = set(short.values())
+    out = set()
+    for lab, name in short.items():
+        stem = name[:-1]
+        if (len(name) >= 2 and name[-1] in _SEGMENT_AXIS_SUFFIXES
+                and all(stem + k in present for k in _SEGMENT_AXIS_SUFFIXES)):
+            out.add(lab)
+    return out
+
+
 def read_c3d(path: str | Path, *, units: str | None = None, up: str | None = None,
              model_outputs: bool = False) -> MarkerTrial:
     """Read a C3D file's labelled markers as a Z-up trial in metres.
@@ -445,9 +471,10 @@ def read_c3d(path: str | Path, *, units: str | None = None, up: str | None = Non
         units: the file's length unit ("mm", "cm", "m", "in") if POINT:UNITS is missing or
             wrong; overrides the file.
         up: the file's up axis ("x", "y" or "z"); None infers it (see the module docstring).
-        model_outputs: also keep the points POINT:MODELED_MARKERS lists (another program's
-            results, e.g. CGM's joint centres `LHJC_CGM_2.4`); by default they are dropped
-            like the angles, so that no stage reads what it is compared with.
+        model_outputs: also keep the points POINT:MODELED_MARKERS lists and the model segment
+            axes (another program's results, e.g. CGM's joint centres `LHJC_CGM_2.4`,
+            Plug-in Gait's `LFEO`); by default they are dropped like the angles, so that no
+            stage reads what it is compared with.
 
     Returns:
         The trial; `source` is str(path), metadata as listed in the module docstring.
@@ -472,9 +499,11 @@ def read_c3d(path: str | Path, *, units: str | None = None, up: str | None = Non
 
     groups = _NON_MARKER_GROUPS if model_outputs else (*_NON_MARKER_GROUPS, "MODELED_MARKERS")
     non_marker = {s for g in groups for s in layout.strings(f"POINT:{g}") if s}
+    if not model_outputs:
+        non_marker |= segment_axis_points(labels)
     keep = [i for i, lab in enumerate(labels) if lab not in non_marker]
     if len(keep) < len(labels):
-        log.info("%s: dropped %d model outputs stored as points (angles, forces, ...)", path,
+        log.info("%s: dropped %d model outputs stored as points (angles, forces, segment axes, ...)", path,
                  len(labels) - len(keep))
 
     stated = list(dict.fromkeys(u for u in layout.strings("POINT:UNITS") if u))
