@@ -502,3 +502,63 @@ def test_branch_check_puts_a_limb_on_the_wrong_branch_back(start: float, wall: b
     # The IK's 4 Gauss-Newton steps from the planted pose stay on it to 1e-6 rad.
     assert data.qpos[0] == pytest.approx(expected, abs=1e-6)
     assert data.qvel[0] == (0.0 if expected != start else 1.0)
+
+
+# BLAS's products sum in another order than MuJoCo's loops: one step agrees to round-off, times
+# the damped Hessian's condition (1e-4 damping; random targets out of reach: ~1e-12) [rad].
+BLAS_ROUND_OFF_RAD = 1e-10
+
+
+def test_ik_by_blas_steps_as_mujocos_products_and_the_branch_check_takes_it() -> None:
+    """`IKSolver(..., blas=True)` takes the Gauss-Newton steps of MuJoCo's products to
+    round-off on a free root, a ball and hinges with some markers not pulling; the default
+    keeps MuJoCo's products (bit for bit the step it took before); the branch check steps a
+    BLAS twin of the solver it is given."""
+    from simulate._ik import IKSolver
+    from simulate._robot_physics import BranchCheck, HardStops
+
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body pos='0 0 1'><freejoint/><geom size='0.1'/>"
+        "<site name='r' pos='0.1 0.2 0'/><body pos='0 0 -0.3'><joint type='ball'/>"
+        "<geom size='0.05'/><site name='b' pos='0 0.1 -0.1'/>"
+        "<body pos='0.2 0 -0.3'><joint axis='0 1 0' range='-2 2'/><geom size='0.05'/>"
+        "<site name='h' pos='0 0.1 -0.2'/></body></body></body></worldbody></mujoco>")
+    sites = np.array([model.site(n).id for n in ("r", "b", "h", "r")])
+    weights = np.array([1.0, 2.0, 0.5, 1.0])
+    plain, fast = (IKSolver(model, sites, weights, 1e-4, blas=b) for b in (False, True))
+    rng = np.random.default_rng(5)
+    q_plain = np.array(model.qpos0)
+    for step in range(6):
+        targets = rng.normal(0.0, 0.4, (len(sites), 3)) + [0.0, 0.0, 0.6]
+        visible = np.array([True, step % 2 == 0, True, step % 3 != 0])
+        q_before, q_fast = q_plain.copy(), q_plain.copy()
+        plain.iterate(q_plain, targets, visible)
+        fast.iterate(q_fast, targets, visible)
+        assert np.abs(q_fast - q_plain).max() < BLAS_ROUND_OFF_RAD
+        # MuJoCo's products, as the solver took them before `blas` (the human IK's numbers).
+        d = mujoco.MjData(model)
+        d.qpos[:] = q_before
+        mujoco.mj_kinematics(model, d)
+        mujoco.mj_comPos(model, d)
+        w3 = np.repeat(np.sqrt(weights) * visible, 3)
+        jac = np.zeros((3 * len(sites), model.nv))
+        for k, s in enumerate(sites):
+            if visible[k]:
+                mujoco.mj_jacSite(model, d, jac[3 * k:3 * k + 3], None, int(s))
+        j_w = jac * w3[:, None]
+        hess, grad, dq = np.zeros((model.nv, model.nv)), np.zeros(model.nv), np.zeros(model.nv)
+        mujoco.mju_mulMatTMat(hess, j_w, j_w)
+        hess += 1e-4 * np.eye(model.nv)
+        mujoco.mju_cholFactor(hess, 0.0)
+        mujoco.mju_mulMatTVec(grad, j_w, (targets - d.site_xpos[sites]).ravel() * w3)
+        mujoco.mju_cholSolve(dq, hess, grad)
+        mujoco.mj_integratePos(model, q_before, dq, 1.0)
+        assert np.array_equal(q_plain, q_before)
+    assert not np.allclose(q_plain, model.qpos0)
+    hinge = model.jnt_qposadr[2]
+    check = BranchCheck(model, mujoco.MjData(model), plain,
+                        HardStops([hinge], [model.jnt_dofadr[2]], model.jnt_range[2:3]),
+                        np.zeros((1, len(sites), 3)), np.ones((1, len(sites)), dtype=bool),
+                        np.array(model.qpos0))
+    assert check.solver.blas and not plain.blas
+    assert np.array_equal(check.solver.weights, weights)
