@@ -8,12 +8,6 @@ residuals, with Jacobians from `mujoco.mj_jacSite`:
 
 warm-started from the previous frame. No floor, no contacts: a pure marker fit, as the
 commercial solves the paper compares against.
-
-`IKSolver(..., blas=True)` takes the same step with J^T W J and J^T W e by numpy's BLAS (one
-thread, `pipeline._blas`): ~3x faster than MuJoCo's plain loops on the G1's 123-204 rows x 39
-dofs (52 -> 17 us, 90 -> 18 us), but not bit-equal to them (round-off). The robot's branch
-check uses it (`simulate._robot_physics`); the IK baseline and the physics' initial pose keep
-MuJoCo's products, so their numbers stay as they were.
 """
 
 from __future__ import annotations
@@ -33,19 +27,15 @@ class IKSolver:
         site_ids: (M,) site id per marker.
         weights: (M,) non-negative weight per marker [-].
         damping: Levenberg damping lambda [m^2] (per unit of dq^2, rad^2 or m^2).
-        blas: the products by BLAS (module docstring): the same step within round-off,
-            faster.
     """
 
     def __init__(self, model: mujoco.MjModel, site_ids: np.ndarray, weights: np.ndarray,
-                 damping: float, blas: bool = False) -> None:
+                 damping: float) -> None:
         self.model = model
         self.data = mujoco.MjData(model)
         self.site_ids = np.asarray(site_ids, dtype=int)
-        self.weights = np.asarray(weights, dtype=float)
-        self.sqrt_w = np.sqrt(self.weights)
+        self.sqrt_w = np.sqrt(np.asarray(weights, dtype=float))
         self.damping = float(damping)
-        self.blas = bool(blas)
         n = len(self.site_ids)
         self._jac = np.zeros((3 * n, model.nv))
         # One (3, nv) view per marker, made once: mj_jacSite writes into it in place.
@@ -79,17 +69,12 @@ class IKSolver:
         j_w = self._jac * w3[:, None]
         err = (targets_m - d.site_xpos[self.site_ids]).ravel() * w3
         hess = self._hess
-        if self.blas:
-            # BLAS, one thread (`pipeline._blas`): in ~1/3 of MuJoCo's time (module docstring).
-            np.matmul(j_w.T, j_w, out=hess)
-            np.matmul(j_w.T, err, out=self._grad)
-        else:
-            # MuJoCo's single-threaded products, not BLAS: with OpenBLAS's default threads on
-            # a busy machine these small products ran ~50x slower (thread contention).
-            mujoco.mju_mulMatTMat(hess, j_w, j_w)
-            mujoco.mju_mulMatTVec(self._grad, j_w, err)
+        # MuJoCo's single-threaded products, not BLAS: with OpenBLAS's default threads on a
+        # busy machine these small products ran ~50x slower (thread contention).
+        mujoco.mju_mulMatTMat(hess, j_w, j_w)
         hess += self._lambda_eye
         mujoco.mju_cholFactor(hess, 0.0)
+        mujoco.mju_mulMatTVec(self._grad, j_w, err)
         mujoco.mju_cholSolve(self._dq, hess, self._grad)
         mujoco.mj_integratePos(m, qpos, self._dq, 1.0)
         return float(np.sqrt(np.mean(err**2)))

@@ -247,8 +247,7 @@ class BranchCheck:
 
     Args:
         model, data: the model and its data.
-        solver: an IK solver on the model's marker sites (the check steps one with its
-            sites, weights and damping and `blas=True`).
+        solver: an IK solver on the model's marker sites.
         stops: the hard stops (their hinges are the ones checked; the IK pose is clipped to
             their ranges).
         targets_m, visible: (T, M, 3) the filled per-frame targets [m] and (T, M) which pull.
@@ -259,11 +258,7 @@ class BranchCheck:
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, solver: IKSolver,
                  stops: HardStops, targets_m: np.ndarray, visible: np.ndarray,
                  qpos0: np.ndarray, every: int = BRANCH_CHECK_FRAMES) -> None:
-        self.model, self.data, self.stops = model, data, stops
-        # The shadow pose only guides (its hinges are compared at BRANCH_RAD): BLAS's round-off
-        # does not matter to it, its speed does (4 steps every 16 frames).
-        self.solver = solver if solver.blas else IKSolver(
-            solver.model, solver.site_ids, solver.weights, solver.damping, blas=True)
+        self.model, self.data, self.solver, self.stops = model, data, solver, stops
         self.targets_m, self.visible = targets_m, visible
         self.q_ref = np.array(qpos0[:solver.model.nq], dtype=float)
         self.every = max(1, int(every))
