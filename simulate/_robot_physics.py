@@ -229,7 +229,9 @@ class PinLock:
         jac, minv_jt = self.jac[:r], self.minv_jt[:r]
         mujoco.mj_solveM(model, data, minv_jt, jac)  # rows: (M^-1 J^T)^T
         a = jac @ minv_jt.T
-        a.flat[::r + 1] += 1e-9 * float(a.trace()) + 1e-12
+        # The diagonal as a view: its sum is the trace (the same additions `trace` makes).
+        diag = a.reshape(-1)[::r + 1]
+        diag += 1e-9 * float(diag.sum()) + 1e-12
         mujoco.mju_cholFactor(a, 0.0)
         lam = jac @ data.qvel
         mujoco.mju_cholSolve(lam, a, lam)
