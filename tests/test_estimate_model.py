@@ -377,3 +377,37 @@ def test_pass_one_by_moments_equals_pass_one_by_the_dense_jacobian() -> None:
                                atol=POSE_ROUND_OFF)
     np.testing.assert_allclose(moments.state.root_m, dense.state.root_m, rtol=0,
                                atol=POSE_ROUND_OFF)
+
+
+def test_fit_stops_converged_where_no_step_changes_the_cost(
+        rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch) -> None:
+    """At a point where every trial step changes the cost by less than the tolerance, here
+    raising it (the steps a converged fit meets when the nonlinearity beats the quadratic
+    model's promise), the fit stops at the first step as converged; it used to raise the
+    damping on each rejection until it gave up ("no_improvement") 30-odd iterations later."""
+    from estimate import _fit
+    from estimate._ik import Status
+
+    skeleton, top, motion = _model_and_motion(rng)
+    state = _model.motion_to_state(top, skeleton, motion)
+    theta = _model.theta_from_skeleton(top, skeleton)
+    obs = _reference_landmarks(skeleton, top, motion) + rng.normal(scale=0.002,
+                                                                   size=(N_FRAMES, 41, 3))
+    weights = np.ones((N_FRAMES, top.n_markers))
+    first = {"cost": None}
+    evaluate = _fit._Problem.evaluate
+
+    def evaluate_up(self: object, th: np.ndarray, st: object) -> dict[str, object]:
+        ev = evaluate(self, th, st)  # type: ignore[arg-type]
+        if first["cost"] is None:
+            first["cost"] = ev["cost"]
+        else:  # every trial point a hair above the start, well within the tolerance
+            ev["cost"] = float(first["cost"]) * (1.0 + 1e-7)  # type: ignore[arg-type]
+        return ev
+
+    monkeypatch.setattr(_fit._Problem, "evaluate", evaluate_up)
+    fit = _fit.fit_skeleton(top, obs, weights, theta, state, np.arange(N_FRAMES),
+                            huber_delta_m=0.01, prior_weight=1e-2, symmetry_weight=0.5,
+                            max_iterations=60, rel_tolerance=1e-4)
+    assert fit.status == Status.CONVERGED and fit.iterations == 1
+    np.testing.assert_array_equal(fit.theta, theta)
