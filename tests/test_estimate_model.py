@@ -384,7 +384,7 @@ def test_fit_stops_converged_where_no_step_changes_the_cost(
     """At a point where every trial step changes the cost by less than the tolerance, here
     raising it (the steps a converged fit meets when the nonlinearity beats the quadratic
     model's promise), the fit stops at the first step as converged; it used to raise the
-    damping on each rejection until it gave up ("no_improvement") 30-odd iterations later."""
+    damping on each rejection until it gave up ("no_improvement") after 9 iterations."""
     from estimate import _fit
     from estimate._ik import Status
 
