@@ -274,6 +274,8 @@ class TemplateGeometry:
         acromion_in_thorax_m: (lateral, forward, up) of the clavicle's marker: from the
             midplane, and ahead of and above the centre of the thorax's markers.
         back_in_thorax_m: the same for the thorax's most lateral marker (a back marker).
+        thorax_front_m: ahead of the centre of the thorax's markers, its most forward one's
+            (the sternum's).
         pelvis_to_thorax_m: between the centres of the pelvis's and the thorax's markers.
         pelvis_top_m: its pelvis's highest marker's height.
         thigh_top_m: its thighs' highest marker's height.
@@ -295,6 +297,7 @@ class TemplateGeometry:
     shin_m: float
     acromion_in_thorax_m: tuple[float, float, float]
     back_in_thorax_m: tuple[float, float, float]
+    thorax_front_m: float
     pelvis_to_thorax_m: float
     pelvis_top_m: float
     thigh_top_m: float
@@ -348,6 +351,8 @@ def template_geometry() -> TemplateGeometry:
                                                              key=lambda v: abs(v[1]))),
         back_in_thorax_m=_in_thorax(by_seg["thorax"], max(by_seg["thorax"],
                                                          key=lambda v: abs(v[1]))),
+        thorax_front_m=float(max(v[0] for v in by_seg["thorax"]) -
+                             np.mean(by_seg["thorax"], axis=0)[0]),
         pelvis_to_thorax_m=float(np.linalg.norm(np.mean(by_seg["thorax"], axis=0) -
                                                 np.mean(by_seg["pelvis"], axis=0))),
         pelvis_top_m=float(z["pelvis"].max()),
@@ -395,6 +400,7 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
     c = frame.coordinates(p[:, cols])
     with np.errstate(all="ignore"):
         med = np.nanmedian(c, axis=0)  # (K, 3): left, forward, height
+    med = trunk_coordinates(med, k)
     out: dict[int, tuple[str, str]] = {}
     zones: dict[str, list[int]] = {"l": [], "r": []}
     for j, col in enumerate(cols):
@@ -452,6 +458,73 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
             where = f"still body: {h * 1000:.0f} mm up, in the {side} foot zone"
             out[cols[j]] = ((f"{side}_shank", where + ", its highest marker (the ankle)")
                             if j == top else (f"{side}_foot", where))
+    return out
+
+
+# The trunk's own midplane: a body turned at the hips or the spine (HDM05 bd [2400:2640]: the
+# thorax 25-33 deg and the pelvis 15-18 deg about the vertical from the legs' midplane, which
+# the mirror planes and the feet give) puts its back markers off the legs' midplane (C7 85 mm,
+# T10 122 mm to the left) and a hanging arm among the pelvis's markers. The thorax's midline
+# markers (C7, CLAV, STRN, T10: front and back on one vertical plane) give the trunk's: of the
+# markers between the waist and the neck within MIDLINE_LATERAL of the template's clavicle cut
+# of the legs' midplane, the vertical planes through two of them at least MIDLINE_SPAN_M [m]
+# apart, turned at most MIDLINE_TURN_RAD from the legs' forward, that pass within
+# MIDLINE_NEAR_M [m] of MIDLINE_MARKERS of them or more (skin and a lean keep the midline's
+# markers within 1-2 cm of one plane), and of those the one whose markers lie nearest the legs'
+# midplane (the trunk turns about the spine: its midline stays nearer the legs' midplane than
+# shoulders and arms, which four markers can line up with by chance; HDM05 bd [2400:2640]:
+# the midline's markers 56 mm from it on average, the chance lines' 124-138 mm; [4080:4320],
+# not turned, 10 mm, a chance line through the shoulder and a hand 80 mm). Markers above the
+# pelvis's lowest (the template's thigh/pelvis cut) then lie by that plane; the legs by the
+# legs'.
+MIDLINE_LATERAL = 2.0
+MIDLINE_SPAN_M = 0.10
+MIDLINE_TURN_RAD = np.pi / 4
+MIDLINE_NEAR_M = 0.025
+MIDLINE_MARKERS = 4
+
+
+def trunk_coordinates(med: np.ndarray, k: float) -> np.ndarray:
+    """(K, 3) body coordinates (left, forward, height [m]) with the markers above the
+    template's thigh/pelvis cut (scaled by `k`) in the trunk's own midplane (`MIDLINE_*`); as
+    given where no midline is found."""
+    t = template_geometry()
+    ok = np.isfinite(med).all(axis=1)
+    band = np.flatnonzero(ok & (med[:, 2] >= k * t.cuts_m[("pelvis", "thorax")]) &
+                          (med[:, 2] < k * t.cuts_m[("thorax", "head")]) &
+                          (np.abs(med[:, 0]) < MIDLINE_LATERAL * k * t.clavicle_lateral_m))
+    q = med[band]
+    xy = q[:, :2]
+    best: tuple[float, np.ndarray] | None = None
+    for a in range(len(band)):
+        for b in range(a + 1, len(band)):
+            d = xy[b] - xy[a]
+            span = float(np.linalg.norm(d))
+            if span < MIDLINE_SPAN_M or abs(d[1]) < np.cos(MIDLINE_TURN_RAD) * span:
+                continue
+            n = np.array([d[1], -d[0]]) / span
+            off = (xy - xy[a]) @ n
+            near = np.abs(off) < MIDLINE_NEAR_M
+            if near.sum() < MIDLINE_MARKERS:
+                continue
+            # The midline's markers: of those the plane passes, the nearest the legs'
+            # midplane (a hand held in front can line up with them).
+            mid = np.flatnonzero(near)[np.argsort(np.abs(xy[near, 0]))[:MIDLINE_MARKERS]]
+            score = float(np.median(np.abs(xy[mid, 0])))
+            if best is None or score < best[0]:
+                best = (score, mid)
+    if best is None:
+        return med
+    pts = xy[best[1]]
+    centre = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - centre)
+    along = vt[0] if vt[0][1] > 0 else -vt[0]
+    normal = np.array([along[1], -along[0]])
+    out = med.copy()
+    up = ok & (med[:, 2] >= k * t.cuts_m[("thigh", "pelvis")])
+    rel = med[up, :2] - centre
+    out[up, 0] = rel @ normal
+    out[up, 1] = rel @ along + centre[1]
     return out
 
 
@@ -519,6 +592,31 @@ def shoulder_like(at: np.ndarray, scale: float) -> bool:
     return bool(np.linalg.norm(at - acromion) < np.linalg.norm(at - back))
 
 
+# A thorax-drafted marker ahead of the thorax's markers' centre by this many times the
+# template's sternum (0.14 m ahead of it) is a hand's or a forearm's held in front of the
+# chest, however near the midplane (HDM05 bd [4320:4560], the trunk turned: LFIN 14 mm from
+# the trunk's midplane, 29 cm ahead of the thorax's centre; its CLAV and STRN 7-8 cm). A trunk
+# bowed 45 deg brings its upper markers about 10 cm ahead of its lower ones.
+HAND_AHEAD = 1.5
+
+
+def _hands_ahead(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]],
+                 centre: np.ndarray, k: float) -> None:
+    """Thorax-drafted markers well ahead of the thorax (HAND_AHEAD) go to the forearm of
+    their side of the midplane (hands held together in front lie nearer each other than their
+    own arms), for `_shoulders` to give them their bone by their distance from the
+    shoulder."""
+    t = template_geometry()
+    for j, c in enumerate(cols):
+        ahead = float(med[j, 1] - centre[1])
+        if out.get(c, ("", ""))[0] != "thorax" or ahead < HAND_AHEAD * k * t.thorax_front_m:
+            continue
+        side = "l" if med[j, 0] > 0 else "r"
+        out[c] = (f"{side}_forearm", out[c][1].split(", on the trunk")[0] +
+                  f", {ahead * 1000:.0f} mm ahead of the thorax's centre: a hand held in "
+                  "front")
+
+
 def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]],
                k: float) -> None:
     """Per side, of the trunk's markers beside the midline above the waist, the shoulder's
@@ -531,6 +629,8 @@ def _shoulders(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]]
     trunk = ("thorax", "l_clavicle", "r_clavicle")
     on_thorax = [j for j, c in enumerate(cols) if out.get(c, ("", ""))[0] == "thorax"]
     centre = np.median(med[on_thorax], axis=0) if on_thorax else None
+    if centre is not None:
+        _hands_ahead(cols, med, out, centre, k)
     for side, sign in (("l", 1.0), ("r", -1.0)):
         cand = [j for j, c in enumerate(cols) if out.get(c, ("", ""))[0] in trunk and
                 sign * med[j, 0] >= SHOULDER_MEDIAL * k * t.clavicle_lateral_m]

@@ -264,7 +264,11 @@ def _trunk_part_lost(choices: dict[int, Choice], geo: dict[int, Choice]
     smaller one's markers (the geometry's of at least TRUNK_PART_MIN_MARKERS): (part, shared,
     the geometry's count); None when each is shared."""
     for part in TRUNK_PARTS:
-        by_geo = {c for c, g in geo.items() if g.segment == part}
+        # (Not the markers the tree put on a forearm or a hand: hands raised over the head lie
+        # above the neck by the midline, HDM05 bd [5280:5520]; a head the tree hangs on an arm
+        # lies at the shoulder, on the upper arm.)
+        by_geo = {c for c, g in geo.items() if g.segment == part and
+                  not choices[c].segment.endswith(("_forearm", "_hand"))}
         by_tree = {c for c, ch in choices.items() if ch.segment == part}
         if len(by_geo) < TRUNK_PART_MIN_MARKERS:
             continue
