@@ -276,6 +276,8 @@ class TemplateGeometry:
         back_in_thorax_m: the same for the thorax's most lateral marker (a back marker).
         thorax_front_m: ahead of the centre of the thorax's markers, its most forward one's
             (the sternum's).
+        thigh_lateral_m: its thigh's most lateral marker's distance from the midplane.
+        arm_reach_m: from the shoulder joint to the hand's farthest marker.
         pelvis_to_thorax_m: between the centres of the pelvis's and the thorax's markers.
         pelvis_top_m: its pelvis's highest marker's height.
         thigh_top_m: its thighs' highest marker's height.
@@ -298,6 +300,8 @@ class TemplateGeometry:
     acromion_in_thorax_m: tuple[float, float, float]
     back_in_thorax_m: tuple[float, float, float]
     thorax_front_m: float
+    thigh_lateral_m: float
+    arm_reach_m: float
     pelvis_to_thorax_m: float
     pelvis_top_m: float
     thigh_top_m: float
@@ -353,6 +357,8 @@ def template_geometry() -> TemplateGeometry:
                                                          key=lambda v: abs(v[1]))),
         thorax_front_m=float(max(v[0] for v in by_seg["thorax"]) -
                              np.mean(by_seg["thorax"], axis=0)[0]),
+        thigh_lateral_m=float(lat["thigh"].max()),
+        arm_reach_m=float(dist["hand"].max()),
         pelvis_to_thorax_m=float(np.linalg.norm(np.mean(by_seg["thorax"], axis=0) -
                                                 np.mean(by_seg["pelvis"], axis=0))),
         pelvis_top_m=float(z["pelvis"].max()),
@@ -442,6 +448,7 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
             out[col] = (f"{side}_shank", where + ", below the knee")
         else:
             zones[side].append(j)
+    _hanging_hands(cols, med, out, k)
     _bowed_head(cols, med, out, k)
     _shoulders(cols, med, out, k)
     for side, zone in zones.items():
@@ -521,11 +528,48 @@ def trunk_coordinates(med: np.ndarray, k: float) -> np.ndarray:
     along = vt[0] if vt[0][1] > 0 else -vt[0]
     normal = np.array([along[1], -along[0]])
     out = med.copy()
-    up = ok & (med[:, 2] >= k * t.cuts_m[("thigh", "pelvis")])
+    up = ok & (med[:, 2] >= k * t.cuts_m[("shank", "thigh")])
     rel = med[up, :2] - centre
     out[up, 0] = rel @ normal
     out[up, 1] = rel @ along + centre[1]
     return out
+
+
+# An arm that hangs to the hips (a marker of it below the template's pelvis/thorax cut, where
+# the markers beside the hips as far out as the shoulder joint are an arm's) goes on below its
+# lowest marker found, its wrist and hand beside the pelvis and the thigh, down to the
+# template's arm length below the shoulder joint: there, the markers of its side farther out
+# than halfway from the template's thigh marker (0.16 m from the midplane) to its shoulder
+# joint (0.19 m) are the arm's. HDM05 bd [2400:2640] and [2640:2880] by the trunk's midplane:
+# the hanging wrists and hand 199-282 mm out, the thigh markers 148-172 mm, the pelvis's
+# 61-124 mm; in a half crouch (HDM05 mm [3120:3360]) the hands hang below the thighs' markers
+# and the knees below the arm's length.
+HANGING_LATERAL = 0.5
+
+
+def _hanging_hands(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]],
+                   k: float) -> None:
+    """Pelvis- and thigh-drafted markers below the lowest marker of an arm that hangs to the
+    hips, within the arm's length below the shoulder joint and farther out than
+    HANGING_LATERAL of the way from the template's thigh marker to its shoulder joint, go to
+    the arm (their bones by `_shoulders`)."""
+    t = template_geometry()
+    waist = k * t.cuts_m[("pelvis", "thorax")]
+    out_m = k * (t.thigh_lateral_m + HANGING_LATERAL * (t.shoulder_m[0] - t.thigh_lateral_m))
+    reach = k * (t.shoulder_m[1] - t.arm_reach_m)
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        arm = (f"{side}_upperarm", f"{side}_forearm", f"{side}_hand")
+        low = min((float(med[j, 2]) for j, c in enumerate(cols)
+                   if out.get(c, ("", ""))[0] in arm), default=np.inf)
+        if low >= waist:
+            continue
+        for j, c in enumerate(cols):
+            seg, why = out.get(c, ("", ""))
+            if seg in ("pelvis", f"{side}_thigh") and sign * med[j, 0] >= out_m and \
+                    reach <= med[j, 2] < low:
+                out[c] = (f"{side}_forearm", why.split(", on the trunk")[0].split(
+                    ", above the knee")[0] + f", beside the hips below the {side} arm hanging "
+                    "to them, beyond the shoulder")
 
 
 # A side's lowest marker below the knee lying less than this fraction of the template's gap
