@@ -591,6 +591,40 @@ def test_short_slice_bowed_head(shared_data: Path) -> None:
     assert agreement >= AGREEMENT_MIN
 
 
+def test_short_slice_trunk_turned_from_the_legs(shared_data: Path) -> None:
+    """HDM05 bd [2400:2640]: a still body (only the left forearm moves) whose trunk is turned
+    25-33 deg about the vertical from the legs' midplane: by that midplane C7 and T10 lay 85
+    and 122 mm to the left (C7 taken for the left acromion) and the right arm hanging by the
+    body among the pelvis's markers (75.6 %); by the trunk's own midplane, through its midline
+    markers, the thorax, the shoulders and the hanging arm are found."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 2400)
+    assert [drafted[m] for m in ("C7", "T10", "CLAV", "STRN")] == ["thorax"] * 4
+    assert [drafted[m] for m in ("LSHO", "RSHO")] == ["l_clavicle", "r_clavicle"]
+    assert [drafted[m] for m in ("RUPA", "RELB", "RFRM")] == ["r_upperarm"] * 2 + ["r_forearm"]
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_hand_hanging_by_the_thigh(shared_data: Path) -> None:
+    """HDM05 bd [2640:2880]: the right arm hangs by the body, its wrist and hand beside the
+    pelvis and the thigh (RWRB and RFIN below the template's pelvis/thigh cut): below the
+    arm's lowest marker found and farther out than the thigh's markers, they are the arm's,
+    the thigh marker stays the thigh's (90.2 % when they went to the pelvis and the thigh)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 2640)
+    assert [drafted[m] for m in ("RWRA", "RWRB", "RFIN")] == ["r_forearm"] * 2 + ["r_hand"]
+    assert [drafted[m] for m in ("RTHI", "LTHI")] == ["r_thigh", "l_thigh"]
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_hands_overhead_are_no_head(shared_data: Path) -> None:
+    """HDM05 bd [5280:5520]: legs and arms found, the hands raised over the head by the
+    midline, where the upright body's geometry puts the head; the tree put them on the hands
+    and forearms, so they do not count against the tree's head (56.1 % when the geometry
+    drafted the body: its head the two hand markers, the head's the thorax's)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 5280)
+    assert [drafted[m] for m in ("RBHD", "LBHD", "RFHD", "LFHD")] == ["head"] * 4
+    assert agreement >= AGREEMENT_MIN
+
+
 # The share of numediart 03_rolling's markers the draft puts on the hand-written set's segment
 # (examples/markers/numediart.markers.toml, used only to score): main drafted 12 of 68
 # (17.6 %: an acromion left out as a ghost, a knee and a toe marker seen only while the body
