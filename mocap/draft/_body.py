@@ -482,8 +482,8 @@ def still_labels(p: np.ndarray, cols: list[int], frame: BodyFrame,
 # shoulders and arms, which four markers can line up with by chance; HDM05 bd [2400:2640]:
 # the midline's markers 56 mm from it on average, the chance lines' 124-138 mm; [4080:4320],
 # not turned, 10 mm, a chance line through the shoulder and a hand 80 mm). Markers above the
-# pelvis's lowest (the template's thigh/pelvis cut) then lie by that plane; the legs by the
-# legs'.
+# knees (the template's shank/thigh cut: a hand hangs by the thigh) then lie by that plane,
+# the shanks and feet (a stride puts a foot 0.3-0.5 m ahead) by the legs'.
 MIDLINE_LATERAL = 2.0
 MIDLINE_SPAN_M = 0.10
 MIDLINE_TURN_RAD = np.pi / 4
@@ -491,27 +491,20 @@ MIDLINE_NEAR_M = 0.025
 MIDLINE_MARKERS = 4
 
 
-def trunk_coordinates(med: np.ndarray, k: float) -> np.ndarray:
-    """(K, 3) body coordinates (left, forward, height [m]) with the markers above the
-    template's thigh/pelvis cut (scaled by `k`) in the trunk's own midplane (`MIDLINE_*`); as
-    given where no midline is found."""
-    t = template_geometry()
-    ok = np.isfinite(med).all(axis=1)
-    band = np.flatnonzero(ok & (med[:, 2] >= k * t.cuts_m[("pelvis", "thorax")]) &
-                          (med[:, 2] < k * t.cuts_m[("thorax", "head")]) &
-                          (np.abs(med[:, 0]) < MIDLINE_LATERAL * k * t.clavicle_lateral_m))
-    q = med[band]
-    xy = q[:, :2]
+def midline(xy: np.ndarray, turn_rad: float = MIDLINE_TURN_RAD) -> np.ndarray | None:
+    """The indices of the MIDLINE_MARKERS markers of (K, 2) horizontal places (lateral, forward
+    [m]) that lie on the trunk's midline (`MIDLINE_*`: on a vertical plane turned at most
+    `turn_rad` from forward, the nearest lateral 0 of those it passes); None when no plane
+    passes that many."""
     best: tuple[float, np.ndarray] | None = None
-    for a in range(len(band)):
-        for b in range(a + 1, len(band)):
+    for a in range(len(xy)):
+        for b in range(a + 1, len(xy)):
             d = xy[b] - xy[a]
             span = float(np.linalg.norm(d))
-            if span < MIDLINE_SPAN_M or abs(d[1]) < np.cos(MIDLINE_TURN_RAD) * span:
+            if span < MIDLINE_SPAN_M or abs(d[1]) < np.cos(turn_rad) * span:
                 continue
             n = np.array([d[1], -d[0]]) / span
-            off = (xy - xy[a]) @ n
-            near = np.abs(off) < MIDLINE_NEAR_M
+            near = np.abs((xy - xy[a]) @ n) < MIDLINE_NEAR_M
             if near.sum() < MIDLINE_MARKERS:
                 continue
             # The midline's markers: of those the plane passes, the nearest the legs'
@@ -520,12 +513,31 @@ def trunk_coordinates(med: np.ndarray, k: float) -> np.ndarray:
             score = float(np.median(np.abs(xy[mid, 0])))
             if best is None or score < best[0]:
                 best = (score, mid)
-    if best is None:
+    return None if best is None else best[1]
+
+
+def line_direction(xy: np.ndarray) -> np.ndarray:
+    """The unit direction of the line through (K, 2) points (lateral, forward), pointing
+    forward."""
+    _, _, vt = np.linalg.svd(xy - xy.mean(axis=0))
+    return vt[0] if vt[0][1] > 0 else -vt[0]
+
+
+def trunk_coordinates(med: np.ndarray, k: float) -> np.ndarray:
+    """(K, 3) body coordinates (left, forward, height [m]) with the markers above the
+    template's knee cut (scaled by `k`) in the trunk's own midplane (`MIDLINE_*`); as given
+    where no midline is found."""
+    t = template_geometry()
+    ok = np.isfinite(med).all(axis=1)
+    band = np.flatnonzero(ok & (med[:, 2] >= k * t.cuts_m[("pelvis", "thorax")]) &
+                          (med[:, 2] < k * t.cuts_m[("thorax", "head")]) &
+                          (np.abs(med[:, 0]) < MIDLINE_LATERAL * k * t.clavicle_lateral_m))
+    xy = med[band, :2]
+    mid = midline(xy)
+    if mid is None:
         return med
-    pts = xy[best[1]]
-    centre = pts.mean(axis=0)
-    _, _, vt = np.linalg.svd(pts - centre)
-    along = vt[0] if vt[0][1] > 0 else -vt[0]
+    centre = xy[mid].mean(axis=0)
+    along = line_direction(xy[mid])
     normal = np.array([along[1], -along[0]])
     out = med.copy()
     up = ok & (med[:, 2] >= k * t.cuts_m[("shank", "thigh")])

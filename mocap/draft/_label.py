@@ -33,10 +33,13 @@ from functools import lru_cache
 import numpy as np
 
 from mocap.draft._body import (
+    MIDLINE_MARKERS,
     SHOULDER_MEDIAL,
     BodyFrame,
     body_frame,
     is_upright,
+    line_direction,
+    midline,
     shoulder_like,
     still_labels,
     template_geometry,
@@ -392,6 +395,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     if frame is not None:
         notes += _still_hips(p, tree, limbs[:2], frame, choices)
     if thorax:
+        left = _trunk_left(p, thorax_cols, pel_c, left)
         _trunk_fixes(p, spread_m, tree, limbs[2:], thorax_cols, left, choices)
         if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices) and \
                 "no head cluster found" in notes:
@@ -473,6 +477,64 @@ def _head_above(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.nda
                                 "(clustered with the thorax)", 0.7)
             found = True
     return found
+
+
+# The thorax's own left axis may turn this far [rad] from the body's (the hips'): in a deep
+# crouch the hips fit poorly and their axis lies 47-58 deg off the thorax's (HDM05 mm
+# [2640:2880], [2880:3120]). Within the thorax's cluster no four markers line up across the
+# body (the template's clavicle marker lies 7 cm ahead of the line between the acromia), so
+# the midline found there is no frontal line.
+THORAX_TURN_RAD = 5 * np.pi / 12
+# ... and is taken only where it turns at least this much [rad] (median over frames): the
+# hips' axis is then off. On the other 2 s slices of CMU 01_01, 85_02 and HDM05 bd and mm it
+# turns 0-31 deg and the hips' axis drafts the shoulders (the midline's markers lie 3-5 cm
+# off one sagittal line, up to 12 deg; HDM05 bd [1200:1440] turned by 11 deg puts RBAC, a
+# back marker, 143 mm to the side: a shoulder's by SHOULDER_LATERAL_M).
+THORAX_OFF_RAD = 2 * np.pi / 9
+
+
+def _trunk_left(p: np.ndarray, thorax: list[int], pel: np.ndarray, left: np.ndarray
+                ) -> np.ndarray:
+    """The thorax's own left axis (F, 3) where the thorax's cluster holds its midline markers
+    (`_body.midline` on their median places across and along the body): across the plane
+    through them and the trunk's up (pelvis to thorax), on every frame that sees them and
+    where it turns at most THORAX_TURN_RAD from `left`, when it turns THORAX_OFF_RAD or more
+    on most; `left` elsewhere. A crouch's left
+    axis from the hips can lie 50 deg and more off the thorax's (HDM05 mm [2640:2880]: T10
+    98 mm to the left of the thorax's centre, STRN 88 mm to the right), putting a back marker
+    by the other shoulder."""
+    if len(thorax) < MIDLINE_MARKERS:
+        return left
+    centre = _centroid(p, thorax)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = centre - pel
+        up -= np.sum(up * left, axis=1, keepdims=True) * left
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+        fwd = np.cross(left, up)
+        rel = p[:, thorax] - centre[:, None]
+        xy = np.stack([np.nanmedian(np.einsum("fki,fi->fk", rel, left), axis=0),
+                       np.nanmedian(np.einsum("fki,fi->fk", rel, fwd), axis=0)], axis=1)
+    if not np.isfinite(xy).all():
+        return left
+    mid = midline(xy, THORAX_TURN_RAD)
+    if mid is None:
+        return left
+    cols = [thorax[i] for i in mid]
+    q = p[:, cols] - _centroid(p, cols)[:, None]
+    q -= np.sum(q * up[:, None], axis=2, keepdims=True) * up[:, None]
+    seen = np.isfinite(q).all(axis=(1, 2)) & np.isfinite(up).all(axis=1)
+    out = left.copy()
+    turns = []
+    for f in np.flatnonzero(seen):
+        # The midline's direction in the frame's horizontal (across up) plane, forward.
+        d = q[f] @ np.stack([left[f], fwd[f]], axis=1)  # (K, 2): across, along
+        along = line_direction(d)
+        turned = along[1] * left[f] - along[0] * fwd[f]  # the normal, towards left
+        turn = float(np.arccos(np.clip(float(turned @ left[f]), -1.0, 1.0)))
+        turns.append(turn)
+        if turn <= THORAX_TURN_RAD:
+            out[f] = turned
+    return out if turns and float(np.median(turns)) >= THORAX_OFF_RAD else left
 
 
 def _trunk_fixes(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, arms: list[_Limb],
@@ -592,7 +654,11 @@ def _acromia(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarra
                     f"centre, the nearest such marker: the acromion; {arm.side_evidence}"),
                     round(min(0.7, arm.side_confidence), 2))
             elif c != best and old.segment.endswith("_clavicle"):
-                out = c in in_arm or at[c][0] > at[best][0]
+                # (On the arm's side of the midline: a back marker of the other side that
+                # the tree clustered with this shoulder is the thorax's, HDM05 mm [2640:2880]'s
+                # RBAC with LSHO.)
+                out = at[c][0] >= SHOULDER_MEDIAL * scale * t.clavicle_lateral_m and \
+                    (c in in_arm or at[c][0] > at[best][0])
                 seg = f"{arm.side}_upperarm" if out else "thorax"
                 choices[c] = Choice(seg, (
                     f"beside the {arm.side} shoulder's marker, "
@@ -1087,7 +1153,7 @@ def _on_the_femur(d: np.ndarray, r: np.ndarray, band: np.ndarray, conf: np.ndarr
 
 
 def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray,
-                 band: np.ndarray, why: list[str]) -> None:
+                 band: np.ndarray, why: list[str], folded: bool = False) -> None:
     """A leg folded (a crouch) brings its heel nearer the hip than the ankle zone's reach: of
     the markers below the knee in the foot zone (the template's, above the leg's lowest
     marker on each frame), the highest is the ankle's (the shank's end) and those the reach
@@ -1098,7 +1164,7 @@ def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray
         low = np.nanmin(p[:, cols, 2], axis=1)
         h = np.nanmedian(p[:, cols, 2] - low[:, None], axis=0)
         hip = _nanmedian(root[:, 2] - low, 0.0)
-    if hip < t.cuts_m[("shank", "thigh")]:
+    if hip < (t.shin_m if folded else t.cuts_m[("shank", "thigh")]):
         return
     zone = [i for i in range(len(cols)) if band[i] >= 1 and r[i] >= KNEE_ZONE[1] and
             np.isfinite(h[i]) and h[i] < t.foot_zone_m]
@@ -1115,7 +1181,7 @@ def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray
     else:
         top = max(zone, key=lambda i: h[i])
     for i in zone:
-        if i != top and band[i] == 1 and r[i] < ANKLE_ZONE[0]:
+        if i != top and band[i] == 1 and (folded or r[i] < ANKLE_ZONE[0]):
             band[i] = 2
             why[i] += (f", {h[i] * 1000:.0f} mm up in the foot zone, below its highest marker "
                        "(the ankle's): the foot of a folded leg")
@@ -1199,9 +1265,10 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
                        f"{b * 1000:.0f} mm to the foot")
         # (After the ankle's: the shank's markers by the reach are the core the ankle's and
         # the foot's are told apart by.)
-        if reach < FOLDED_REACH * scale * _template_leg_reach_m():
+        folded = reach < FOLDED_REACH * scale * _template_leg_reach_m()
+        if folded:
             _on_the_femur(d, r, band, conf, why)
-        _folded_foot(p, cols, root, r, band, why)
+        _folded_foot(p, cols, root, r, band, why, folded)
     else:
         zone = [i for i in range(len(cols)) if ELBOW_ZONE[0] <= r[i] < ELBOW_ZONE[1]]
         fore = [cols[i] for i in range(len(cols)) if ELBOW_ZONE[1] <= r[i]]
