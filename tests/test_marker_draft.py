@@ -558,14 +558,31 @@ def test_short_slice_crouch_knee_on_the_femur(shared_data: Path, start: int) -> 
     """HDM05 mm [2160:2400], [2640:2880], [2880:3120]: crouching, the folded legs' reach puts
     the knee markers among the shin's; their distances to the hip stay constant (a point of
     the femur) while the shin's change with the knee: they are the thighs' (all four went to
-    the shanks but one). ([2640:2880] and [2880:3120] still miss 95 %: heels and shoulders.)"""
+    the shanks but one)."""
     agreement, drafted = _slice_segments(shared_data / HDM, start)
     for side in "LR":
         s = side.lower()
         assert drafted[f"{side}KNE"] == f"{s}_thigh", side
         assert drafted[f"{side}SHN"] == f"{s}_shank", side
-    if start == 2160:
-        assert agreement >= AGREEMENT_MIN
+    assert agreement >= AGREEMENT_MIN
+
+
+@pytest.mark.parametrize("start", [2640, 2880])
+def test_short_slice_deep_crouch_heels_and_shoulders(shared_data: Path, start: int) -> None:
+    """HDM05 mm [2640:2880] and [2880:3120]: a deep crouch on the toes, the hips below the
+    template's knee and the heels raised to the ankles' height, still against the shanks:
+    in the folded leg's foot zone the marker nearest the shin is the ankle's and the heel the
+    foot's, rigid with the shank or not; the hips' left axis lies 47-58 deg off the thorax's,
+    whose own midline then places the shoulders: each side's acromion the clavicle's, a back
+    marker clustered with the other shoulder the thorax's (85.4 % and 87.8 % before)."""
+    agreement, drafted = _slice_segments(shared_data / HDM, start)
+    for side in "LR":
+        s = side.lower()
+        assert drafted[f"{side}HEE"] == f"{s}_foot", side
+        assert drafted[f"{side}ANK"] == f"{s}_shank", side
+        assert drafted[f"{side}SHO"] == f"{s}_clavicle", side
+    assert drafted["RBAC"] == "thorax"
+    assert agreement >= AGREEMENT_MIN
 
 
 def test_short_slice_rising_ankle_above_the_foot_zone(shared_data: Path) -> None:
