@@ -632,6 +632,19 @@ def test_short_slice_hand_hanging_by_the_thigh(shared_data: Path) -> None:
     assert agreement >= AGREEMENT_MIN
 
 
+def test_short_slice_arm_rooted_at_the_scapula(shared_data: Path) -> None:
+    """HDM05 bd [4560:4800]: the right arm hangs from a cluster of RBAC and RSHO, its hand
+    bent back (RFIN, alone in the tree's last cluster, nearer the shoulder than the wrist):
+    the folded arm ends at its chain's end, its bones by the shares of the way to it, and with
+    RBAC the thorax's the shoulder marker of that cluster is the acromion (90.2 % when RSHO
+    went to the upper arm, RELB to the forearm and RWRB to the hand)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 4560)
+    assert [drafted[m] for m in ("RBAC", "RSHO", "RELB")] == ["thorax", "r_clavicle",
+                                                              "r_upperarm"]
+    assert [drafted[m] for m in ("RWRA", "RWRB", "RFIN")] == ["r_forearm"] * 2 + ["r_hand"]
+    assert agreement >= AGREEMENT_MIN
+
+
 def test_short_slice_hands_overhead_are_no_head(shared_data: Path) -> None:
     """HDM05 bd [5280:5520]: legs and arms found, the hands raised over the head by the
     midline, where the upright body's geometry puts the head; the tree put them on the hands

@@ -638,6 +638,12 @@ def _acromia(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarra
         cands = [c for c, ch in choices.items() if ch.segment == f"{arm.side}_clavicle" or
                  (ch.segment == "thorax" and
                   place(c, sign)[0] >= SHOULDER_MEDIAL * scale * t.clavicle_lateral_m)]
+        if not any(choices[c].segment == f"{arm.side}_clavicle" for c in cands):
+            # No clavicle marker left (the arm's nearest was a back marker, now the
+            # thorax's): the upper-arm markers of the arm's root cluster may hold the
+            # acromion (HDM05 bd [4560:4800]: RSHO clustered with RBAC, the arm rooted there).
+            cands += [c for c in tree.clusters[arm.root]
+                      if choices[c].segment == f"{arm.side}_upperarm"]
         if not cands:
             continue
         at = {c: place(c, sign) for c in cands}
@@ -1241,7 +1247,21 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     tip = int(np.argmax(r))
     near_r = r
     if not leg:
-        r, near_r = _unfolded(d, p, cols, tip, reach, r, why)
+        # A folded arm's end is its chain's (a hand bent back lies nearer the shoulder than
+        # the wrist: HDM05 bd [4560:4800]'s RFIN, alone in the tree's last cluster): the
+        # farthest marker of the limb's deepest clusters.
+        node_of = {c: n for n in limb.nodes for c in tree.clusters[n]}
+        depth = {n: len(tree.path(limb.root, n)) for n in limb.nodes}
+        deep = max(depth[node_of[c]] for c in cols)
+        end = max((i for i, c in enumerate(cols) if depth[node_of[c]] == deep),
+                  key=lambda i: r[i])
+        unfolded, near_r = _unfolded(d, p, cols, end, reach, r, why)
+        if unfolded is not r:
+            if end != tip:
+                # The hand bent back: the straight fractions put the wrist past it; the bones
+                # by the shares of the way instead (as the elbow's zone is).
+                band = np.searchsorted(np.array(ARM_EDGES), unfolded, side="right")
+            r, tip = unfolded, end
     band[tip] = len(names) - 1
     why[tip] += " (its farthest marker)"
     if leg:
