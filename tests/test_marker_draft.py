@@ -645,6 +645,19 @@ def test_short_slice_arm_rooted_at_the_scapula(shared_data: Path) -> None:
     assert agreement >= AGREEMENT_MIN
 
 
+def test_short_slice_head_off_an_arm_chain(shared_data: Path) -> None:
+    """CMU 85_02 [480:720]: the tree hangs C7 and the head's four markers off the cluster of
+    CLAV, T10 and LSHO the left arm hangs from, beside the arm's chain to its hand: that side
+    branch is the head (and C7 the thorax's), not the upper arm; the arm's hand, bent back,
+    ends the chain (80.5 % when the head went to the upper arm and the thorax)."""
+    agreement, drafted = _slice_segments(shared_data / "cmu_mocap/85_02.c3d", 480)
+    assert [drafted[m] for m in ("RBHD", "LBHD", "RFHD", "LFHD")] == ["head"] * 4
+    assert drafted["C7"] == "thorax"
+    assert [drafted[m] for m in ("LELB", "LWRB", "LFIN")] == ["l_upperarm", "l_forearm",
+                                                              "l_hand"]
+    assert agreement >= AGREEMENT_MIN
+
+
 def test_short_slice_hands_overhead_are_no_head(shared_data: Path) -> None:
     """HDM05 bd [5280:5520]: legs and arms found, the hands raised over the head by the
     midline, where the upright body's geometry puts the head; the tree put them on the hands

@@ -330,6 +330,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         limb.kind = "leg"
     for limb in limbs[2:]:
         limb.kind = "arm"
+    arm_spurs = [_head_spur(p, tree, limb, pelvis) for limb in limbs[2:]]
 
     choices: dict[int, Choice] = {}
     in_limbs = {n for limb in limbs for n in limb.nodes}
@@ -342,6 +343,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         between = tree.path(thorax[0], pelvis[0])
         spurs = [tree.subtree(v, t) for t in thorax for v in tree.neighbours(t)
                  if v not in in_limbs and v not in thorax and v not in between]
+        spurs += [b for b in arm_spurs if b]
         if spurs:
             branch = max(spurs, key=lambda b: len(_markers(tree, b)))
             pel = _centroid(p, _markers(tree, pelvis))
@@ -403,6 +405,40 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         _acromia(p, tree, limbs[2:], pel_c, left, frame.scale if frame else 1.0,
                  choices)
     return choices, notes, frame if arms is not None else None
+
+
+# A side branch off an arm's main chain (from its root to its farthest cluster) holding at
+# least this many markers, whose farthest cluster from the pelvis lies HEAD_DEPTH_M farther
+# from it than the arm's root cluster, is the head the tree hung on the arm (CMU 85_02
+# [480:720]: C7 and the head's four markers off the cluster of CLAV, T10 and LSHO the left arm
+# hangs from); the head's markers move as one, an arm's loose marker hangs alone.
+HEAD_SPUR_MARKERS = 3
+
+
+def _head_spur(p: np.ndarray, tree: ClusterTree, limb: _Limb, pelvis: list[int]) -> list[int]:
+    """The nodes of the largest side branch off the arm's main chain that holds the head
+    (HEAD_SPUR_MARKERS): taken out of the arm's nodes and returned ([] when none)."""
+    chain = _chain(tree, limb, p)
+    pel = _centroid(p, _markers(tree, pelvis))
+
+    def from_pelvis(n: int) -> float:
+        return _nanmedian(np.linalg.norm(_centroid(p, list(tree.clusters[n])) - pel, axis=1),
+                          0.0)
+
+    root_m = from_pelvis(limb.root)
+    best: list[int] = []
+    for c in chain:
+        for v in tree.neighbours(c):
+            if v in chain or v not in limb.nodes:
+                continue
+            sub = tree.subtree(v, c)
+            size = len(_markers(tree, sub))
+            if size >= HEAD_SPUR_MARKERS and size > len(_markers(tree, best)) and \
+                    max(from_pelvis(n) for n in sub) > root_m + HEAD_DEPTH_M:
+                best = sub
+    if best:
+        limb.nodes = [n for n in limb.nodes if n not in best]
+    return best
 
 
 # A marker is above the thorax's top, as the head's are, when it lies at least this fraction of
@@ -1203,19 +1239,23 @@ ARM_FOLDED_RATIO = 1.3
 
 
 def _unfolded(d: np.ndarray, p: np.ndarray, cols: list[int], tip: int, reach: float,
-              r: np.ndarray, why: list[str]) -> tuple[np.ndarray, np.ndarray]:
+              r: np.ndarray, why: list[str], bent_hand: bool = False
+              ) -> tuple[np.ndarray, np.ndarray]:
     """The arm's reach fractions, or in an arm folded through the trial (ARM_FOLDED_RATIO)
-    each marker's fraction of the way from the root joint to the farthest marker through it
-    (distance from the root over that plus its distance to the farthest marker: the elbow's
-    halfway however bent the elbow); and each marker's distance from the root joint over the
-    unfolded reach (the longest such way; the reach where the arm stretches), by which the
-    nearest is the acromion (CLAVICLE_REACH: a folded arm's short reach puts the acromion
-    beyond it, numediart 03_rolling's LRAC at 24 % of it, 16 % of the unfolded)."""
+    or whose hand is bent back (`bent_hand`: `tip`, its chain's end, is not its farthest
+    marker from the root joint) each marker's fraction of the way from the root joint to the
+    farthest marker through it (distance from the root over that plus its distance to the
+    farthest marker: the elbow's halfway however bent the elbow); and each marker's distance
+    from the root joint over the unfolded reach (the longest such way; the reach where the arm
+    stretches), by which the nearest is the acromion (CLAVICLE_REACH: a folded arm's short
+    reach puts the acromion beyond it, numediart 03_rolling's LRAC at 24 % of it, 16 % of the
+    unfolded)."""
     with np.errstate(all="ignore"):
         to_tip = np.nanmedian(np.linalg.norm(p[:, cols] - p[:, cols[tip]][:, None], axis=2),
                               axis=0)
         way = np.nanpercentile(d, STRETCHED_PERCENTILE, axis=0) + to_tip
-    if not np.isfinite(way).any() or float(np.nanmax(way)) < ARM_FOLDED_RATIO * reach:
+    if not np.isfinite(way).any() or (float(np.nanmax(way)) < ARM_FOLDED_RATIO * reach and
+                                      not bent_hand):
         return r, r
     out = np.nan_to_num(r * reach / way, nan=0.0)
     out[tip] = 1.0
@@ -1255,7 +1295,7 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
         deep = max(depth[node_of[c]] for c in cols)
         end = max((i for i, c in enumerate(cols) if depth[node_of[c]] == deep),
                   key=lambda i: r[i])
-        unfolded, near_r = _unfolded(d, p, cols, end, reach, r, why)
+        unfolded, near_r = _unfolded(d, p, cols, end, reach, r, why, end != tip)
         if unfolded is not r:
             if end != tip:
                 # The hand bent back: the straight fractions put the wrist past it; the bones
