@@ -562,9 +562,9 @@ HANGING_LATERAL = 0.5
 def _hanging_hands(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]],
                    k: float) -> None:
     """Pelvis- and thigh-drafted markers below the lowest marker of an arm that hangs to the
-    hips, within the arm's length below the shoulder joint and farther out than
-    HANGING_LATERAL of the way from the template's thigh marker to its shoulder joint, go to
-    the arm (their bones by `_shoulders`)."""
+    hips, within the arm's length below the shoulder joint and farther out than both
+    HANGING_LATERAL of the way from the template's thigh marker to its shoulder joint and the
+    side's shank markers, go to the arm (their bones by `_shoulders`)."""
     t = template_geometry()
     waist = k * t.cuts_m[("pelvis", "thorax")]
     out_m = k * (t.thigh_lateral_m + HANGING_LATERAL * (t.shoulder_m[0] - t.thigh_lateral_m))
@@ -575,10 +575,15 @@ def _hanging_hands(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, s
                    if out.get(c, ("", ""))[0] in arm), default=np.inf)
         if low >= waist:
             continue
+        # (And farther out than the side's shin: a leg held out to the side puts its thigh's
+        # marker beside a hanging hand, within its knee's and shin's width, HDM05 mm
+        # [120:360]: RTHI 220 mm out, 17 mm below the hand, RSHN 244 mm.)
+        shin = max((sign * float(med[j, 0]) for j, c in enumerate(cols)
+                    if out.get(c, ("", ""))[0] == f"{side}_shank"), default=-np.inf)
         for j, c in enumerate(cols):
             seg, why = out.get(c, ("", ""))
-            if seg in ("pelvis", f"{side}_thigh") and sign * med[j, 0] >= out_m and \
-                    reach <= med[j, 2] < low:
+            if seg in ("pelvis", f"{side}_thigh") and \
+                    sign * med[j, 0] >= max(out_m, shin) and reach <= med[j, 2] < low:
                 out[c] = (f"{side}_forearm", why.split(", on the trunk")[0].split(
                     ", above the knee")[0] + f", beside the hips below the {side} arm hanging "
                     "to them, beyond the shoulder")

@@ -242,8 +242,9 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
 # limbs are not the body's: a back marker clustered with a thigh, the trunk hung from a leg)
 # and the geometry drafts the body. Measured on the 2 s slices of CMU 01_01 and HDM05 bd and
 # mm: 58-100 % where the motion drafts >= 90 % right (the arms' bones the geometry misses when
-# they move), 24-51 % where it fails.
-BROKEN_TREE_AGREE = 0.5
+# they move), 24-51 % where it fails; HDM05 mm [120:360] (a slice off the bench's grid), its
+# trunk hung from the left thigh, 54 % once the still trunk's hands were drafted (49 % before).
+BROKEN_TREE_AGREE = 0.56
 LEGS_ONLY_NOTE = "one pair of limbs found: taken as the legs"
 # Where the tree gave two pairs of limbs, its head and its pelvis each share at least this
 # fraction of the markers the upright body's geometry puts there (head: above the neck, by the
@@ -1265,6 +1266,29 @@ def _unfolded(d: np.ndarray, p: np.ndarray, cols: list[int], tip: int, reach: fl
     return out, r * reach / float(np.nanmax(way))
 
 
+def _chain_end(p: np.ndarray, tree: ClusterTree, limb: _Limb, cols: list[int], tip: int,
+               r: np.ndarray) -> int:
+    """The arm's end (an index of `cols`): its farthest marker from the root joint (`tip`), or
+    the farthest marker of the limb's deepest clusters when that lies farther from the
+    cluster before `tip`'s on the tree (the elbow's side) than `tip` does: a hand bent back
+    nearer the shoulder than the wrist (HDM05 bd [4560:4800]'s RFIN, CMU 85_02 [480:720]'s
+    LFIN), not a forearm marker the tree hung off the wrists' cluster (CMU 01_01
+    [1000:1240]'s RFRM, by the elbow)."""
+    node_of = {c: n for n in limb.nodes for c in tree.clusters[n]}
+    depth = {n: len(tree.path(limb.root, n)) for n in limb.nodes}
+    deep = max(depth[node_of[c]] for c in cols)
+    end = max((i for i, c in enumerate(cols) if depth[node_of[c]] == deep), key=lambda i: r[i])
+    path = tree.path(limb.root, node_of[cols[tip]])
+    if end == tip or len(path) < 2:
+        return tip
+    before = _centroid(p, list(tree.clusters[path[-2]]))
+
+    def away(i: int) -> float:
+        return _nanmedian(np.linalg.norm(p[:, cols[i]] - before, axis=1), 0.0)
+
+    return end if away(end) > away(tip) else tip
+
+
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
                   choices: dict[int, Choice], thorax: list[int],
                   exclude: frozenset[int] = frozenset(), scale: float = 1.0) -> None:
@@ -1290,11 +1314,7 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
         # A folded arm's end is its chain's (a hand bent back lies nearer the shoulder than
         # the wrist: HDM05 bd [4560:4800]'s RFIN, alone in the tree's last cluster): the
         # farthest marker of the limb's deepest clusters.
-        node_of = {c: n for n in limb.nodes for c in tree.clusters[n]}
-        depth = {n: len(tree.path(limb.root, n)) for n in limb.nodes}
-        deep = max(depth[node_of[c]] for c in cols)
-        end = max((i for i, c in enumerate(cols) if depth[node_of[c]] == deep),
-                  key=lambda i: r[i])
+        end = _chain_end(p, tree, limb, cols, tip, r)
         unfolded, near_r = _unfolded(d, p, cols, end, reach, r, why, end != tip)
         if unfolded is not r:
             if end != tip:
