@@ -277,6 +277,7 @@ class TemplateGeometry:
         thorax_front_m: ahead of the centre of the thorax's markers, its most forward one's
             (the sternum's).
         thigh_lateral_m: its thigh's most lateral marker's distance from the midplane.
+        shank_lateral_m: the same for its shank.
         arm_reach_m: from the shoulder joint to the hand's farthest marker.
         pelvis_to_thorax_m: between the centres of the pelvis's and the thorax's markers.
         pelvis_top_m: its pelvis's highest marker's height.
@@ -301,6 +302,7 @@ class TemplateGeometry:
     back_in_thorax_m: tuple[float, float, float]
     thorax_front_m: float
     thigh_lateral_m: float
+    shank_lateral_m: float
     arm_reach_m: float
     pelvis_to_thorax_m: float
     pelvis_top_m: float
@@ -358,6 +360,7 @@ def template_geometry() -> TemplateGeometry:
         thorax_front_m=float(max(v[0] for v in by_seg["thorax"]) -
                              np.mean(by_seg["thorax"], axis=0)[0]),
         thigh_lateral_m=float(lat["thigh"].max()),
+        shank_lateral_m=float(lat["shank"].max()),
         arm_reach_m=float(dist["hand"].max()),
         pelvis_to_thorax_m=float(np.linalg.norm(np.mean(by_seg["thorax"], axis=0) -
                                                 np.mean(by_seg["pelvis"], axis=0))),
@@ -557,6 +560,12 @@ def trunk_coordinates(med: np.ndarray, k: float) -> np.ndarray:
 # 61-124 mm; in a half crouch (HDM05 mm [3120:3360]) the hands hang below the thighs' markers
 # and the knees below the arm's length.
 HANGING_LATERAL = 0.5
+# Below the pelvis (beside the thigh) such a marker also lies this many times the template's
+# gap between its thigh and shin markers' distances from the midplane (16 and 14 cm) farther
+# out than the side's shin markers: a thigh marker lies 20-30 mm beyond its shin's (HDM05 bd
+# [5520:5760], by the trunk's midplane: RTHI 21 mm beyond RSHN, 6 mm past the halfway
+# cut), the hanging wrist and hand 85-116 mm ([2400:2640], [2640:2880]).
+HANGING_OVER_SHIN = 3.0
 
 
 def _hanging_hands(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, str]],
@@ -564,9 +573,11 @@ def _hanging_hands(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, s
     """Pelvis- and thigh-drafted markers below the lowest marker of an arm that hangs to the
     hips, within the arm's length below the shoulder joint and farther out than both
     HANGING_LATERAL of the way from the template's thigh marker to its shoulder joint and the
-    side's shank markers, go to the arm (their bones by `_shoulders`)."""
+    side's shank markers (below the pelvis by HANGING_OVER_SHIN), go to the arm (their bones
+    by `_shoulders`)."""
     t = template_geometry()
     waist = k * t.cuts_m[("pelvis", "thorax")]
+    hips = k * t.cuts_m[("thigh", "pelvis")]
     out_m = k * (t.thigh_lateral_m + HANGING_LATERAL * (t.shoulder_m[0] - t.thigh_lateral_m))
     reach = k * (t.shoulder_m[1] - t.arm_reach_m)
     for side, sign in (("l", 1.0), ("r", -1.0)):
@@ -582,8 +593,10 @@ def _hanging_hands(cols: list[int], med: np.ndarray, out: dict[int, tuple[str, s
                     if out.get(c, ("", ""))[0] == f"{side}_shank"), default=-np.inf)
         for j, c in enumerate(cols):
             seg, why = out.get(c, ("", ""))
+            beside = shin + (HANGING_OVER_SHIN * k * (t.thigh_lateral_m - t.shank_lateral_m)
+                             if med[j, 2] < hips else 0.0)
             if seg in ("pelvis", f"{side}_thigh") and \
-                    sign * med[j, 0] >= max(out_m, shin) and reach <= med[j, 2] < low:
+                    sign * med[j, 0] >= max(out_m, beside) and reach <= med[j, 2] < low:
                 out[c] = (f"{side}_forearm", why.split(", on the trunk")[0].split(
                     ", above the knee")[0] + f", beside the hips below the {side} arm hanging "
                     "to them, beyond the shoulder")
