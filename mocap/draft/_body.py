@@ -513,6 +513,10 @@ def midline(xy: np.ndarray, turn_rad: float = MIDLINE_TURN_RAD) -> np.ndarray | 
             # The midline's markers: of those the plane passes, the nearest the legs'
             # midplane (a hand held in front can line up with them).
             mid = np.flatnonzero(near)[np.argsort(np.abs(xy[near, 0]))[:MIDLINE_MARKERS]]
+            along = xy[mid] @ (d / span)
+            if float(np.ptp(along)) < MIDLINE_SPAN_M:
+                # (Front and back: four points bunched on the line give it no direction.)
+                continue
             score = float(np.median(np.abs(xy[mid, 0])))
             if best is None or score < best[0]:
                 best = (score, mid)
