@@ -658,6 +658,28 @@ def test_short_slice_head_off_an_arm_chain(shared_data: Path) -> None:
     assert agreement >= AGREEMENT_MIN
 
 
+def test_trunk_midline_front_and_back() -> None:
+    """The trunk's midplane (`_body.trunk_coordinates`): C7 and T10 behind, CLAV and STRN
+    ahead on one vertical plane turned 30 deg from the legs' forward are its midline, and the
+    markers then lie by it (the midline on it, the shoulders 0.19 m to each side); four points
+    bunched within 1 cm on a line through two others are no midline (they give it no
+    direction)."""
+    from mocap.draft._body import midline, trunk_coordinates
+
+    turn = np.radians(30.0)
+    along = np.array([np.sin(turn), np.cos(turn)])  # (lateral, forward) of the midline
+    across = np.array([along[1], -along[0]])
+    places = [a * along for a in (-0.09, -0.13, 0.07, 0.11)] + [0.19 * across, -0.19 * across]
+    heights = (1.44, 1.30, 1.39, 1.26, 1.42, 1.42)
+    med = np.array([[x, y, h] for (x, y), h in zip(places, heights, strict=True)])
+    out = trunk_coordinates(med, 1.0)
+    assert np.allclose(out[:4, 0], 0.0, atol=1e-9)
+    assert np.allclose(out[4:, 0], [0.19, -0.19], atol=1e-9)
+    bunched = np.array([[0.0, 0.0], [0.002, 0.004], [-0.002, 0.002], [0.0, 0.006],
+                        [0.015, -0.1], [0.015, 0.1]])
+    assert midline(bunched) is None
+
+
 def test_short_slice_hands_overhead_are_no_head(shared_data: Path) -> None:
     """HDM05 bd [5280:5520]: legs and arms found, the hands raised over the head by the
     midline, where the upright body's geometry puts the head; the tree put them on the hands
