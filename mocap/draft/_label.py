@@ -697,11 +697,7 @@ def _acromia(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarra
                     f"centre, the nearest such marker: the acromion; {arm.side_evidence}"),
                     round(min(0.7, arm.side_confidence), 2))
             elif c != best and old.segment.endswith("_clavicle"):
-                # (On the arm's side of the midline: a back marker of the other side that
-                # the tree clustered with this shoulder is the thorax's, HDM05 mm [2640:2880]'s
-                # RBAC with LSHO.)
-                out = at[c][0] >= SHOULDER_MEDIAL * scale * t.clavicle_lateral_m and \
-                    (c in in_arm or at[c][0] > at[best][0])
+                out = c in in_arm or at[c][0] > at[best][0]
                 seg = f"{arm.side}_upperarm" if out else "thorax"
                 choices[c] = Choice(seg, (
                     f"beside the {arm.side} shoulder's marker, "
