@@ -558,14 +558,31 @@ def test_short_slice_crouch_knee_on_the_femur(shared_data: Path, start: int) -> 
     """HDM05 mm [2160:2400], [2640:2880], [2880:3120]: crouching, the folded legs' reach puts
     the knee markers among the shin's; their distances to the hip stay constant (a point of
     the femur) while the shin's change with the knee: they are the thighs' (all four went to
-    the shanks but one). ([2640:2880] and [2880:3120] still miss 95 %: heels and shoulders.)"""
+    the shanks but one)."""
     agreement, drafted = _slice_segments(shared_data / HDM, start)
     for side in "LR":
         s = side.lower()
         assert drafted[f"{side}KNE"] == f"{s}_thigh", side
         assert drafted[f"{side}SHN"] == f"{s}_shank", side
-    if start == 2160:
-        assert agreement >= AGREEMENT_MIN
+    assert agreement >= AGREEMENT_MIN
+
+
+@pytest.mark.parametrize("start", [2640, 2880])
+def test_short_slice_deep_crouch_heels_and_shoulders(shared_data: Path, start: int) -> None:
+    """HDM05 mm [2640:2880] and [2880:3120]: a deep crouch on the toes, the hips below the
+    template's knee and the heels raised to the ankles' height, still against the shanks:
+    in the folded leg's foot zone the marker nearest the shin is the ankle's and the heel the
+    foot's, rigid with the shank or not; the hips' left axis lies 47-58 deg off the thorax's,
+    whose own midline then places the shoulders: each side's acromion the clavicle's, a back
+    marker clustered with the other shoulder the thorax's (85.4 % and 87.8 % before)."""
+    agreement, drafted = _slice_segments(shared_data / HDM, start)
+    for side in "LR":
+        s = side.lower()
+        assert drafted[f"{side}HEE"] == f"{s}_foot", side
+        assert drafted[f"{side}ANK"] == f"{s}_shank", side
+        assert drafted[f"{side}SHO"] == f"{s}_clavicle", side
+    assert drafted["RBAC"] == "thorax"
+    assert agreement >= AGREEMENT_MIN
 
 
 def test_short_slice_rising_ankle_above_the_foot_zone(shared_data: Path) -> None:
@@ -588,6 +605,88 @@ def test_short_slice_bowed_head(shared_data: Path) -> None:
     agreement, drafted = _slice_segments(shared_data / HDM_BD, 1920)
     assert [drafted[m] for m in ("RBHD", "LBHD", "RFHD", "LFHD")] == ["head"] * 4
     assert [drafted[m] for m in ("C7", "CLAV")] == ["thorax"] * 2
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_trunk_turned_from_the_legs(shared_data: Path) -> None:
+    """HDM05 bd [2400:2640]: a still body (only the left forearm moves) whose trunk is turned
+    25-33 deg about the vertical from the legs' midplane: by that midplane C7 and T10 lay 85
+    and 122 mm to the left (C7 taken for the left acromion) and the right arm hanging by the
+    body among the pelvis's markers (75.6 %); by the trunk's own midplane, through its midline
+    markers, the thorax, the shoulders and the hanging arm are found."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 2400)
+    assert [drafted[m] for m in ("C7", "T10", "CLAV", "STRN")] == ["thorax"] * 4
+    assert [drafted[m] for m in ("LSHO", "RSHO")] == ["l_clavicle", "r_clavicle"]
+    assert [drafted[m] for m in ("RUPA", "RELB", "RFRM")] == ["r_upperarm"] * 2 + ["r_forearm"]
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_hand_hanging_by_the_thigh(shared_data: Path) -> None:
+    """HDM05 bd [2640:2880]: the right arm hangs by the body, its wrist and hand beside the
+    pelvis and the thigh (RWRB and RFIN below the template's pelvis/thigh cut): below the
+    arm's lowest marker found and farther out than the thigh's markers, they are the arm's,
+    the thigh marker stays the thigh's (90.2 % when they went to the pelvis and the thigh)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 2640)
+    assert [drafted[m] for m in ("RWRA", "RWRB", "RFIN")] == ["r_forearm"] * 2 + ["r_hand"]
+    assert [drafted[m] for m in ("RTHI", "LTHI")] == ["r_thigh", "l_thigh"]
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_arm_rooted_at_the_scapula(shared_data: Path) -> None:
+    """HDM05 bd [4560:4800]: the right arm hangs from a cluster of RBAC and RSHO, its hand
+    bent back (RFIN, alone in the tree's last cluster, nearer the shoulder than the wrist):
+    the folded arm ends at its chain's end, its bones by the shares of the way to it, and with
+    RBAC the thorax's the shoulder marker of that cluster is the acromion (90.2 % when RSHO
+    went to the upper arm, RELB to the forearm and RWRB to the hand)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 4560)
+    assert [drafted[m] for m in ("RBAC", "RSHO", "RELB")] == ["thorax", "r_clavicle",
+                                                              "r_upperarm"]
+    assert [drafted[m] for m in ("RWRA", "RWRB", "RFIN")] == ["r_forearm"] * 2 + ["r_hand"]
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_short_slice_head_off_an_arm_chain(shared_data: Path) -> None:
+    """CMU 85_02 [480:720]: the tree hangs C7 and the head's four markers off the cluster of
+    CLAV, T10 and LSHO the left arm hangs from, beside the arm's chain to its hand: that side
+    branch is the head (and C7 the thorax's), not the upper arm; the arm's hand, bent back,
+    ends the chain (80.5 % when the head went to the upper arm and the thorax)."""
+    agreement, drafted = _slice_segments(shared_data / "cmu_mocap/85_02.c3d", 480)
+    assert [drafted[m] for m in ("RBHD", "LBHD", "RFHD", "LFHD")] == ["head"] * 4
+    assert drafted["C7"] == "thorax"
+    assert [drafted[m] for m in ("LELB", "LWRB", "LFIN")] == ["l_upperarm", "l_forearm",
+                                                              "l_hand"]
+    assert agreement >= AGREEMENT_MIN
+
+
+def test_trunk_midline_front_and_back() -> None:
+    """The trunk's midplane (`_body.trunk_coordinates`): C7 and T10 behind, CLAV and STRN
+    ahead on one vertical plane turned 30 deg from the legs' forward are its midline, and the
+    markers then lie by it (the midline on it, the shoulders 0.19 m to each side); four points
+    bunched within 1 cm on a line through two others are no midline (they give it no
+    direction)."""
+    from mocap.draft._body import midline, trunk_coordinates
+
+    turn = np.radians(30.0)
+    along = np.array([np.sin(turn), np.cos(turn)])  # (lateral, forward) of the midline
+    across = np.array([along[1], -along[0]])
+    places = [a * along for a in (-0.09, -0.13, 0.07, 0.11)] + [0.19 * across, -0.19 * across]
+    heights = (1.44, 1.30, 1.39, 1.26, 1.42, 1.42)
+    med = np.array([[x, y, h] for (x, y), h in zip(places, heights, strict=True)])
+    out = trunk_coordinates(med, 1.0)
+    assert np.allclose(out[:4, 0], 0.0, atol=1e-9)
+    assert np.allclose(out[4:, 0], [0.19, -0.19], atol=1e-9)
+    bunched = np.array([[0.0, 0.0], [0.002, 0.004], [-0.002, 0.002], [0.0, 0.006],
+                        [0.015, -0.1], [0.015, 0.1]])
+    assert midline(bunched) is None
+
+
+def test_short_slice_hands_overhead_are_no_head(shared_data: Path) -> None:
+    """HDM05 bd [5280:5520]: legs and arms found, the hands raised over the head by the
+    midline, where the upright body's geometry puts the head; the tree put them on the hands
+    and forearms, so they do not count against the tree's head (56.1 % when the geometry
+    drafted the body: its head the two hand markers, the head's the thorax's)."""
+    agreement, drafted = _slice_segments(shared_data / HDM_BD, 5280)
+    assert [drafted[m] for m in ("RBHD", "LBHD", "RFHD", "LFHD")] == ["head"] * 4
     assert agreement >= AGREEMENT_MIN
 
 

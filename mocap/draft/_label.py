@@ -33,10 +33,13 @@ from functools import lru_cache
 import numpy as np
 
 from mocap.draft._body import (
+    MIDLINE_MARKERS,
     SHOULDER_MEDIAL,
     BodyFrame,
     body_frame,
     is_upright,
+    line_direction,
+    midline,
     shoulder_like,
     still_labels,
     template_geometry,
@@ -239,8 +242,9 @@ def label_tree(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
 # limbs are not the body's: a back marker clustered with a thigh, the trunk hung from a leg)
 # and the geometry drafts the body. Measured on the 2 s slices of CMU 01_01 and HDM05 bd and
 # mm: 58-100 % where the motion drafts >= 90 % right (the arms' bones the geometry misses when
-# they move), 24-51 % where it fails.
-BROKEN_TREE_AGREE = 0.5
+# they move), 24-51 % where it fails; HDM05 mm [120:360] (a slice off the bench's grid), its
+# trunk hung from the left thigh, 54 % once the still trunk's hands were drafted (49 % before).
+BROKEN_TREE_AGREE = 0.56
 LEGS_ONLY_NOTE = "one pair of limbs found: taken as the legs"
 # Where the tree gave two pairs of limbs, its head and its pelvis each share at least this
 # fraction of the markers the upright body's geometry puts there (head: above the neck, by the
@@ -264,7 +268,11 @@ def _trunk_part_lost(choices: dict[int, Choice], geo: dict[int, Choice]
     smaller one's markers (the geometry's of at least TRUNK_PART_MIN_MARKERS): (part, shared,
     the geometry's count); None when each is shared."""
     for part in TRUNK_PARTS:
-        by_geo = {c for c, g in geo.items() if g.segment == part}
+        # (Not the markers the tree put on a forearm or a hand: hands raised over the head lie
+        # above the neck by the midline, HDM05 bd [5280:5520]; a head the tree hangs on an arm
+        # lies at the shoulder, on the upper arm.)
+        by_geo = {c for c, g in geo.items() if g.segment == part and
+                  not choices[c].segment.endswith(("_forearm", "_hand"))}
         by_tree = {c for c, ch in choices.items() if ch.segment == part}
         if len(by_geo) < TRUNK_PART_MIN_MARKERS:
             continue
@@ -323,6 +331,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         limb.kind = "leg"
     for limb in limbs[2:]:
         limb.kind = "arm"
+    arm_spurs = [_head_spur(p, tree, limb, pelvis) for limb in limbs[2:]]
 
     choices: dict[int, Choice] = {}
     in_limbs = {n for limb in limbs for n in limb.nodes}
@@ -335,6 +344,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         between = tree.path(thorax[0], pelvis[0])
         spurs = [tree.subtree(v, t) for t in thorax for v in tree.neighbours(t)
                  if v not in in_limbs and v not in thorax and v not in between]
+        spurs += [b for b in arm_spurs if b]
         if spurs:
             branch = max(spurs, key=lambda b: len(_markers(tree, b)))
             pel = _centroid(p, _markers(tree, pelvis))
@@ -388,6 +398,7 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
     if frame is not None:
         notes += _still_hips(p, tree, limbs[:2], frame, choices)
     if thorax:
+        left = _trunk_left(p, thorax_cols, pel_c, left)
         _trunk_fixes(p, spread_m, tree, limbs[2:], thorax_cols, left, choices)
         if not head_nodes and _head_above(p, tree, limbs[2:], pel_c, choices) and \
                 "no head cluster found" in notes:
@@ -395,6 +406,40 @@ def _label_by_motion(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree,
         _acromia(p, tree, limbs[2:], pel_c, left, frame.scale if frame else 1.0,
                  choices)
     return choices, notes, frame if arms is not None else None
+
+
+# A side branch off an arm's main chain (from its root to its farthest cluster) holding at
+# least this many markers, whose farthest cluster from the pelvis lies HEAD_DEPTH_M farther
+# from it than the arm's root cluster, is the head the tree hung on the arm (CMU 85_02
+# [480:720]: C7 and the head's four markers off the cluster of CLAV, T10 and LSHO the left arm
+# hangs from); the head's markers move as one, an arm's loose marker hangs alone.
+HEAD_SPUR_MARKERS = 3
+
+
+def _head_spur(p: np.ndarray, tree: ClusterTree, limb: _Limb, pelvis: list[int]) -> list[int]:
+    """The nodes of the largest side branch off the arm's main chain that holds the head
+    (HEAD_SPUR_MARKERS): taken out of the arm's nodes and returned ([] when none)."""
+    chain = _chain(tree, limb, p)
+    pel = _centroid(p, _markers(tree, pelvis))
+
+    def from_pelvis(n: int) -> float:
+        return _nanmedian(np.linalg.norm(_centroid(p, list(tree.clusters[n])) - pel, axis=1),
+                          0.0)
+
+    root_m = from_pelvis(limb.root)
+    best: list[int] = []
+    for c in chain:
+        for v in tree.neighbours(c):
+            if v in chain or v not in limb.nodes:
+                continue
+            sub = tree.subtree(v, c)
+            size = len(_markers(tree, sub))
+            if size >= HEAD_SPUR_MARKERS and size > len(_markers(tree, best)) and \
+                    max(from_pelvis(n) for n in sub) > root_m + HEAD_DEPTH_M:
+                best = sub
+    if best:
+        limb.nodes = [n for n in limb.nodes if n not in best]
+    return best
 
 
 # A marker is above the thorax's top, as the head's are, when it lies at least this fraction of
@@ -469,6 +514,64 @@ def _head_above(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.nda
                                 "(clustered with the thorax)", 0.7)
             found = True
     return found
+
+
+# The thorax's own left axis may turn this far [rad] from the body's (the hips'): in a deep
+# crouch the hips fit poorly and their axis lies 47-58 deg off the thorax's (HDM05 mm
+# [2640:2880], [2880:3120]). Within the thorax's cluster no four markers line up across the
+# body (the template's clavicle marker lies 7 cm ahead of the line between the acromia), so
+# the midline found there is no frontal line.
+THORAX_TURN_RAD = 5 * np.pi / 12
+# ... and is taken only where it turns at least this much [rad] (median over frames): the
+# hips' axis is then off. On the other 2 s slices of CMU 01_01, 85_02 and HDM05 bd and mm it
+# turns 0-31 deg and the hips' axis drafts the shoulders (the midline's markers lie 3-5 cm
+# off one sagittal line, up to 12 deg; HDM05 bd [1200:1440] turned by 11 deg puts RBAC, a
+# back marker, 143 mm to the side: a shoulder's by SHOULDER_LATERAL_M).
+THORAX_OFF_RAD = 2 * np.pi / 9
+
+
+def _trunk_left(p: np.ndarray, thorax: list[int], pel: np.ndarray, left: np.ndarray
+                ) -> np.ndarray:
+    """The thorax's own left axis (F, 3) where the thorax's cluster holds its midline markers
+    (`_body.midline` on their median places across and along the body): across the plane
+    through them and the trunk's up (pelvis to thorax), on every frame that sees them and
+    where it turns at most THORAX_TURN_RAD from `left`, when it turns THORAX_OFF_RAD or more
+    on most; `left` elsewhere. A crouch's left
+    axis from the hips can lie 50 deg and more off the thorax's (HDM05 mm [2640:2880]: T10
+    98 mm to the left of the thorax's centre, STRN 88 mm to the right), putting a back marker
+    by the other shoulder."""
+    if len(thorax) < MIDLINE_MARKERS:
+        return left
+    centre = _centroid(p, thorax)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = centre - pel
+        up -= np.sum(up * left, axis=1, keepdims=True) * left
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+        fwd = np.cross(left, up)
+        rel = p[:, thorax] - centre[:, None]
+        xy = np.stack([np.nanmedian(np.einsum("fki,fi->fk", rel, left), axis=0),
+                       np.nanmedian(np.einsum("fki,fi->fk", rel, fwd), axis=0)], axis=1)
+    if not np.isfinite(xy).all():
+        return left
+    mid = midline(xy, THORAX_TURN_RAD)
+    if mid is None:
+        return left
+    cols = [thorax[i] for i in mid]
+    q = p[:, cols] - _centroid(p, cols)[:, None]
+    q -= np.sum(q * up[:, None], axis=2, keepdims=True) * up[:, None]
+    seen = np.isfinite(q).all(axis=(1, 2)) & np.isfinite(up).all(axis=1)
+    out = left.copy()
+    turns = []
+    for f in np.flatnonzero(seen):
+        # The midline's direction in the frame's horizontal (across up) plane, forward.
+        d = q[f] @ np.stack([left[f], fwd[f]], axis=1)  # (K, 2): across, along
+        along = line_direction(d)
+        turned = along[1] * left[f] - along[0] * fwd[f]  # the normal, towards left
+        turn = float(np.arccos(np.clip(float(turned @ left[f]), -1.0, 1.0)))
+        turns.append(turn)
+        if turn <= THORAX_TURN_RAD:
+            out[f] = turned
+    return out if turns and float(np.median(turns)) >= THORAX_OFF_RAD else left
 
 
 def _trunk_fixes(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, arms: list[_Limb],
@@ -572,6 +675,12 @@ def _acromia(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarra
         cands = [c for c, ch in choices.items() if ch.segment == f"{arm.side}_clavicle" or
                  (ch.segment == "thorax" and
                   place(c, sign)[0] >= SHOULDER_MEDIAL * scale * t.clavicle_lateral_m)]
+        if not any(choices[c].segment == f"{arm.side}_clavicle" for c in cands):
+            # No clavicle marker left (the arm's nearest was a back marker, now the
+            # thorax's): the upper-arm markers of the arm's root cluster may hold the
+            # acromion (HDM05 bd [4560:4800]: RSHO clustered with RBAC, the arm rooted there).
+            cands += [c for c in tree.clusters[arm.root]
+                      if choices[c].segment == f"{arm.side}_upperarm"]
         if not cands:
             continue
         at = {c: place(c, sign) for c in cands}
@@ -1083,7 +1192,7 @@ def _on_the_femur(d: np.ndarray, r: np.ndarray, band: np.ndarray, conf: np.ndarr
 
 
 def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray,
-                 band: np.ndarray, why: list[str]) -> None:
+                 band: np.ndarray, why: list[str], folded: bool = False) -> None:
     """A leg folded (a crouch) brings its heel nearer the hip than the ankle zone's reach: of
     the markers below the knee in the foot zone (the template's, above the leg's lowest
     marker on each frame), the highest is the ankle's (the shank's end) and those the reach
@@ -1094,7 +1203,7 @@ def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray
         low = np.nanmin(p[:, cols, 2], axis=1)
         h = np.nanmedian(p[:, cols, 2] - low[:, None], axis=0)
         hip = _nanmedian(root[:, 2] - low, 0.0)
-    if hip < t.cuts_m[("shank", "thigh")]:
+    if hip < (t.shin_m if folded else t.cuts_m[("shank", "thigh")]):
         return
     zone = [i for i in range(len(cols)) if band[i] >= 1 and r[i] >= KNEE_ZONE[1] and
             np.isfinite(h[i]) and h[i] < t.foot_zone_m]
@@ -1111,7 +1220,7 @@ def _folded_foot(p: np.ndarray, cols: list[int], root: np.ndarray, r: np.ndarray
     else:
         top = max(zone, key=lambda i: h[i])
     for i in zone:
-        if i != top and band[i] == 1 and r[i] < ANKLE_ZONE[0]:
+        if i != top and band[i] == 1 and (folded or r[i] < ANKLE_ZONE[0]):
             band[i] = 2
             why[i] += (f", {h[i] * 1000:.0f} mm up in the foot zone, below its highest marker "
                        "(the ankle's): the foot of a folded leg")
@@ -1127,19 +1236,23 @@ ARM_FOLDED_RATIO = 1.3
 
 
 def _unfolded(d: np.ndarray, p: np.ndarray, cols: list[int], tip: int, reach: float,
-              r: np.ndarray, why: list[str]) -> tuple[np.ndarray, np.ndarray]:
+              r: np.ndarray, why: list[str], bent_hand: bool = False
+              ) -> tuple[np.ndarray, np.ndarray]:
     """The arm's reach fractions, or in an arm folded through the trial (ARM_FOLDED_RATIO)
-    each marker's fraction of the way from the root joint to the farthest marker through it
-    (distance from the root over that plus its distance to the farthest marker: the elbow's
-    halfway however bent the elbow); and each marker's distance from the root joint over the
-    unfolded reach (the longest such way; the reach where the arm stretches), by which the
-    nearest is the acromion (CLAVICLE_REACH: a folded arm's short reach puts the acromion
-    beyond it, numediart 03_rolling's LRAC at 24 % of it, 16 % of the unfolded)."""
+    or whose hand is bent back (`bent_hand`: `tip`, its chain's end, is not its farthest
+    marker from the root joint) each marker's fraction of the way from the root joint to the
+    farthest marker through it (distance from the root over that plus its distance to the
+    farthest marker: the elbow's halfway however bent the elbow); and each marker's distance
+    from the root joint over the unfolded reach (the longest such way; the reach where the arm
+    stretches), by which the nearest is the acromion (CLAVICLE_REACH: a folded arm's short
+    reach puts the acromion beyond it, numediart 03_rolling's LRAC at 24 % of it, 16 % of the
+    unfolded)."""
     with np.errstate(all="ignore"):
         to_tip = np.nanmedian(np.linalg.norm(p[:, cols] - p[:, cols[tip]][:, None], axis=2),
                               axis=0)
         way = np.nanpercentile(d, STRETCHED_PERCENTILE, axis=0) + to_tip
-    if not np.isfinite(way).any() or float(np.nanmax(way)) < ARM_FOLDED_RATIO * reach:
+    if not np.isfinite(way).any() or (float(np.nanmax(way)) < ARM_FOLDED_RATIO * reach and
+                                      not bent_hand):
         return r, r
     out = np.nan_to_num(r * reach / way, nan=0.0)
     out[tip] = 1.0
@@ -1147,6 +1260,29 @@ def _unfolded(d: np.ndarray, p: np.ndarray, cols: list[int], tip: int, reach: fl
         why[i] = (f"{100 * out[i]:.0f} % of the folded arm's way from its root joint to its "
                   "farthest marker through it")
     return out, r * reach / float(np.nanmax(way))
+
+
+def _chain_end(p: np.ndarray, tree: ClusterTree, limb: _Limb, cols: list[int], tip: int,
+               r: np.ndarray) -> int:
+    """The arm's end (an index of `cols`): its farthest marker from the root joint (`tip`), or
+    the farthest marker of the limb's deepest clusters when that lies farther from the
+    cluster before `tip`'s on the tree (the elbow's side) than `tip` does: a hand bent back
+    nearer the shoulder than the wrist (HDM05 bd [4560:4800]'s RFIN, CMU 85_02 [480:720]'s
+    LFIN), not a forearm marker the tree hung off the wrists' cluster (CMU 01_01
+    [1000:1240]'s RFRM, by the elbow)."""
+    node_of = {c: n for n in limb.nodes for c in tree.clusters[n]}
+    depth = {n: len(tree.path(limb.root, n)) for n in limb.nodes}
+    deep = max(depth[node_of[c]] for c in cols)
+    end = max((i for i, c in enumerate(cols) if depth[node_of[c]] == deep), key=lambda i: r[i])
+    path = tree.path(limb.root, node_of[cols[tip]])
+    if end == tip or len(path) < 2:
+        return tip
+    before = _centroid(p, list(tree.clusters[path[-2]]))
+
+    def away(i: int) -> float:
+        return _nanmedian(np.linalg.norm(p[:, cols[i]] - before, axis=1), 0.0)
+
+    return end if away(end) > away(tip) else tip
 
 
 def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: _Limb,
@@ -1171,7 +1307,17 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
     tip = int(np.argmax(r))
     near_r = r
     if not leg:
-        r, near_r = _unfolded(d, p, cols, tip, reach, r, why)
+        # A folded arm's end is its chain's (a hand bent back lies nearer the shoulder than
+        # the wrist: HDM05 bd [4560:4800]'s RFIN, alone in the tree's last cluster): the
+        # farthest marker of the limb's deepest clusters.
+        end = _chain_end(p, tree, limb, cols, tip, r)
+        unfolded, near_r = _unfolded(d, p, cols, end, reach, r, why, end != tip)
+        if unfolded is not r:
+            if end != tip:
+                # The hand bent back: the straight fractions put the wrist past it; the bones
+                # by the shares of the way instead (as the elbow's zone is).
+                band = np.searchsorted(np.array(ARM_EDGES), unfolded, side="right")
+            r, tip = unfolded, end
     band[tip] = len(names) - 1
     why[tip] += " (its farthest marker)"
     if leg:
@@ -1195,9 +1341,10 @@ def _segment_limb(p: np.ndarray, spread_m: np.ndarray, tree: ClusterTree, limb: 
                        f"{b * 1000:.0f} mm to the foot")
         # (After the ankle's: the shank's markers by the reach are the core the ankle's and
         # the foot's are told apart by.)
-        if reach < FOLDED_REACH * scale * _template_leg_reach_m():
+        folded = reach < FOLDED_REACH * scale * _template_leg_reach_m()
+        if folded:
             _on_the_femur(d, r, band, conf, why)
-        _folded_foot(p, cols, root, r, band, why)
+        _folded_foot(p, cols, root, r, band, why, folded)
     else:
         zone = [i for i in range(len(cols)) if ELBOW_ZONE[0] <= r[i] < ELBOW_ZONE[1]]
         fore = [cols[i] for i in range(len(cols)) if ELBOW_ZONE[1] <= r[i]]
