@@ -503,8 +503,8 @@ def read_c3d(path: str | Path, *, units: str | None = None, up: str | None = Non
         non_marker |= segment_axis_points(labels)
     keep = [i for i, lab in enumerate(labels) if lab not in non_marker]
     if len(keep) < len(labels):
-        log.info("%s: dropped %d model outputs stored as points (angles, forces, segment axes, ...)", path,
-                 len(labels) - len(keep))
+        log.info("%s: dropped %d model outputs stored as points (angles, forces, segment "
+                 "axes, ...)", path, len(labels) - len(keep))
 
     stated = list(dict.fromkeys(u for u in layout.strings("POINT:UNITS") if u))
     if len({parse_length_unit(u) or u for u in stated}) > 1 and units is None:
