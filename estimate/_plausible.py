@@ -11,9 +11,13 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
+from mocap.motion import Motion, forward_kinematics
 from mocap.skeleton import Skeleton
 
-__all__ = ["LEFT_RIGHT_MAX_FRACTION", "LEVEL_MAX_M", "PLAUSIBLE_HEIGHT_M", "plausibility"]
+__all__ = ["ANKLE_BELOW_FOOT_MAX_M", "LEFT_RIGHT_MAX_FRACTION", "LEVEL_MAX_M",
+           "PLAUSIBLE_HEIGHT_M", "plausibility"]
 
 # A person's standing height [m]: a toddler who walks (about 0.8 m) to beyond the tallest
 # adults on record (2.72 m is the tallest ever measured; 2.5 m leaves only that).
@@ -29,13 +33,23 @@ LEFT_RIGHT_MAX_FRACTION = 0.10
 # drafted set's pelvis frame may be turned about the vertical (c3d.org Eb015: hips 146 mm
 # apart front to back, 17 mm in height), which is no body's asymmetry.
 LEVEL_MAX_M = 0.03
+# The most an ankle (a foot's joint) may sit below the lowest marker on its foot (and toes),
+# in height, over the motion (median over frames) [m]: a foot's markers lie on its sole's rim
+# and instep, the heel's 3-5 cm and the toe's 6-8 cm below the ankle when the foot is flat
+# (CMU 01_01), and a marker's centre sits its radius (7 mm) off the skin. An ankle below them
+# is a joint placed from a marker on the wrong bone: drafted gait sets with the ankle marker
+# on the foot put it 17 cm ahead of that marker at the floor (c3d.org gait-raw) or 13 cm below
+# it (codamotion 1997), and their simulation then misses the markers by 5 cm. (At rest the
+# check would read the rest pose's foot, whose tilt a drafted set's frames do not fix.)
+ANKLE_BELOW_FOOT_MAX_M = 0.01
 
 
-def plausibility(skeleton: Skeleton) -> dict[str, Any]:
+def plausibility(skeleton: Skeleton, motion: Motion | None = None) -> dict[str, Any]:
     """The report's `plausibility`: height [m], per left/right pair (keyed by the side-free
     name, "thigh") the difference of their bone lengths over their mean and, for twins on one
-    parent, how far the left joint sits above the right at rest [m], and one sentence per
-    thing no person's body has (`issues`, empty when none)."""
+    parent, how far the left joint sits above the right at rest [m], with the motion how far
+    each ankle sits above the lowest marker on its foot (median over frames) [m], and one
+    sentence per thing no person's body has (`issues`, empty when none)."""
     height = skeleton.height_m()
     lengths = skeleton.bone_lengths_m()
     pairs: dict[str, float] = {}
@@ -67,7 +81,40 @@ def plausibility(skeleton: Skeleton) -> dict[str, Any]:
         if abs(above) > LEVEL_MAX_M:
             issues.append(f"its left {name[2:]} joint sits {1e3 * abs(above):.0f} mm "
                           f"{'above' if above > 0 else 'below'} the right one at rest")
+    ankles = _ankles_above_feet(skeleton, motion) if motion is not None else {}
+    for side, (above, marker) in ankles.items():
+        if above < -ANKLE_BELOW_FOOT_MAX_M:
+            issues.append(f"its {side} ankle sits {-1e3 * above:.0f} mm below {marker}, the "
+                          f"lowest marker on its {side} foot (median over the frames)")
     return {"height_m": height, "height_range_m": list(PLAUSIBLE_HEIGHT_M),
+            "ankle_above_foot_markers_m": {k: v[0] for k, v in ankles.items()},
+            "ankle_below_foot_max_m": ANKLE_BELOW_FOOT_MAX_M,
             "left_right_difference": pairs,
             "left_right_max_fraction": LEFT_RIGHT_MAX_FRACTION,
             "left_above_right_m": level, "level_max_m": LEVEL_MAX_M, "issues": issues}
+
+
+def _ankles_above_feet(skeleton: Skeleton, motion: Motion) -> dict[str, tuple[float, str]]:
+    """Per side ("left", "right") with markers on its foot or toes: the median over frames of
+    how far the ankle (the foot's joint) sits above the lowest of them [m], and the marker
+    lowest most often."""
+    poses = forward_kinematics(skeleton, motion)
+    segment_of = [skeleton.index(lm.segment) for lm in skeleton.landmarks]
+    out: dict[str, tuple[float, str]] = {}
+    for side, prefix in (("left", "l_"), ("right", "r_")):
+        foot = f"{prefix}foot"
+        if foot not in skeleton.segment_names:
+            continue
+        on_foot = [i for i, lm in enumerate(skeleton.landmarks)
+                   if lm.segment in (foot, f"{prefix}toes")]
+        if not on_foot:
+            continue
+        seg = np.array([segment_of[i] for i in on_foot])
+        offsets = np.stack([skeleton.landmarks[i].offset_m for i in on_foot])
+        heights = (poses.positions_m[:, seg, 2]
+                   + np.einsum("tmj,mj->tm", poses.rotations[:, seg, 2, :], offsets))
+        ankle = poses.positions_m[:, skeleton.index(foot), 2]
+        lowest = np.argmin(heights, axis=1)
+        marker = skeleton.landmarks[on_foot[int(np.bincount(lowest).argmax())]].marker
+        out[side] = (float(np.median(ankle - heights.min(axis=1))), marker)
+    return out

@@ -891,7 +891,7 @@ def run(inputs: EstimateInputs, config: EstimateConfig) -> tuple[EstimateOutput,
         held_out=held.to_report(sf.model_names, timings["total"]),
         knee_frames=knee_frames,
         rest_pose=rest_pose,
-        plausibility=_plausible.plausibility(skeleton),
+        plausibility=_plausible.plausibility(skeleton, motion),
     )
     return output, report
 
@@ -942,7 +942,7 @@ def _run_given(inputs: EstimateInputs, config: EstimateConfig
         scale=scale,
         hinge_axes={n: "given" for j, n in enumerate(top.segment_names)
                     if top.kinds[j] == HINGE},
-        plausibility=_plausible.plausibility(skeleton),
+        plausibility=_plausible.plausibility(skeleton, motion),
     )
     return output, report
 

@@ -69,3 +69,31 @@ def test_a_hip_above_the_other_is_an_issue_but_a_turned_pelvis_is_not() -> None:
                for i in report["issues"])
     # The same hip moved forward (a drafted pelvis frame turned about the vertical): no issue.
     assert plausibility(moved([0.08, 0.0, 0.0]))["issues"] == []
+
+
+def _standing(skeleton: mocap.Skeleton, n_frames: int = 4) -> mocap.Motion:
+    rot = np.zeros((n_frames, len(skeleton.segments), 4))
+    rot[..., 0] = 1.0
+    root = np.tile(skeleton.segments[0].offset_m, (n_frames, 1))
+    return mocap.Motion(100.0, skeleton.segment_names, root, rot)
+
+
+def test_an_ankle_below_its_foot_markers_is_an_issue() -> None:
+    template = mocap.human_template()
+    report = plausibility(template, _standing(template))
+    # The template's ankle sits 50 mm above its lowest foot marker (the toe's).
+    assert report["ankle_above_foot_markers_m"]["left"] == pytest.approx(0.05)
+    assert report["issues"] == []
+    # The left foot's markers 80 mm higher on the foot: its ankle now 30 mm below them (as an
+    # ankle placed from a marker on the wrong bone is), named with the marker.
+    raised = template.with_landmarks(tuple(
+        replace(lm, offset_m=lm.offset_m + [0.0, 0.0, 0.08]) if lm.segment in ("l_foot", "l_toes")
+        else lm for lm in template.landmarks))
+    report = plausibility(raised, _standing(raised))
+    above = report["ankle_above_foot_markers_m"]["left"]
+    assert above == pytest.approx(-0.03)
+    assert any("its left ankle sits 30 mm below" in i and "the lowest marker on its left foot"
+               in i for i in report["issues"])
+    assert not any("right ankle" in i for i in report["issues"])
+    # Without the motion there is no such check (a rest pose does not fix a foot's tilt).
+    assert "left" not in plausibility(raised)["ankle_above_foot_markers_m"]
