@@ -37,10 +37,10 @@ __getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 # Bumped by hand whenever the stage's results change.
-STAGE_VERSION = 8  # 3: knee frames on the flexion axis (cmu), rest poses straightened; 4: stood;
+STAGE_VERSION = 9  # 3: knee frames on the flexion axis (cmu), rest poses straightened; 4: stood;
 # 5: pass one by moments (round-off), the report's plausibility; 6: hinge-like knees on the
 # leg's mechanical axis; 7: the fit also stops on a rejected step that moves the cost by less
-# than its tolerance; 8: the report's ankle check
+# than its tolerance; 8: the report's ankle check; 9: unknown markers' legs at the actor's length
 
 __all__ = [
     "STAGE_VERSION",

@@ -69,6 +69,10 @@ def left_right_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
 _UPRIGHT_TILT_RAD = np.deg2rad(45.0)
 # Frames seeing at least this fraction of the best-seen frame's markers may be the reference.
 _WELL_SEEN_FRACTION = 0.9
+# The legs' length is read from how far below the root's markers the lowest marker lies, when
+# that is at least this fraction of the template's same depth (the legs are in the set); else
+# the template's legs are kept.
+_LEGS_SEEN_FRACTION = 0.5
 
 
 def _trunk_up_z(positions_m: np.ndarray, root: Sequence[int], upper: Sequence[int]
@@ -126,6 +130,43 @@ def _body_turn(ref: Mapping[str, np.ndarray], root_markers: Sequence[str],
         return heading
     left /= np.linalg.norm(left)
     return np.stack([np.cross(left, up), left, up], axis=1)
+
+
+def _leg_scale(ref: Mapping[str, np.ndarray], root_markers: Sequence[str], turn: np.ndarray,
+               template: Skeleton) -> float:
+    """How much longer the actor's legs are than the template's, in the reference frame: the
+    depth of the lowest marker below the root markers' centroid along the body's up axis, over
+    the template's lowest landmark's below its root landmarks' centroid (1 where the set shows
+    no legs or no root markers)."""
+    root = template.segment_names[0]
+    rest = template.rest_positions_m()
+    tpl_root = [rest[0] + lm.offset_m for lm in template.landmarks if lm.segment == root]
+    tpl_all = [rest[template.index(lm.segment)] + lm.offset_m for lm in template.landmarks]
+    low = [ref[n] for n in root_markers if n in ref]
+    if not tpl_root or not low or not ref:
+        return 1.0
+    tpl_depth = float(np.mean(tpl_root, axis=0)[2] - min(p[2] for p in tpl_all))
+    centre = np.mean(low, axis=0)
+    depth = float(max((centre - p) @ turn[:, 2] for p in ref.values()))
+    if tpl_depth <= 0 or depth < _LEGS_SEEN_FRACTION * tpl_depth:
+        return 1.0
+    return depth / tpl_depth
+
+
+def _legs_scaled(template: Skeleton, scale: float) -> np.ndarray:
+    """The template's rest joints [m] with each leg stretched by `scale` about its hip (a leg:
+    a child of the root whose joints reach below half the root's height, and all below it)."""
+    rest = template.rest_positions_m()
+    parents = template.parent_indices()
+    hip_of = np.full(len(rest), -1)
+    for j in range(1, len(rest)):
+        hip_of[j] = j if parents[j] == 0 else hip_of[parents[j]]
+    out = rest.copy()
+    for hip in set(hip_of[1:].tolist()):
+        legs = np.flatnonzero(hip_of == hip)
+        if rest[legs, 2].min() < 0.5 * rest[0, 2]:
+            out[legs] = rest[hip] + scale * (rest[legs] - rest[hip])
+    return out
 
 
 def _heading(ref: Mapping[str, np.ndarray], root_markers: Sequence[str],
@@ -196,6 +237,10 @@ def data_offsets(template: Skeleton, marker_set: MarkerSet, unknown: Sequence[st
         root_world = np.mean([ref[n] for n in root_markers], axis=0) - turn @ tpl_centroid
     else:
         root_world = np.mean(list(ref.values()), axis=0) - turn @ tpl_centroid
+    # The legs as long as the actor's: the joints that the template then places anchored on
+    # these markers land where the actor's are (at the template's length a shorter actor's
+    # ankles sat under the floor and a drafted set's simulation missed its markers by 5 cm).
+    rest = _legs_scaled(template, _leg_scale(ref, root_markers, turn, template))
     out = {}
     for name in unknown:
         if name not in ref:

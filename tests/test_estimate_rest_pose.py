@@ -106,3 +106,32 @@ def test_a_drafted_layout_gets_its_feet_on_their_sides() -> None:
     assert rest[out.skeleton.index("l_foot")][1] > 0 > rest[out.skeleton.index("r_foot")][1]
     left, right = feet(out.skeleton)
     assert left.ankle_segment == "l_foot" and right.ankle_segment == "r_foot"
+
+
+def test_a_shorter_actors_unknown_leg_markers_start_on_legs_of_its_length() -> None:
+    """Markers the template does not know start where the data put them relative to the
+    template's rest joints; on the template's legs a shorter actor's leg markers stood for
+    knees and ankles 6-13 cm too far below its hips (drafted gait sets: ankles under the
+    floor). With the legs stretched to the actor's (the depth of its lowest marker below its
+    root markers), each marker's segment joint lies where the actor's does below its hip."""
+    from estimate._unknown import data_offsets
+
+    template = mocap.human_template()
+    actor = mocap.human_template(height_m=0.85 * template.height_m())
+    rest = actor.rest_positions_m()
+    landmarks = actor.rest_landmarks_m()
+    names = [f"X{lm.marker}" for lm in actor.landmarks]  # names the template does not know
+    marker_set = mocap.MarkerSet("renamed", tuple(
+        mocap.MarkerSpec(n, lm.segment) for n, lm in zip(names, actor.landmarks, strict=True)))
+    offsets = data_offsets(template, marker_set, names, names, np.tile(landmarks, (3, 1, 1)))
+
+    def joint_from(marker: str) -> np.ndarray:
+        # The marker's segment joint as its starting offset places it (in the data's frame).
+        return landmarks[names.index(marker)] - offsets[marker]
+
+    hip = joint_from("XLTHI")
+    for marker, segment in (("XLKNE", "l_thigh"), ("XLSHN", "l_shank"), ("XLANK", "l_shank"),
+                            ("XLHEE", "l_foot"), ("XLTOE", "l_foot")):
+        got = joint_from(marker) - hip
+        want = rest[actor.index(segment)] - rest[actor.index("l_thigh")]
+        np.testing.assert_allclose(got, want, atol=1e-3, err_msg=marker)
