@@ -450,6 +450,17 @@ HEAD_GAP = 0.5
 HEAD_FRAMES = 0.95
 
 
+def _trunk_up_forward(centre: np.ndarray, pel: np.ndarray, left: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The trunk's up axis (from the pelvis to `centre`, made square to `left`) and its
+    forward axis, (F, 3) each (NaN on frames that lack them)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up = centre - pel
+        up -= np.sum(up * left, axis=1, keepdims=True) * left
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+    return up, np.cross(left, up)
+
+
 def _heads_in_arms(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarray,
                    thorax: list[int], left: np.ndarray, frame: BodyFrame | None,
                    choices: dict[int, Choice]) -> frozenset[int]:
@@ -462,10 +473,8 @@ def _heads_in_arms(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.
     t = template_geometry()
     k = frame.scale if frame is not None else 1.0
     centre = _centroid(p, thorax)
+    up, _ = _trunk_up_forward(centre, pel, left)
     with np.errstate(invalid="ignore", divide="ignore"):
-        up = centre - pel
-        up -= np.sum(up * left, axis=1, keepdims=True) * left
-        up /= np.linalg.norm(up, axis=1, keepdims=True)
         top = np.nanmax(np.sum((p[:, thorax] - centre[:, None]) * up[:, None], axis=2), axis=1)
         mid = np.nanmedian(np.sum((p[:, thorax] - centre[:, None]) * left[:, None], axis=2),
                            axis=1)
@@ -543,11 +552,8 @@ def _trunk_left(p: np.ndarray, thorax: list[int], pel: np.ndarray, left: np.ndar
     if len(thorax) < MIDLINE_MARKERS:
         return left
     centre = _centroid(p, thorax)
+    up, fwd = _trunk_up_forward(centre, pel, left)
     with np.errstate(invalid="ignore", divide="ignore"):
-        up = centre - pel
-        up -= np.sum(up * left, axis=1, keepdims=True) * left
-        up /= np.linalg.norm(up, axis=1, keepdims=True)
-        fwd = np.cross(left, up)
         rel = p[:, thorax] - centre[:, None]
         xy = np.stack([np.nanmedian(np.einsum("fki,fi->fk", rel, left), axis=0),
                        np.nanmedian(np.einsum("fki,fi->fk", rel, fwd), axis=0)], axis=1)
@@ -651,11 +657,7 @@ def _acromia(p: np.ndarray, tree: ClusterTree, arms: list[_Limb], pel: np.ndarra
         return
     t = template_geometry()
     centre = _centroid(p, thorax)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        up = centre - pel
-        up -= np.sum(up * left, axis=1, keepdims=True) * left
-        up /= np.linalg.norm(up, axis=1, keepdims=True)
-    fwd = np.cross(left, up)
+    up, fwd = _trunk_up_forward(centre, pel, left)
     with np.errstate(all="ignore"):
         # The midline: most thorax markers lie on it (C7, T10, CLAV, STRN), a shoulder or back
         # marker clustered with them off it.
@@ -959,11 +961,7 @@ def _mirror_roots(p: np.ndarray, tree: ClusterTree, pair: list[_Limb], left: np.
 
     if len(pair) != 2 or tho is None:
         return []
-    with np.errstate(invalid="ignore", divide="ignore"):
-        up = tho - pel
-        up -= np.sum(up * left, axis=1, keepdims=True) * left
-        up /= np.linalg.norm(up, axis=1, keepdims=True)
-    fwd = np.cross(left, up)
+    up, fwd = _trunk_up_forward(tho, pel, left)
     joints = [tree.joint(limb.hub, limb.root) for limb in pair]
     offs = [j.centre_m - pel for j in joints]
 
