@@ -29,6 +29,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from estimate._joint_centres import _LEG_REACH_FRACTION
 from mocap.draft import common_prefix
 from mocap.markers import MarkerSet
 from mocap.skeleton import Skeleton
@@ -155,7 +156,8 @@ def _leg_scale(ref: Mapping[str, np.ndarray], root_markers: Sequence[str], turn:
 
 def _legs_scaled(template: Skeleton, scale: float) -> np.ndarray:
     """The template's rest joints [m] with each leg stretched by `scale` about its hip (a leg:
-    a child of the root whose joints reach below half the root's height, and all below it)."""
+    a child of the root whose joints reach below `_LEG_REACH_FRACTION` of the root's height,
+    as the knees' mechanical-axis rule tells legs, and all below it)."""
     rest = template.rest_positions_m()
     parents = template.parent_indices()
     hip_of = np.full(len(rest), -1)
@@ -164,7 +166,7 @@ def _legs_scaled(template: Skeleton, scale: float) -> np.ndarray:
     out = rest.copy()
     for hip in set(hip_of[1:].tolist()):
         legs = np.flatnonzero(hip_of == hip)
-        if rest[legs, 2].min() < 0.5 * rest[0, 2]:
+        if rest[legs, 2].min() < _LEG_REACH_FRACTION * rest[0, 2]:
             out[legs] = rest[hip] + scale * (rest[legs] - rest[hip])
     return out
 
